@@ -1,0 +1,263 @@
+"""The public wire contract of the HighwayLLM planning service (pydantic v2).
+
+Everything a simulator sends or receives is defined here; the service and the
+simulator both import these models, and this module imports nothing of the project.
+
+Frame and units (DESIGN.md): SI units; the road frame has x along the driving
+direction and y lateral, downwards as in highD, positions at the box centre; lanes
+are numbered from 0 at the median (the leftmost lane), so a left lane change
+*decreases* y.
+
+Models are strict: unknown fields are rejected, a bool is not a number, NaN and
+infinities are rejected, and physical ranges are checked.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+# A finite float that refuses bools and numeric strings.
+Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+
+#: Range of the simulated radar [m]: a slot with no vehicle within it is empty.
+RADAR_RANGE_M = 200.0
+
+
+class Action(str, Enum):
+    """The DQN's meta-actions (the paper's A = {LLC, RLC, LK})."""
+
+    LLC = "LLC"  # left lane change (towards the median, y decreases)
+    RLC = "RLC"  # right lane change (y increases)
+    LK = "LK"  # lane keeping
+
+
+ACTION_ORDER: tuple[Action, ...] = (Action.LLC, Action.RLC, Action.LK)
+"""Index order of actions in Q-value vectors."""
+
+
+class Slot(str, Enum):
+    """Where a surrounding vehicle is, relative to the ego (as highD's neighbour ids)."""
+
+    PRECEDING = "preceding"
+    FOLLOWING = "following"
+    LEFT_PRECEDING = "left_preceding"
+    LEFT_ALONGSIDE = "left_alongside"
+    LEFT_FOLLOWING = "left_following"
+    RIGHT_PRECEDING = "right_preceding"
+    RIGHT_ALONGSIDE = "right_alongside"
+    RIGHT_FOLLOWING = "right_following"
+
+
+class _Strict(BaseModel):
+    # Field-level strictness (Num) rather than model-level: enums must still accept
+    # their string values when FastAPI validates a parsed JSON body in Python mode.
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class EgoState(_Strict):
+    """The ego vehicle's state S_t in the road frame."""
+
+    x_m: Num = Field(ge=-1e5, le=1e5, description="Longitudinal position of the box centre [m].")
+    y_m: Num = Field(ge=-1e3, le=1e3, description="Lateral position of the box centre [m], downwards.")
+    vx_mps: Num = Field(ge=0.0, le=80.0, description="Longitudinal velocity [m/s] (forward is positive).")
+    vy_mps: Num = Field(ge=-10.0, le=10.0, description="Lateral velocity [m/s] (positive is to the right).")
+    ax_mps2: Num = Field(ge=-15.0, le=15.0, description="Longitudinal acceleration [m/s²].")
+    ay_mps2: Num = Field(ge=-15.0, le=15.0, description="Lateral acceleration [m/s²].")
+    length_m: Num = Field(default=4.5, gt=0.5, le=30.0, description="Box length along x [m].")
+    width_m: Num = Field(default=1.9, gt=0.5, le=4.0, description="Box width along y [m].")
+
+
+class SurroundingVehicle(_Strict):
+    """One vehicle the radar sees, in one of the eight neighbour slots."""
+
+    slot: Slot = Field(description="Which neighbour slot the vehicle occupies.")
+    x_m: Num = Field(ge=-1e5, le=1e5, description="Longitudinal position of its box centre [m].")
+    y_m: Num = Field(ge=-1e3, le=1e3, description="Lateral position of its box centre [m].")
+    vx_mps: Num = Field(ge=0.0, le=80.0, description="Longitudinal velocity [m/s].")
+    vy_mps: Num = Field(default=0.0, ge=-10.0, le=10.0, description="Lateral velocity [m/s].")
+    length_m: Num = Field(default=4.5, gt=0.5, le=30.0, description="Box length [m].")
+    width_m: Num = Field(default=1.9, gt=0.5, le=4.0, description="Box width [m].")
+
+
+class LaneGeometry(_Strict):
+    """The carriageway the ego drives on."""
+
+    markings_y_m: list[Num] = Field(
+        min_length=2, max_length=9,
+        description="Lateral positions of the lane markings [m], ascending; lane i lies between "
+                    "markings i and i+1, lane 0 next to the median.")
+    ego_lane: int = Field(ge=0, le=7, strict=True, description="Index of the ego's lane (0 = leftmost).")
+
+    @model_validator(mode="after")
+    def _check(self) -> LaneGeometry:
+        m = self.markings_y_m
+        if any(b - a < 2.0 or b - a > 6.0 for a, b in zip(m, m[1:])):
+            raise ValueError("markings_y_m must ascend with lane widths between 2 and 6 m")
+        if self.ego_lane >= len(m) - 1:
+            raise ValueError(f"ego_lane {self.ego_lane} does not exist: markings bound {len(m) - 1} lanes")
+        return self
+
+    @property
+    def n_lanes(self) -> int:
+        return len(self.markings_y_m) - 1
+
+    def centre_y_m(self, lane: int) -> float:
+        """Lateral position of a lane's centre line [m]."""
+        return (self.markings_y_m[lane] + self.markings_y_m[lane + 1]) / 2.0
+
+
+class Observation(_Strict):
+    """What the ego's sensors report at one decision tick."""
+
+    ego: EgoState
+    surrounding: list[SurroundingVehicle] = Field(
+        default_factory=list, max_length=8,
+        description="Vehicles within the radar range, at most one per slot.")
+    lanes: LaneGeometry
+    time_s: Num = Field(default=0.0, ge=0.0, le=1e6, description="Simulation time [s] (informative).")
+
+    @model_validator(mode="after")
+    def _unique_slots(self) -> Observation:
+        slots = [v.slot for v in self.surrounding]
+        if len(set(slots)) != len(slots):
+            raise ValueError("surrounding: each slot may hold at most one vehicle")
+        return self
+
+    def neighbour(self, slot: Slot) -> SurroundingVehicle | None:
+        """The vehicle in ``slot``, or None."""
+        for v in self.surrounding:
+            if v.slot is slot:
+                return v
+        return None
+
+
+_EXAMPLE_OBSERVATION = {
+    "ego": {"x_m": 120.0, "y_m": 25.0, "vx_mps": 30.0, "vy_mps": 0.0, "ax_mps2": 0.0,
+            "ay_mps2": 0.0, "length_m": 4.6, "width_m": 1.9},
+    "surrounding": [
+        {"slot": "preceding", "x_m": 160.0, "y_m": 25.1, "vx_mps": 24.0, "length_m": 12.0, "width_m": 2.5},
+        {"slot": "left_following", "x_m": 70.0, "y_m": 21.2, "vx_mps": 33.0},
+    ],
+    "lanes": {"markings_y_m": [19.2, 23.2, 27.0, 30.9], "ego_lane": 1},
+    "time_s": 12.0,
+}
+
+
+class DecideRequest(_Strict):
+    """Ask the DQN for a meta-action."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{"observation": _EXAMPLE_OBSERVATION}]})
+    observation: Observation
+
+
+class Timing(_Strict):
+    """Per-stage wall-clock timings [ms] measured inside the service."""
+
+    total_ms: float
+    stages_ms: dict[str, float] = Field(default_factory=dict)
+
+
+class DecideResponse(_Strict):
+    action: Action = Field(description="The greedy meta-action.")
+    q_values: dict[Action, float] = Field(description="Q-value of every action.")
+    masked: list[Action] = Field(default_factory=list,
+                                 description="Actions ruled out because the target lane does not exist.")
+    model_version: str = Field(description="Identifier of the policy checkpoint.")
+    timing: Timing
+
+
+class Waypoint(_Strict):
+    """A planned future position of the ego [m] at time ``t_s`` after the request [s]."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+
+
+class PlanSource(str, Enum):
+    """Who produced a plan."""
+
+    LLM = "llm"  # the LLM's answer, validated
+    FALLBACK = "fallback"  # the deterministic planner, because the LLM failed or was late
+    RETRIEVAL = "retrieval"  # the deterministic planner, selected on its own (backend "none")
+
+
+class CacheStatus(str, Enum):
+    HIT = "hit"
+    MISS = "miss"
+    BYPASS = "bypass"  # cache disabled or unreachable
+
+
+class RetrievedNeighbour(_Strict):
+    """A past trajectory from the knowledge base."""
+
+    distance: float = Field(description="Squared L2 distance in normalised feature space.")
+    maneuver: Action = Field(description="What the driver actually did over the horizon.")
+    future_dx_m: list[float] = Field(description="Future x offsets at the plan steps [m].")
+    future_dy_m: list[float] = Field(description="Future y offsets at the plan steps [m].")
+    source: str = Field(description="recording/vehicle/frame of the window.")
+
+
+class Validation(_Strict):
+    passed: bool
+    failed_checks: list[str] = Field(default_factory=list)
+
+
+class LLMUsage(_Strict):
+    model: str
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+
+
+class PlanRequest(_Strict):
+    """Ask for the next three waypoints for a meta-action."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"observation": _EXAMPLE_OBSERVATION, "action": "LLC"}, {"observation": _EXAMPLE_OBSERVATION}]})
+    observation: Observation
+    action: Action | None = Field(default=None, description="Meta-action to plan for; the policy's if omitted.")
+
+
+class PlanResponse(_Strict):
+    action: Action
+    waypoints: list[Waypoint] = Field(min_length=3, max_length=3)
+    reason: str
+    source: PlanSource
+    neighbours: list[RetrievedNeighbour]
+    cache: CacheStatus
+    validation: Validation = Field(description="Outcome of validating the LLM's answer "
+                                               "(passed with no checks for the deterministic planner).")
+    llm: LLMUsage | None = None
+    timing: Timing
+
+
+class SafetyCheckRequest(_Strict):
+    """Ask the LLM safety layer whether the RL's proposed action may run."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"observation": _EXAMPLE_OBSERVATION, "proposed_action": "LLC"}]})
+    observation: Observation
+    proposed_action: Action
+
+
+class SafetyCheckResponse(_Strict):
+    proposed_action: Action
+    llm_action: Action | None = Field(description="The LLM's own choice; null when it was not asked.")
+    executed_action: Action = Field(description="proposed_action when all agree, otherwise LK.")
+    agreed: bool
+    gap_acceptance_ok: bool = Field(description="Deterministic headway/TTC check of the target lane.")
+    fast_path: bool = Field(description="True when the LLM was not consulted (LK proposed).")
+    reason: str
+    source: PlanSource
+    llm: LLMUsage | None = None
+    timing: Timing
+
+
+class ErrorBody(BaseModel):
+    """Stable error body of every non-2xx answer."""
+
+    code: str = Field(description="Machine-readable error code.")
+    detail: str | list[dict[str, object]] = Field(description="What went wrong, for a person.")

@@ -1,0 +1,1 @@
+"""HighwayLLM planning service: FastAPI app, DQN policy, retrieval, LLM layer, safety."""

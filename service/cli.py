@@ -1,0 +1,54 @@
+"""The ``highwayllm`` command line.
+
+Each part of the project contributes its sub-commands through a ``register(subparsers)``
+function in one of the modules below; heavy imports happen inside the handlers so
+that ``highwayllm --help`` stays fast.  A handler returns the process exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+#: Modules whose ``register(subparsers)`` adds sub-commands, in help order.
+COMMAND_MODULES: tuple[str, ...] = (
+    "sim.data.cli",  # data generate / data info
+    "service.retrieval.cli",  # kb build / kb query
+)
+
+
+class CLIError(Exception):
+    """A user error: printed as one line (what to fix), exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="highwayllm", description="HighwayLLM: RL-informed LLM planning for highway driving.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.handler(args) or 0)
+    except (CLIError, FileNotFoundError, ValueError) as exc:
+        # User errors (bad paths, malformed recordings, bad values) get one clear line.
+        print(f"highwayllm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

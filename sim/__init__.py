@@ -1,0 +1,1 @@
+"""Client-side simulator: highD-format data, replay world, ego dynamics and control."""

@@ -1,0 +1,100 @@
+"""Checkpoints: round trip, refusal of mismatched configs, and the served policy."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from client.models import ACTION_ORDER, Action, DecideRequest, Observation
+from service.policy import DEFAULT_CHECKPOINT, load_policy
+from service.policy.checkpoint import CheckpointConfig, load_checkpoint, save_checkpoint
+from service.policy.encoding import OBS_DIM, encode
+from service.policy.network import NumpyQNetwork, QNetwork
+from service.ports import DecisionPolicy
+
+
+def _obs(lane: int = 1) -> Observation:
+    d = DecideRequest.model_json_schema()["examples"][0]["observation"]
+    return Observation.model_validate({**d, "lanes": {**d["lanes"], "ego_lane": lane}})
+
+
+@pytest.fixture
+def net() -> QNetwork:
+    torch.manual_seed(3)
+    return QNetwork(OBS_DIM, len(ACTION_ORDER))
+
+
+def _save_raw(path: Path, config: dict, state: dict) -> Path:
+    torch.save({"config": config, "state_dict": state}, path)
+    return path
+
+
+def test_round_trip_keeps_weights_and_config(tmp_path: Path, net: QNetwork) -> None:
+    cfg = CheckpointConfig(seed=7, hyperparameters={"lr": 1e-3}, training={"steps": 5})
+    p = save_checkpoint(tmp_path / "c.pt", net, cfg)
+    cfg2, net2 = load_checkpoint(p)
+    assert cfg2 == cfg
+    x = torch.from_numpy(encode(_obs()))[None]
+    torch.testing.assert_close(net(x), net2(x))
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("obs_version", "obs-v0"),
+    ("obs_dim", OBS_DIM + 1),
+    ("action_order", ["LK", "LLC", "RLC"]),
+    ("normalisation", {"vx_scale_mps": 1.0}),
+    ("format", "something-else/9"),
+])
+def test_mismatched_config_is_refused_naming_the_field(tmp_path: Path, net: QNetwork,
+                                                       field: str, value: object) -> None:
+    cfg = CheckpointConfig().to_dict()
+    cfg[field] = value
+    p = _save_raw(tmp_path / "bad.pt", cfg, net.state_dict())
+    with pytest.raises(ValueError, match=f"{field} mismatch"):
+        load_checkpoint(p)
+    with pytest.raises(ValueError, match=field):
+        load_policy(p)
+
+
+def test_weights_that_do_not_fit_are_refused(tmp_path: Path) -> None:
+    other = QNetwork(OBS_DIM, 3, hidden=(16,))
+    p = _save_raw(tmp_path / "bad.pt", CheckpointConfig().to_dict(), other.state_dict())
+    with pytest.raises(ValueError, match="do not fit"):
+        load_checkpoint(p)
+
+
+def test_unreadable_and_missing_files(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable"):
+        load_checkpoint(junk)
+    with pytest.raises(FileNotFoundError):
+        load_policy(tmp_path / "missing.pt")
+
+
+def test_numpy_forward_matches_torch(net: QNetwork) -> None:
+    x = np.stack([encode(_obs(lane)) for lane in range(3)])
+    with torch.no_grad():
+        want = net(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(NumpyQNetwork(net.state_dict())(x), want, rtol=1e-5, atol=1e-6)
+
+
+def test_policy_masks_missing_lanes(tmp_path: Path, net: QNetwork) -> None:
+    with torch.no_grad():  # make LLC by far the best so the mask must override it
+        net.net[-1].bias.copy_(torch.tensor([100.0, 0.0, -100.0]))
+    policy = load_policy(save_checkpoint(tmp_path / "c.pt", net, CheckpointConfig()))
+    assert isinstance(policy, DecisionPolicy)
+    assert policy.decide(_obs(lane=1)).action is Action.LLC
+    d = policy.decide(_obs(lane=0))
+    assert d.action is Action.RLC and d.masked == (Action.LLC,)
+    assert set(d.q_values) == set(ACTION_ORDER)
+    assert policy.version.startswith("dqn-obs-v1-")
+
+
+def test_shipped_checkpoint_loads() -> None:
+    policy = load_policy(DEFAULT_CHECKPOINT)
+    assert policy.decide(_obs()).action in ACTION_ORDER
+    assert DEFAULT_CHECKPOINT.stat().st_size < 1_000_000

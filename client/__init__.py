@@ -21,3 +21,24 @@ __all__ = [
     "Observation", "PlanRequest", "PlanResponse", "SafetyCheckRequest", "SafetyCheckResponse",
     "Slot", "SurroundingVehicle",
 ]
+
+# The typed httpx clients and their exception tree (see client.http's docstring).
+from client.http import (  # noqa: E402
+    ApiError,
+    AsyncHighwayClient,
+    ConnectionFailed,
+    HighwayClient,
+    HighwayError,
+    RequestTimeout,
+    ResponseInvalid,
+    RetryPolicy,
+    TransportError,
+    Unauthorized,
+    ValidationFailed,
+)
+
+__all__ += [
+    "ApiError", "AsyncHighwayClient", "ConnectionFailed", "HighwayClient", "HighwayError",
+    "RequestTimeout", "ResponseInvalid", "RetryPolicy", "TransportError", "Unauthorized",
+    "ValidationFailed",
+]

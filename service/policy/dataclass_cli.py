@@ -1,0 +1,73 @@
+"""Turn a frozen dataclass of tunables into argparse options whose help is the field docstring.
+
+A field's docstring is the string literal right below it (the attribute-docstring
+convention that Sphinx and IDEs read)::
+
+    @dataclass(frozen=True)
+    class Config:
+        lr: float = 1e-3
+        \"\"\"Adam learning rate.\"\"\"
+
+``add_dataclass_arguments(parser, Config)`` adds ``--lr`` (help "Adam learning rate.
+(default: 0.001)"); ``dataclass_from_args(Config, args)`` builds the instance back.
+Supported field types: int, float, str, bool (``--x/--no-x``) and tuple[int, ...].
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import textwrap
+import typing
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings of a class, by field name (empty when there is none)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
+    """Add one option per field of dataclass ``cls``; defaults are the field defaults."""
+    docs = field_docs(cls)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        help_ = f"{docs.get(f.name, '')} (default: {default})".strip()
+        tp = hints[f.name]
+        if tp is bool:
+            parser.add_argument(_option(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
+                                default=default, help=help_)
+        elif typing.get_origin(tp) is tuple:
+            parser.add_argument(_option(f.name), dest=f.name, type=int, nargs="+", default=default,
+                                metavar="N", help=help_)
+        elif tp in (int, float, str):
+            parser.add_argument(_option(f.name), dest=f.name, type=tp, default=default,
+                                metavar=f.name.upper(), help=help_)
+        else:  # pragma: no cover - a new field type needs support here
+            raise TypeError(f"unsupported field type {tp!r} for {cls.__name__}.{f.name}")
+
+
+def dataclass_from_args(cls: type[T], args: argparse.Namespace) -> T:
+    """Build ``cls`` from the parsed options that ``add_dataclass_arguments`` added."""
+    kw: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+        v = getattr(args, f.name)
+        kw[f.name] = tuple(v) if isinstance(v, list) else v
+    return cls(**kw)

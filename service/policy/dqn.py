@@ -1,0 +1,276 @@
+"""Deep Q-learning (Mnih et al. 2013/2015) of the LLC / RLC / LK policy, CleanRL-style.
+
+One readable function, :func:`train_dqn`: epsilon-greedy exploration among the valid
+actions, an experience-replay buffer, a target network refreshed every
+``target_update_interval`` steps, Adam on the Huber TD loss, and, by default, the
+Double-DQN target (van Hasselt et al. 2016: the online network picks a', the target
+network values it), which curbs the max-operator's over-estimation. The paper's target
+is ``r + gamma * max_a' Q(s', a'; theta^-)``; ``--no-double-dqn`` trains exactly that.
+
+Invalid actions (a lane change towards a lane that does not exist) are never sampled
+nor bootstrapped from: exploration draws among the valid actions, the greedy choice and
+the target's max/argmax run over the valid actions of s' only (same mask as serving).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm.auto import tqdm
+
+from service.policy.checkpoint import CheckpointConfig, save_checkpoint
+from service.policy.network import QNetwork
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Hyper-parameters of DQN training (the field docstrings are the CLI help)."""
+
+    total_steps: int = 40_000
+    """Environment steps (decisions) to train for."""
+    seed: int = 0
+    """Seed of torch, numpy, the episode pool and exploration."""
+    learning_rate: float = 5e-4
+    """Adam learning rate."""
+    gamma: float = 0.95
+    """Discount factor per decision (1 s): an effective horizon of about 20 s."""
+    buffer_size: int = 50_000
+    """Capacity of the experience-replay buffer [transitions]."""
+    batch_size: int = 64
+    """Transitions per gradient step."""
+    learning_starts: int = 1_000
+    """Steps of pure exploration before the first gradient step."""
+    train_frequency: int = 1
+    """Environment steps between gradient steps."""
+    target_update_interval: int = 500
+    """Environment steps between copies of the online network into the target network."""
+    epsilon_start: float = 1.0
+    """Initial exploration rate."""
+    epsilon_end: float = 0.05
+    """Final exploration rate."""
+    exploration_fraction: float = 0.4
+    """Fraction of total_steps over which epsilon decays linearly."""
+    double_dqn: bool = True
+    """Use the Double-DQN target (online argmax, target value)."""
+    hidden: tuple[int, ...] = (128, 128)
+    """Hidden layer widths of the Q-network."""
+    max_grad_norm: float = 10.0
+    """Gradient-norm clip."""
+    n_train_episodes: int = 3_000
+    """Size of the seeded pool of (recording, ego) training episodes."""
+
+    def __post_init__(self) -> None:
+        positive = ("total_steps", "learning_rate", "buffer_size", "batch_size", "train_frequency",
+                    "target_update_interval", "max_grad_norm", "n_train_episodes")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"DQNConfig.{name} must be positive, got {getattr(self, name)}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"DQNConfig.gamma must be in [0, 1], got {self.gamma}")
+        for name in ("epsilon_start", "epsilon_end", "exploration_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"DQNConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.learning_starts < 0:
+            raise ValueError(f"DQNConfig.learning_starts must be >= 0, got {self.learning_starts}")
+        if not self.hidden or any(h <= 0 for h in self.hidden):
+            raise ValueError(f"DQNConfig.hidden must be positive widths, got {self.hidden}")
+
+
+class TrainEnv(Protocol):
+    """What DQN needs from an environment (``service.policy.env.HighwayEnv`` is one)."""
+
+    obs_dim: int
+    n_actions: int
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]: ...
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]: ...
+
+
+class ReplayBuffer:
+    """Fixed-size ring buffer of transitions, with the valid-action mask of s'."""
+
+    def __init__(self, capacity: int, obs_dim: int, n_actions: int, rng: np.random.Generator) -> None:
+        self.capacity = capacity
+        self.rng = rng
+        self.obs = np.zeros((capacity, obs_dim), np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.actions = np.zeros(capacity, np.int64)
+        self.rewards = np.zeros(capacity, np.float32)
+        self.terminated = np.zeros(capacity, np.float32)
+        self.next_mask = np.ones((capacity, n_actions), bool)
+        self.pos = 0
+        self.size = 0
+
+    def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray,
+            terminated: bool, next_mask: np.ndarray) -> None:
+        i = self.pos
+        self.obs[i], self.actions[i], self.rewards[i] = obs, action, reward
+        self.next_obs[i], self.terminated[i], self.next_mask[i] = next_obs, float(terminated), next_mask
+        self.pos = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, n: int) -> tuple[torch.Tensor, ...]:
+        idx = self.rng.integers(0, self.size, n)
+        return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
+                torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
+                torch.from_numpy(self.terminated[idx]), torch.from_numpy(self.next_mask[idx]))
+
+
+def linear_epsilon(cfg: DQNConfig, step: int) -> float:
+    """Exploration rate at ``step``: linear from start to end over the exploration fraction."""
+    span = max(1.0, cfg.exploration_fraction * cfg.total_steps)
+    frac = min(1.0, step / span)
+    return cfg.epsilon_start + frac * (cfg.epsilon_end - cfg.epsilon_start)
+
+
+@dataclass
+class TrainResult:
+    """What a training run produced."""
+
+    net: QNetwork
+    history: list[dict[str, float]] = field(default_factory=list)  # one row per finished episode
+    wall_time_s: float = 0.0
+    checkpoint: Path | None = None
+    plot: Path | None = None
+    losses: list[float] = field(default_factory=list)
+
+
+def _td_loss(cfg: DQNConfig, q_net: QNetwork, target_net: QNetwork,
+             batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    obs, actions, rewards, next_obs, terminated, next_mask = batch
+    with torch.no_grad():
+        q_next_target = target_net(next_obs).masked_fill(~next_mask, -torch.inf)
+        if cfg.double_dqn:
+            a_next = q_net(next_obs).masked_fill(~next_mask, -torch.inf).argmax(dim=1, keepdim=True)
+            v_next = q_next_target.gather(1, a_next).squeeze(1)
+        else:
+            v_next = q_next_target.max(dim=1).values
+        target = rewards + cfg.gamma * (1.0 - terminated) * v_next
+    q = q_net(obs).gather(1, actions[:, None]).squeeze(1)
+    return F.smooth_l1_loss(q, target)
+
+
+def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
+              extra_config: dict[str, Any] | None = None, progress: bool = True,
+              on_episode: Callable[[dict[str, float]], None] | None = None) -> TrainResult:
+    """Train a Q-network on ``env``; with ``out_dir``, write ``dqn.pt`` and ``training_curve.png``.
+
+    ``extra_config`` (e.g. the reward and episode settings) is stored in the checkpoint
+    beside the hyper-parameters. Episode summaries come from ``info["episode"]`` at the
+    end of each episode.
+    """
+    torch.set_num_threads(1)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    q_net = QNetwork(env.obs_dim, env.n_actions, cfg.hidden)
+    target_net = QNetwork(env.obs_dim, env.n_actions, cfg.hidden)
+    target_net.load_state_dict(q_net.state_dict())
+    optimiser = torch.optim.Adam(q_net.parameters(), lr=cfg.learning_rate)
+    buffer = ReplayBuffer(cfg.buffer_size, env.obs_dim, env.n_actions, rng)
+    result = TrainResult(net=q_net)
+
+    t0 = time.perf_counter()
+    obs, info = env.reset(seed=cfg.seed)
+    mask = np.asarray(info["action_mask"], bool)
+    bar = tqdm(range(cfg.total_steps), desc="dqn", unit="step", disable=not progress, mininterval=2.0)
+    for step in bar:
+        eps = linear_epsilon(cfg, step)
+        valid = np.flatnonzero(mask)
+        if rng.random() < eps:
+            action = int(rng.choice(valid))  # explore among valid actions only
+        else:
+            with torch.no_grad():
+                q = q_net(torch.from_numpy(obs)[None])[0].numpy()
+            action = int(valid[np.argmax(q[valid])])
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        next_mask = np.asarray(info["action_mask"], bool)
+        # Truncation (time limit, end of the road) is not a terminal state: bootstrap it.
+        buffer.add(obs, action, reward, next_obs, terminated, next_mask)
+        obs, mask = next_obs, next_mask
+        if terminated or truncated:
+            ep = {"step": float(step + 1), "epsilon": eps, **info.get("episode", {})}
+            result.history.append(ep)
+            if on_episode is not None:
+                on_episode(ep)
+            recent = result.history[-50:]
+            bar.set_postfix(ret=f"{np.mean([h.get('return', 0.0) for h in recent]):.1f}",
+                            kmh=f"{np.mean([h.get('mean_speed_mps', 0.0) for h in recent]) * 3.6:.0f}",
+                            coll=f"{np.mean([h.get('collision', 0.0) for h in recent]):.2f}",
+                            eps=f"{eps:.2f}", refresh=False)
+            obs, info = env.reset()
+            mask = np.asarray(info["action_mask"], bool)
+
+        if step >= cfg.learning_starts and step % cfg.train_frequency == 0:
+            loss = _td_loss(cfg, q_net, target_net, buffer.sample(cfg.batch_size))
+            optimiser.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(q_net.parameters(), cfg.max_grad_norm)
+            optimiser.step()
+            if step % 100 == 0:
+                result.losses.append(loss.item())
+        if step % cfg.target_update_interval == 0:
+            target_net.load_state_dict(q_net.state_dict())
+    bar.close()
+    result.wall_time_s = time.perf_counter() - t0
+    q_net.eval()
+
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        hp = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()}
+        ckpt_cfg = CheckpointConfig(
+            hidden=cfg.hidden, seed=cfg.seed, hyperparameters={"dqn": hp, **(extra_config or {})},
+            training={"steps": cfg.total_steps, "episodes": len(result.history),
+                      "wall_time_s": round(result.wall_time_s, 1), "torch": torch.__version__})
+        result.checkpoint = save_checkpoint(out_dir / "dqn.pt", q_net, ckpt_cfg)
+        if result.history:
+            result.plot = plot_training_curve(result.history, out_dir / "training_curve.png")
+    return result
+
+
+def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    n = max(1, min(n, len(x)))
+    c = np.cumsum(np.insert(x, 0, 0.0))
+    head = c[1:n] / np.arange(1, n)  # shorter windows at the start
+    return np.concatenate([head, (c[n:] - c[:-n]) / n])
+
+
+def plot_training_curve(history: list[dict[str, float]], path: Path) -> Path:
+    """PNG of episode return and mean speed [km/h] against training steps (raw + moving mean)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = np.array([h["step"] for h in history])
+    rets = np.array([h.get("return", np.nan) for h in history])
+    kmh = np.array([h.get("mean_speed_mps", np.nan) for h in history]) * 3.6
+    coll = np.array([h.get("collision", np.nan) for h in history])
+    n = max(1, len(history) // 30)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for ax, y, label in ((axes[0], rets, "episode return"), (axes[1], kmh, "mean speed [km/h]"),
+                         (axes[2], coll, "collision rate")):
+        if label != "collision rate":
+            ax.plot(steps, y, ".", alpha=0.25, ms=3)
+        ax.plot(steps, _moving_average(y, n), "-", lw=2, label=f"moving mean ({n} episodes)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+    axes[-1].set_xlabel("training step (decisions, 1 per decision period)")
+    fig.suptitle("DQN training curve")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

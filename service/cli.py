@@ -17,6 +17,7 @@ from collections.abc import Sequence
 COMMAND_MODULES: tuple[str, ...] = (
     "sim.data.cli",  # data generate / data info
     "service.retrieval.cli",  # kb build / kb query
+    "service.policy.cli",  # train dqn / train evaluate
 )
 
 

@@ -28,63 +28,10 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from service.policy.checkpoint import CheckpointConfig, save_checkpoint
+from service.policy.config import DQNConfig
 from service.policy.network import QNetwork
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class DQNConfig:
-    """Hyper-parameters of DQN training (the field docstrings are the CLI help)."""
-
-    total_steps: int = 40_000
-    """Environment steps (decisions) to train for."""
-    seed: int = 0
-    """Seed of torch, numpy, the episode pool and exploration."""
-    learning_rate: float = 5e-4
-    """Adam learning rate."""
-    gamma: float = 0.95
-    """Discount factor per decision (1 s): an effective horizon of about 20 s."""
-    buffer_size: int = 50_000
-    """Capacity of the experience-replay buffer [transitions]."""
-    batch_size: int = 64
-    """Transitions per gradient step."""
-    learning_starts: int = 1_000
-    """Steps of pure exploration before the first gradient step."""
-    train_frequency: int = 1
-    """Environment steps between gradient steps."""
-    target_update_interval: int = 500
-    """Environment steps between copies of the online network into the target network."""
-    epsilon_start: float = 1.0
-    """Initial exploration rate."""
-    epsilon_end: float = 0.05
-    """Final exploration rate."""
-    exploration_fraction: float = 0.4
-    """Fraction of total_steps over which epsilon decays linearly."""
-    double_dqn: bool = True
-    """Use the Double-DQN target (online argmax, target value)."""
-    hidden: tuple[int, ...] = (128, 128)
-    """Hidden layer widths of the Q-network."""
-    max_grad_norm: float = 10.0
-    """Gradient-norm clip."""
-    n_train_episodes: int = 3_000
-    """Size of the seeded pool of (recording, ego) training episodes."""
-
-    def __post_init__(self) -> None:
-        positive = ("total_steps", "learning_rate", "buffer_size", "batch_size", "train_frequency",
-                    "target_update_interval", "max_grad_norm", "n_train_episodes")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"DQNConfig.{name} must be positive, got {getattr(self, name)}")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"DQNConfig.gamma must be in [0, 1], got {self.gamma}")
-        for name in ("epsilon_start", "epsilon_end", "exploration_fraction"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"DQNConfig.{name} must be in [0, 1], got {getattr(self, name)}")
-        if self.learning_starts < 0:
-            raise ValueError(f"DQNConfig.learning_starts must be >= 0, got {self.learning_starts}")
-        if not self.hidden or any(h <= 0 for h in self.hidden):
-            raise ValueError(f"DQNConfig.hidden must be positive widths, got {self.hidden}")
 
 
 class TrainEnv(Protocol):

@@ -7,7 +7,7 @@ import argparse
 import pytest
 
 from service.policy.dataclass_cli import add_dataclass_arguments, dataclass_from_args, field_docs
-from service.policy.dqn import DQNConfig
+from service.policy.config import DQNConfig
 
 
 def test_every_dqn_field_has_a_docstring() -> None:

@@ -1,0 +1,120 @@
+# HighwayLLM deployment: Redis + the planning service, with two optional profiles.
+#
+#   cp .env.example .env && edit .env           # at least HIGHWAYLLM_API_KEY
+#   docker compose up -d                        # redis + planner (local llama.cpp in-process)
+#   docker compose --profile llm-server up -d   # + llama-cpp-python's OpenAI-compatible server
+#                                               #   and planner-openai (port 8001) pointed at it
+#   docker compose --profile experiment run --rm experiment   # Table I against the planner
+#
+# Required variables are written ${VAR:?message}: compose refuses to start without
+# them. Every HIGHWAYLLM_* variable set here is a field of service.settings.Settings
+# (tests/test_compose.py checks it); the others only parameterise this file.
+# Auth is on: the planning endpoints need header X-API-Key: $HIGHWAYLLM_API_KEY.
+
+x-planner-image: &planner-image
+  image: ${IMAGE:-highwayllm:latest}
+  build:
+    context: .
+    dockerfile: Dockerfile
+
+x-planner-env: &planner-env
+  HIGHWAYLLM_API_KEY: ${HIGHWAYLLM_API_KEY:?set HIGHWAYLLM_API_KEY (see .env.example); the planner refuses unauthenticated deployments}
+  HIGHWAYLLM_REDIS_URL: redis://redis:6379/0
+  HIGHWAYLLM_CACHE_ENABLED: ${HIGHWAYLLM_CACHE_ENABLED:-true}
+  HIGHWAYLLM_CACHE_TTL_S: ${HIGHWAYLLM_CACHE_TTL_S:-3600}
+  HIGHWAYLLM_LLM_TIMEOUT_S: ${HIGHWAYLLM_LLM_TIMEOUT_S:-2.5}
+  HIGHWAYLLM_LLM_THREADS: ${HIGHWAYLLM_LLM_THREADS:-1}
+  HIGHWAYLLM_WORKER_THREADS: ${HIGHWAYLLM_WORKER_THREADS:-2}
+  HIGHWAYLLM_TORCH_THREADS: ${HIGHWAYLLM_TORCH_THREADS:-1}
+  HIGHWAYLLM_FAISS_THREADS: ${HIGHWAYLLM_FAISS_THREADS:-1}
+  HIGHWAYLLM_MAX_BODY_BYTES: ${HIGHWAYLLM_MAX_BODY_BYTES:-65536}
+
+services:
+  redis:
+    image: redis:7-alpine
+    # A cache, not a store: no persistence, bounded memory, least-recently-used eviction.
+    command: ["redis-server", "--save", "", "--appendonly", "no",
+              "--maxmemory", "${REDIS_MAXMEMORY:-256mb}", "--maxmemory-policy", "allkeys-lru"]
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 3s
+      retries: 10
+    restart: unless-stopped
+
+  planner:
+    <<: *planner-image
+    depends_on:
+      redis:
+        condition: service_healthy
+    environment:
+      <<: *planner-env
+      HIGHWAYLLM_LLM_BACKEND: ${HIGHWAYLLM_LLM_BACKEND:-local}
+    ports:
+      - "${PLANNER_PORT:-8000}:8000"
+    # The image's HEALTHCHECK polls /healthz; restart if the process dies.
+    restart: unless-stopped
+
+  # --- profile llm-server: the same GGUF behind an OpenAI-compatible API ----------------
+  llm-server:
+    <<: *planner-image
+    profiles: ["llm-server"]
+    command: ["python", "-m", "llama_cpp.server",
+              "--model", "/opt/highwayllm/models/smollm2.gguf", "--model_alias", "${LLM_SERVER_MODEL:-smollm2}",
+              "--chat_format", "${LLM_SERVER_CHAT_FORMAT:-chatml-function-calling}",
+              "--n_threads", "${LLM_SERVER_THREADS:-1}", "--n_ctx", "${LLM_SERVER_CTX:-2048}",
+              "--host", "0.0.0.0", "--port", "8080"]
+    # Reached by planner-openai on the compose network only; no port published.
+    expose:
+      - "8080"
+    healthcheck:
+      test: ["CMD", "python", "-c",
+             "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8080/v1/models', timeout=2)"]
+      interval: 10s
+      timeout: 3s
+      start_period: 30s
+      retries: 5
+    restart: unless-stopped
+
+  planner-openai:
+    <<: *planner-image
+    profiles: ["llm-server"]
+    depends_on:
+      redis:
+        condition: service_healthy
+      llm-server:
+        condition: service_healthy
+    environment:
+      <<: *planner-env
+      HIGHWAYLLM_LLM_BACKEND: openai
+      HIGHWAYLLM_OPENAI_BASE_URL: http://llm-server:8080/v1
+      HIGHWAYLLM_OPENAI_MODEL: ${LLM_SERVER_MODEL:-smollm2}
+      # A second planner beside `planner`: its own cache namespace.
+      HIGHWAYLLM_CACHE_PREFIX: highwayllm-openai
+    ports:
+      - "${PLANNER_OPENAI_PORT:-8001}:8000"
+    restart: unless-stopped
+
+  # --- profile experiment: the closed-loop experiment (Table I) against a planner --------
+  experiment:
+    <<: *planner-image
+    profiles: ["experiment"]
+    depends_on:
+      planner:
+        condition: service_healthy
+    environment:
+      # The client's key (the same secret the planner checks).
+      HIGHWAYLLM_API_KEY: ${HIGHWAYLLM_API_KEY:?set HIGHWAYLLM_API_KEY (see .env.example)}
+    command: ["highwayllm", "experiment",
+              "--service-url", "${EXPERIMENT_SERVICE_URL:-http://planner:8000}",
+              "--episodes", "${EXPERIMENT_EPISODES:-5}"]
+    # Reports land in the working folder, kept in a named volume.
+    working_dir: /data/out
+    volumes:
+      - experiment-out:/data/out
+    # A one-shot job: the image's HEALTHCHECK is for the service, not for it.
+    healthcheck:
+      disable: true
+
+volumes:
+  experiment-out:

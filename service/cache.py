@@ -1,0 +1,183 @@
+"""Redis cache of retrieval results (the k nearest knowledge-base windows of a state).
+
+Key
+    ``{prefix}:ret:{kb_version}:k{k}:{maneuver|any}:q{quantum}:{digest}`` where the
+    digest is a BLAKE2b hash of the *quantised* normalised feature vector,
+    ``round(features / quantum)`` as int64. The knowledge-base version is part of the
+    key, so rebuilding the KB never serves stale neighbours.
+
+Quantisation (what it trades)
+    Features are normalised (unit std per dimension), so ``quantum`` is a fraction of
+    a standard deviation. All states in one cell of side ``quantum`` share the cached
+    neighbours of the first state that reached the cell. A larger quantum raises the
+    hit rate (a simulator's consecutive ticks land in one cell more often) at the cost
+    of accuracy: the neighbours, and their stored distances, are those of a state up
+    to ``quantum / 2`` away per dimension, i.e. up to ``quantum / 2 * sqrt(dim)`` in
+    L2. A smaller quantum is exact in the limit but only hits on repeated states.
+    Two states that straddle a cell boundary miss even when very close.
+
+Value
+    Compact JSON (no spaces), one array per neighbour:
+    ``[distance, maneuver, [dx_m...], [dy_m...], source, {state}]``.
+
+Failure
+    Every call has short connect/socket timeouts and no retries. On any Redis error
+    the cache *bypasses* (the caller searches FAISS directly, status ``bypass``),
+    marks itself down and does not touch Redis again for ``retry_s`` seconds; the
+    next call after that (or a readiness probe) tries again and, on success, the cache
+    is up again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import redis
+from redis.backoff import NoBackoff
+from redis.retry import Retry
+
+from client.models import Action, CacheStatus
+from service.ports import Neighbour
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CacheConfig:
+    """Tunables of the retrieval cache."""
+
+    url: str = "redis://127.0.0.1:6379/0"
+    enabled: bool = True
+    ttl_s: int = 3600  # lifetime of an entry [s]
+    quantum: float = 0.05  # cell size in normalised-feature units (feature std)
+    prefix: str = "highwayllm"
+    timeout_s: float = 0.05  # connect and socket timeout of each call [s]
+    retry_s: float = 2.0  # after a failure, bypass this long before touching Redis again [s]
+
+    def __post_init__(self) -> None:
+        if not self.quantum > 0.0:
+            raise ValueError(f"cache quantum must be > 0, got {self.quantum}")
+        if self.ttl_s < 1:
+            raise ValueError(f"cache ttl_s must be >= 1 s, got {self.ttl_s}")
+        if not self.timeout_s > 0.0:
+            raise ValueError(f"cache timeout_s must be > 0, got {self.timeout_s}")
+
+
+def encode_neighbours(neighbours: list[Neighbour]) -> bytes:
+    """Neighbours -> compact JSON bytes."""
+    rows = [[n.distance, n.maneuver.value, list(n.future_dx_m), list(n.future_dy_m), n.source, n.state]
+            for n in neighbours]
+    return json.dumps(rows, separators=(",", ":")).encode()
+
+
+def decode_neighbours(raw: bytes) -> list[Neighbour]:
+    """Inverse of :func:`encode_neighbours`; ValueError when the bytes are not such a value."""
+    try:
+        rows = json.loads(raw)
+        return [Neighbour(distance=float(d), maneuver=Action(m), future_dx_m=tuple(float(v) for v in dx),
+                          future_dy_m=tuple(float(v) for v in dy), source=str(src),
+                          state={str(k): float(v) for k, v in state.items()})
+                for d, m, dx, dy, src, state in rows]
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise ValueError(f"malformed cache value: {exc}") from exc
+
+
+class RetrievalCache:
+    """Read-through cache of ``Retriever.search`` results; thread-safe (sync redis-py client)."""
+
+    def __init__(self, cfg: CacheConfig, clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._down_until = 0.0  # monotonic time before which Redis is not tried
+        self._up: bool | None = None  # None = not tried yet
+        self._client: redis.Redis | None = None
+        if cfg.enabled:
+            # No retries: a failed call costs at most one timeout, then the cache bypasses.
+            self._client = redis.Redis.from_url(
+                cfg.url, socket_timeout=cfg.timeout_s, socket_connect_timeout=cfg.timeout_s,
+                retry=Retry(NoBackoff(), 0), retry_on_timeout=False, health_check_interval=0)
+
+    # --- state ---------------------------------------------------------------------------
+    @property
+    def enabled(self) -> bool:
+        return self._client is not None
+
+    @property
+    def up(self) -> bool:
+        """False after a failure until a later call succeeds (True when never tried)."""
+        return self._up is not False
+
+    def _failed(self, exc: Exception) -> None:
+        with self._lock:
+            self._down_until = self._clock() + self.cfg.retry_s
+            was_up, self._up = self._up, False
+        if was_up is not False:
+            log.warning("redis cache unreachable at %s (%s): bypassing for %.1f s between retries",
+                        self.cfg.url, exc, self.cfg.retry_s)
+
+    def _succeeded(self) -> None:
+        with self._lock:
+            was_up, self._up = self._up, True
+            self._down_until = 0.0
+        if was_up is False:
+            log.info("redis cache at %s is back", self.cfg.url)
+
+    def ping(self) -> bool:
+        """Probe Redis now (ignores the retry window); updates and returns the up state."""
+        if self._client is None:
+            return False
+        try:
+            self._client.ping()
+        except (redis.RedisError, OSError) as exc:
+            self._failed(exc)
+            return False
+        self._succeeded()
+        return True
+
+    # --- keys and lookups ---------------------------------------------------------------------
+    def key(self, features: np.ndarray, kb_version: str, k: int, maneuver: Action | None) -> str:
+        """The cache key of a retrieval (see the module docstring)."""
+        f = np.asarray(features, dtype=np.float64)
+        if f.ndim != 1 or not np.all(np.isfinite(f)):
+            raise ValueError("cache key: features must be a finite 1-D vector")
+        cells = np.floor(f / self.cfg.quantum + 0.5).astype(np.int64)
+        digest = hashlib.blake2b(cells.tobytes(), digest_size=16).hexdigest()
+        m = maneuver.value if maneuver is not None else "any"
+        return f"{self.cfg.prefix}:ret:{kb_version}:k{k}:{m}:q{self.cfg.quantum:g}:{digest}"
+
+    def lookup(self, features: np.ndarray, kb_version: str, k: int, maneuver: Action | None,
+               search: Callable[[], list[Neighbour]]) -> tuple[list[Neighbour], CacheStatus]:
+        """Cached neighbours, or ``search()`` stored for next time; never raises on Redis errors."""
+        client = self._client
+        if client is None or self._clock() < self._down_until:
+            return search(), CacheStatus.BYPASS
+        key = self.key(features, kb_version, k, maneuver)
+        try:
+            raw = client.get(key)
+        except (redis.RedisError, OSError) as exc:
+            self._failed(exc)
+            return search(), CacheStatus.BYPASS
+        self._succeeded()
+        if raw is not None:
+            try:
+                return decode_neighbours(raw), CacheStatus.HIT
+            except ValueError as exc:
+                log.warning("dropping malformed cache entry %s: %s", key, exc)
+        neighbours = search()
+        try:
+            client.set(key, encode_neighbours(neighbours), ex=self.cfg.ttl_s)
+        except (redis.RedisError, OSError) as exc:
+            self._failed(exc)
+        return neighbours, CacheStatus.MISS
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()

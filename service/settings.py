@@ -1,0 +1,175 @@
+"""Settings of the planning service: one pydantic-settings model, env prefix ``HIGHWAYLLM_``.
+
+Every field is read from the environment variable ``HIGHWAYLLM_<FIELD>`` (upper case),
+e.g. ``HIGHWAYLLM_REDIS_URL``. Values are validated when ``Settings()`` is built, so a
+bad value fails fast with a message naming the variable; artefacts on disk (the
+knowledge base, the policy checkpoint) are checked by :meth:`Settings.check_artifacts`,
+which ``create_app``'s lifespan and ``highwayllm serve`` call before serving.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+from urllib.parse import urlsplit
+
+from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+ENV_PREFIX = "HIGHWAYLLM_"
+
+#: What builds each artefact, quoted in start-up errors.
+KB_BUILD_COMMAND = "highwayllm kb build"
+POLICY_TRAIN_COMMAND = "highwayllm train dqn"
+
+
+class Settings(BaseSettings):
+    """Configuration of one service process (all durations in seconds)."""
+
+    model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="forbid", frozen=True,
+                                      case_sensitive=False)
+
+    # --- artefacts -------------------------------------------------------------------
+    kb_dir: Path = Field(default=Path("artifacts/kb"),
+                         description="Folder of the knowledge-base artefacts (FAISS index + metadata).")
+    policy_checkpoint: Path | None = Field(
+        default=None, description="DQN checkpoint; None = the checkpoint shipped with service.policy.")
+
+    # --- retrieval + Redis cache -----------------------------------------------------
+    retrieval_k: int = Field(default=3, ge=1, le=32, description="Neighbours retrieved per /plan.")
+    redis_url: str = Field(default="redis://127.0.0.1:6379/0", description="Redis of the retrieval cache.")
+    cache_enabled: bool = Field(default=True, description="Cache retrieval results in Redis.")
+    cache_ttl_s: int = Field(default=3600, ge=1, le=30 * 24 * 3600, description="Lifetime of a cache entry [s].")
+    cache_quantum: float = Field(
+        default=0.05, gt=0.0, le=10.0,
+        description="Quantisation step of the cache key, in normalised-feature units (feature std): "
+                    "states in the same cell share one cached retrieval.")
+    cache_prefix: str = Field(default="highwayllm", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$",
+                              description="Prefix of every cache key (one namespace per deployment).")
+    redis_timeout_s: float = Field(default=0.05, gt=0.0, le=5.0,
+                                   description="Connect and socket timeout of every Redis call [s].")
+    redis_retry_s: float = Field(default=2.0, ge=0.0, le=600.0,
+                                 description="After a Redis failure, bypass the cache this long before retrying [s].")
+
+    # --- LLM layer --------------------------------------------------------------------
+    llm_backend: Literal["local", "openai", "none"] = Field(
+        default="local", description="local = llama.cpp in-process; openai = an OpenAI-compatible server; "
+                                     "none = the deterministic retrieval planner only.")
+    llm_model_path: Path | None = Field(default=None,
+                                        description="GGUF of the local backend; None = SmolLM2-135M-Instruct.")
+    llm_threads: int = Field(default=1, ge=1, le=64, description="llama.cpp threads.")
+    llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")
+    llm_seed: int = Field(default=0, ge=0, description="Sampling seed.")
+    llm_timeout_s: float = Field(default=2.5, gt=0.0, le=120.0, description="Deadline of every LLM call [s].")
+    llm_relative_positions: bool | None = Field(
+        default=None, description="Prompt with positions relative to the ego; None = the backend's default.")
+    openai_base_url: str | None = Field(default=None, description="Base URL of the OpenAI-compatible server.")
+    openai_model: str | None = Field(default=None, description="Model name on the OpenAI-compatible server.")
+    openai_api_key: SecretStr | None = Field(default=None, description="API key of the OpenAI-compatible server.")
+
+    # --- planning ---------------------------------------------------------------------
+    plan_step_s: float | None = Field(
+        default=None, gt=0.0, le=10.0,
+        description="Spacing of the waypoints [s]; None = the knowledge base's plan step (they must agree).")
+
+    # --- HTTP / security ----------------------------------------------------------------
+    host: str = Field(default="127.0.0.1", description="Address `highwayllm serve` binds.")
+    port: int = Field(default=8000, ge=1, le=65535, description="Port `highwayllm serve` binds.")
+    api_key: SecretStr | None = Field(
+        default=None, description="When set, planning endpoints need header X-API-Key with this value.")
+    max_body_bytes: int = Field(default=64 * 1024, ge=1024, le=16 * 1024 * 1024,
+                                description="Largest request body accepted [bytes]; larger gets 413.")
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Origins allowed by CORS (comma-separated in the env); empty = CORS off.")
+
+    # --- concurrency ------------------------------------------------------------------------
+    worker_threads: int = Field(default=2, ge=1, le=64,
+                                description="Threads of the bounded pool that runs torch / FAISS / llama.cpp.")
+    torch_threads: int = Field(default=1, ge=1, le=64, description="torch intra-op threads.")
+    faiss_threads: int = Field(default=1, ge=1, le=64, description="FAISS OpenMP threads.")
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [o.strip() for o in value.split(",") if o.strip()]
+        return value
+
+    @field_validator("cors_origins")
+    @classmethod
+    def _check_origins(cls, value: list[str]) -> list[str]:
+        for origin in value:
+            if origin != "*" and urlsplit(origin).scheme not in ("http", "https"):
+                raise ValueError(f"CORS origin {origin!r} must be '*' or start with http:// or https://")
+        return value
+
+    @field_validator("redis_url")
+    @classmethod
+    def _check_redis_url(cls, value: str) -> str:
+        parts = urlsplit(value)
+        if parts.scheme == "unix":
+            if not parts.path:
+                raise ValueError(f"redis_url {value!r}: a unix:// URL needs a socket path")
+            return value
+        if parts.scheme not in ("redis", "rediss"):
+            raise ValueError(f"redis_url {value!r} must start with redis://, rediss:// or unix://")
+        try:
+            parts.port  # raises ValueError for a non-numeric or out-of-range port
+        except ValueError as exc:
+            raise ValueError(f"redis_url {value!r} has a bad port") from exc
+        if not parts.hostname:
+            raise ValueError(f"redis_url {value!r} has no host")
+        return value
+
+    @field_validator("openai_base_url")
+    @classmethod
+    def _check_openai_url(cls, value: str | None) -> str | None:
+        if value is None:
+            return None
+        parts = urlsplit(value)
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"openai_base_url {value!r} must be an http:// or https:// URL with a host")
+        return value
+
+    @model_validator(mode="after")
+    def _check_backend(self) -> Settings:
+        if self.llm_backend == "openai" and not (self.openai_base_url and self.openai_model):
+            raise ValueError("llm_backend 'openai' needs HIGHWAYLLM_OPENAI_BASE_URL and HIGHWAYLLM_OPENAI_MODEL")
+        return self
+
+    def check_artifacts(self) -> None:
+        """Fail fast, naming the path and the command that builds it, when an artefact is missing."""
+        if not self.kb_dir.is_dir():
+            raise FileNotFoundError(
+                f"knowledge base not found at {self.kb_dir} (HIGHWAYLLM_KB_DIR): build it with "
+                f"`{KB_BUILD_COMMAND} --out {self.kb_dir}`")
+        if self.policy_checkpoint is not None and not self.policy_checkpoint.is_file():
+            raise FileNotFoundError(
+                f"policy checkpoint not found at {self.policy_checkpoint} (HIGHWAYLLM_POLICY_CHECKPOINT): "
+                f"train one with `{POLICY_TRAIN_COMMAND}` or unset the variable to use the shipped one")
+        if self.llm_model_path is not None and not self.llm_model_path.is_file():
+            raise FileNotFoundError(f"GGUF model not found at {self.llm_model_path} (HIGHWAYLLM_LLM_MODEL_PATH)")
+
+
+def env_var_names() -> tuple[str, ...]:
+    """Every environment variable the settings read, e.g. ``HIGHWAYLLM_REDIS_URL``."""
+    return tuple(f"{ENV_PREFIX}{name.upper()}" for name in Settings.model_fields)
+
+
+def describe_validation_error(exc: ValidationError) -> str:
+    """One line per bad setting, naming its environment variable and the reason."""
+    lines = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"])
+        where = f"{ENV_PREFIX}{loc.upper()}" if loc else "settings"
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        lines.append(f"{where}: {msg}")
+    return "; ".join(lines)
+
+
+def load_settings(**overrides: object) -> Settings:
+    """Build the settings from the environment (plus overrides), raising ValueError with a clear message."""
+    try:
+        return Settings(**overrides)  # type: ignore[arg-type]
+    except ValidationError as exc:
+        raise ValueError(f"invalid settings: {describe_validation_error(exc)}") from exc

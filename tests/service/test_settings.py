@@ -1,0 +1,93 @@
+"""Settings: env prefix, defaults, validation messages, artefact checks, the env-var list."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from service.settings import ENV_PREFIX, Settings, env_var_names, load_settings
+
+
+@pytest.fixture(autouse=True)
+def _clean_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    for name in list(os.environ):
+        if name.startswith(ENV_PREFIX):
+            monkeypatch.delenv(name)
+
+
+def test_defaults_suit_a_two_core_machine() -> None:
+    s = Settings()
+    assert s.redis_url == "redis://127.0.0.1:6379/0"
+    assert s.retrieval_k == 3 and s.worker_threads == 2
+    assert s.torch_threads == 1 and s.faiss_threads == 1 and s.llm_threads == 1
+    assert s.api_key is None and s.cors_origins == [] and s.cache_enabled
+    assert 0 < s.redis_timeout_s <= 0.1
+
+
+def test_reads_prefixed_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("HIGHWAYLLM_KB_DIR", str(tmp_path))
+    monkeypatch.setenv("HIGHWAYLLM_RETRIEVAL_K", "5")
+    monkeypatch.setenv("HIGHWAYLLM_CACHE_ENABLED", "false")
+    monkeypatch.setenv("HIGHWAYLLM_API_KEY", "s3cret")
+    monkeypatch.setenv("HIGHWAYLLM_CORS_ORIGINS", "http://a.example, https://b.example")
+    monkeypatch.setenv("HIGHWAYLLM_LLM_BACKEND", "none")
+    s = Settings()
+    assert s.kb_dir == tmp_path and s.retrieval_k == 5 and not s.cache_enabled
+    assert s.api_key is not None and s.api_key.get_secret_value() == "s3cret"
+    assert "s3cret" not in repr(s)  # secrets are not printed
+    assert s.cors_origins == ["http://a.example", "https://b.example"]
+    assert s.llm_backend == "none"
+
+
+@pytest.mark.parametrize(("name", "value", "message"), [
+    ("HIGHWAYLLM_REDIS_URL", "http://127.0.0.1:6379", "must start with redis://"),
+    ("HIGHWAYLLM_REDIS_URL", "redis://127.0.0.1:notaport/0", "bad port"),
+    ("HIGHWAYLLM_REDIS_URL", "redis:///0", "no host"),
+    ("HIGHWAYLLM_RETRIEVAL_K", "0", "HIGHWAYLLM_RETRIEVAL_K"),
+    ("HIGHWAYLLM_RETRIEVAL_K", "three", "HIGHWAYLLM_RETRIEVAL_K"),
+    ("HIGHWAYLLM_LLM_BACKEND", "gpt", "HIGHWAYLLM_LLM_BACKEND"),
+    ("HIGHWAYLLM_CACHE_QUANTUM", "0", "HIGHWAYLLM_CACHE_QUANTUM"),
+    ("HIGHWAYLLM_OPENAI_BASE_URL", "ftp://x", "must be an http:// or https:// URL"),
+    ("HIGHWAYLLM_CORS_ORIGINS", "a.example", "must be '*' or start with http"),
+])
+def test_bad_values_fail_fast_naming_the_variable(monkeypatch: pytest.MonkeyPatch, name: str, value: str,
+                                                  message: str) -> None:
+    monkeypatch.setenv(name, value)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        load_settings()
+
+
+def test_unknown_setting_is_rejected() -> None:
+    with pytest.raises(ValueError, match="HIGHWAYLLM_NO_SUCH_SETTING"):
+        load_settings(no_such_setting=1)
+
+
+def test_openai_backend_needs_url_and_model(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("HIGHWAYLLM_LLM_BACKEND", "openai")
+    with pytest.raises(ValueError, match="HIGHWAYLLM_OPENAI_BASE_URL and HIGHWAYLLM_OPENAI_MODEL"):
+        load_settings()
+    monkeypatch.setenv("HIGHWAYLLM_OPENAI_BASE_URL", "http://127.0.0.1:8080/v1")
+    monkeypatch.setenv("HIGHWAYLLM_OPENAI_MODEL", "smollm2")
+    assert load_settings().openai_model == "smollm2"
+
+
+def test_missing_artefacts_name_the_path_and_the_command(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match=r"knowledge base not found at .*nokb.*highwayllm kb build"):
+        Settings(kb_dir=tmp_path / "nokb").check_artifacts()
+    with pytest.raises(FileNotFoundError, match=r"policy checkpoint not found at .*x\.pt.*highwayllm train dqn"):
+        Settings(kb_dir=tmp_path, policy_checkpoint=tmp_path / "x.pt").check_artifacts()
+    with pytest.raises(FileNotFoundError, match="GGUF model not found"):
+        Settings(kb_dir=tmp_path, llm_model_path=tmp_path / "m.gguf").check_artifacts()
+    Settings(kb_dir=tmp_path).check_artifacts()
+
+
+def test_env_var_names_cover_every_field() -> None:
+    names = env_var_names()
+    assert len(names) == len(Settings.model_fields) == len(set(names))
+    assert {"HIGHWAYLLM_REDIS_URL", "HIGHWAYLLM_KB_DIR", "HIGHWAYLLM_API_KEY", "HIGHWAYLLM_LLM_BACKEND",
+            "HIGHWAYLLM_WORKER_THREADS", "HIGHWAYLLM_CACHE_TTL_S"} <= set(names)
+    assert all(n.startswith("HIGHWAYLLM_") and n.isupper() for n in names)

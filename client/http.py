@@ -33,7 +33,7 @@ Exception tree (every exception the clients raise derives from ``HighwayError``)
     │   │   ├── Forbidden         403
     │   │   ├── NotFound          404
     │   │   ├── PayloadTooLarge   413
-    │   │   ├── ValidationFailed  422 (.errors: FastAPI's list of {loc, msg, type})
+    │   │   ├── ValidationFailed  422 (.errors: the list of {field, reason, type})
     │   │   └── RateLimited       429
     │   └── ServerError           5xx
     │       └── ServiceUnavailable  503
@@ -165,7 +165,7 @@ class ValidationFailed(ClientError):
 
     @property
     def errors(self) -> list[dict[str, Any]]:
-        """FastAPI's per-field errors (``loc``, ``msg``, ``type``), or [] for a text detail."""
+        """The per-field items (the service's ``field``, ``reason``, ``type``), or [] for a text detail."""
         return [e for e in self.detail if isinstance(e, dict)] if isinstance(self.detail, list) else []
 
 
@@ -196,16 +196,19 @@ _STATUS_ERRORS: dict[int, type[ApiError]] = {
 
 
 def _detail_text(detail: Any) -> str:
-    if isinstance(detail, list):  # FastAPI validation errors: "loc: msg; ..."
-        parts = []
-        for e in detail:
-            if isinstance(e, dict):
-                loc = ".".join(str(p) for p in e.get("loc", ()))
-                parts.append(f"{loc}: {e.get('msg', '')}" if loc else str(e.get("msg", e)))
-            else:
-                parts.append(str(e))
-        return "; ".join(parts)
-    return str(detail)
+    """One line: "field: reason; ..." for validation items, else the detail itself."""
+    if not isinstance(detail, list):
+        return str(detail)
+    parts = []
+    for e in detail:
+        if not isinstance(e, dict):
+            parts.append(str(e))
+            continue
+        # The service's items are {field, reason, type}; plain FastAPI's are {loc, msg, type}.
+        where = e.get("field") or ".".join(str(p) for p in e.get("loc", ()))
+        why = e.get("reason", e.get("msg", ""))
+        parts.append(f"{where}: {why}" if where else str(why or e))
+    return "; ".join(parts)
 
 
 def error_from_response(response: httpx.Response) -> ApiError:

@@ -257,15 +257,26 @@ def test_http_errors_map_to_the_tree_carry_code_and_detail_and_are_not_retried(
     assert len(rec.requests) == 1 and slept == []
 
 
-def test_validation_failed_exposes_fastapi_field_errors(observation: Observation) -> None:
-    detail = [{"loc": ["body", "observation", "ego", "vx_mps"], "msg": "Input should be a finite number",
-               "type": "finite_number"}]
+def test_validation_failed_exposes_the_field_errors(observation: Observation) -> None:
+    detail = [{"field": "observation.ego.vx_mps", "reason": "Input should be a finite number",
+               "type": "finite_number"},
+              {"field": "action", "reason": "Input should be 'LLC', 'RLC' or 'LK'", "type": "enum"}]
     client, _ = sync_client(Recorder(httpx.Response(422, json={"code": "validation_error", "detail": detail})))
     with pytest.raises(ValidationFailed) as err:
         client.decide(observation)
     assert err.value.code == "validation_error"
     assert err.value.errors == detail
-    assert "body.observation.ego.vx_mps: Input should be a finite number" in str(err.value)
+    assert ("observation.ego.vx_mps: Input should be a finite number; action: Input should be"
+            in str(err.value))
+
+
+def test_plain_fastapi_validation_items_are_rendered_too(observation: Observation) -> None:
+    detail = [{"loc": ["body", "observation"], "msg": "Field required", "type": "missing"}]
+    client, _ = sync_client(Recorder(httpx.Response(422, json={"detail": detail})))
+    with pytest.raises(ValidationFailed) as err:
+        client.decide(observation)
+    assert err.value.code == "http_422"  # no code in the body
+    assert "body.observation: Field required" in str(err.value)
 
 
 def test_a_non_json_error_body_still_gives_a_clear_error(observation: Observation) -> None:

@@ -1,0 +1,69 @@
+"""``highwayllm kb build`` / ``kb query`` through ``main(argv)`` and one real subprocess."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from service.cli import main
+from service.retrieval.kb import KnowledgeBase
+
+
+@pytest.fixture(scope="module")
+def built(synth_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("cli") / "kb"
+    assert main(["kb", "build", "--recordings", str(synth_dir), "--ids", "1", "--out", str(out),
+                 "--stride", "5", "--index", "flat"]) == 0
+    return out
+
+
+def test_build_saves_a_loadable_knowledge_base(built: Path, capsys) -> None:
+    kb = KnowledgeBase.load(built)
+    assert len(kb) > 500 and kb.indexes.kinds()["all"] == "flat"
+    assert kb.config.window.stride_frames == 5
+
+
+def test_query_prints_the_neighbours(built: Path, synth_dir: Path, capsys) -> None:
+    assert main(["kb", "query", "--kb", str(built), "--recording", str(synth_dir), "--id", "1",
+                 "--vehicle", "3", "--frame", "100", "--maneuver", "RLC"]) == 0
+    out = capsys.readouterr().out
+    assert "query 1/3/100" in out and "maneuver filter RLC" in out
+    rows = [line for line in out.splitlines() if line.startswith("│") and "RLC" in line]
+    assert len(rows) == 3 and "1/3/100" in rows[0]  # the window itself is nearest
+
+
+def test_query_random_window(built: Path, synth_dir: Path, capsys) -> None:
+    assert main(["kb", "query", "--kb", str(built), "--recording", str(synth_dir), "--id", "1",
+                 "--seed", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "what the driver did:" in out and out.count("│ 1/") >= 3
+
+
+def test_user_errors_get_one_line_and_exit_2(built: Path, synth_dir: Path, tmp_path: Path, capsys) -> None:
+    assert main(["kb", "query", "--kb", str(built), "--recording", str(synth_dir), "--id", "1",
+                 "--vehicle", "3"]) == 2
+    assert "--vehicle and --frame together" in capsys.readouterr().err
+    assert main(["kb", "query", "--kb", str(built), "--recording", str(synth_dir), "--id", "1",
+                 "--vehicle", "3", "--frame", "9999"]) == 2
+    assert "not in frame 9999" in capsys.readouterr().err
+    assert main(["kb", "query", "--kb", str(tmp_path / "none")]) == 2
+    assert "no knowledge base" in capsys.readouterr().err
+    assert main(["kb", "build", "--ids", "5", "--out", str(tmp_path / "x")]) == 2
+    assert "held out" in capsys.readouterr().err
+    assert main(["kb", "build", "--recordings", str(synth_dir), "--ids", "1", "--out", str(tmp_path / "y"),
+                 "--plan-step-s", "0.33"]) == 2
+    assert "whole number of frames" in capsys.readouterr().err
+
+
+def test_real_subprocess(built: Path, synth_dir: Path) -> None:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", "service.cli", "kb", "query", "--kb", str(built),
+                        "--recording", str(synth_dir), "--id", "1", "--vehicle", "1", "--frame", "200"],
+                       capture_output=True, text=True, env=env, timeout=120,
+                       cwd=Path(__file__).resolve().parents[3])
+    assert r.returncode == 0, r.stderr
+    assert "1/1/200" in r.stdout and "LLC" in r.stdout

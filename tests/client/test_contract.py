@@ -1,0 +1,207 @@
+"""The clients against the real app, in process: ``ASGITransport(app=create_app(settings))``.
+
+The app runs its real lifespan (shipped policy checkpoint, a knowledge base built here
+from a small synthetic recording, the deterministic ``none`` LLM backend), so every
+answer is the service's own, parsed by the client's models.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+pytest.importorskip("fastapi")
+app_module = pytest.importorskip("service.app", reason="the service is not installed")
+
+from fastapi import FastAPI  # noqa: E402
+from fastapi.testclient import TestClient  # noqa: E402
+
+from client.http import (  # noqa: E402
+    AsyncHighwayClient,
+    CallInfo,
+    HighwayClient,
+    PayloadTooLarge,
+    Unauthorized,
+    ValidationFailed,
+)
+from client.models import (  # noqa: E402
+    ACTION_ORDER,
+    Action,
+    DecideResponse,
+    EgoState,
+    Observation,
+    PlanResponse,
+    PlanSource,
+    SafetyCheckResponse,
+    Slot,
+    SurroundingVehicle,
+)
+from service.settings import Settings  # noqa: E402
+
+API_KEY = "contract-test-key"
+
+
+@pytest.fixture(scope="module")
+def kb_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A knowledge base built from the retrieval tests' synthetic recording (lane changes included)."""
+    from service.retrieval.kb import build_knowledge_base
+    from sim.data.highd import read_recording
+    from tests.service.retrieval.synth import write_synthetic_recording
+
+    root = tmp_path_factory.mktemp("contract")
+    rec = read_recording(write_synthetic_recording(root / "rec"), 1)
+    return build_knowledge_base([rec], progress=False).save(root / "kb")
+
+
+def _closed_port_redis_url() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"redis://127.0.0.1:{s.getsockname()[1]}/0"
+
+
+def _settings(kb_dir: Path, **overrides: Any) -> Settings:
+    values: dict[str, Any] = {"kb_dir": kb_dir, "llm_backend": "none", "cache_enabled": False,
+                              "api_key": API_KEY}
+    values.update(overrides)
+    return Settings(**values)
+
+
+async def _started(app: FastAPI) -> AsyncIterator[FastAPI]:
+    async with app.router.lifespan_context(app):  # what uvicorn runs around serving
+        yield app
+
+
+@pytest.fixture
+async def app(kb_dir: Path) -> AsyncIterator[FastAPI]:
+    async for a in _started(app_module.create_app(_settings(kb_dir))):
+        yield a
+
+
+@pytest.fixture
+async def client(app: FastAPI) -> AsyncIterator[AsyncHighwayClient]:
+    async with AsyncHighwayClient.for_asgi_app(app, api_key=API_KEY) as c:
+        yield c
+
+
+# ----------------------------------------------------------------------- async, in process
+
+
+async def test_health_and_readiness(client: AsyncHighwayClient) -> None:
+    assert await client.healthz() == {"status": "ok"}
+    ready = await client.readyz()
+    assert ready.ready and ready.status_code == 200
+    assert ready.body["status"] == "ready" and ready.body["parts"]["redis"] == "disabled"
+
+
+async def test_decide_plan_and_safety_check_parse_into_the_contract(client: AsyncHighwayClient,
+                                                                     observation: Observation) -> None:
+    calls: list[CallInfo] = []
+    client._on_call = calls.append  # noqa: SLF001 - record this test's calls only
+    decision = await client.decide(observation)
+    assert isinstance(decision, DecideResponse)
+    assert set(decision.q_values) == set(ACTION_ORDER)
+    allowed = {a: q for a, q in decision.q_values.items() if a not in decision.masked}
+    assert decision.action is max(allowed, key=allowed.__getitem__)  # greedy over unmasked actions
+
+    plan = await client.plan(observation, Action.LLC)
+    assert isinstance(plan, PlanResponse) and plan.action is Action.LLC
+    assert plan.source is PlanSource.RETRIEVAL  # backend "none": labelled as such, never as an LLM
+    xs = [w.x_m for w in plan.waypoints]
+    assert xs == sorted(xs) and xs[0] > observation.ego.x_m  # forward progress
+    assert plan.waypoints[-1].y_m < observation.ego.y_m  # a left lane change decreases y
+    assert plan.neighbours and plan.validation.passed
+
+    by_policy = await client.plan(observation)  # no action: the policy's
+    assert by_policy.action is decision.action
+
+    keep = await client.safety_check(observation, Action.LK)
+    assert isinstance(keep, SafetyCheckResponse)
+    assert keep.fast_path and keep.executed_action is Action.LK and keep.proposed_action is Action.LK
+
+    assert [c.endpoint for c in calls] == ["/decide", "/plan", "/plan", "/safety-check"]
+    assert all(c.ok and c.status_code == 200 and c.attempts == 1 and c.latency_s > 0 for c in calls)
+
+
+async def test_missing_or_wrong_api_key_is_unauthorized(app: FastAPI, observation: Observation) -> None:
+    for key in (None, "wrong-key"):
+        async with AsyncHighwayClient.for_asgi_app(app, api_key=key) as anonymous:
+            with pytest.raises(Unauthorized) as err:
+                await anonymous.decide(observation)
+            assert err.value.status_code == 401 and err.value.code == "unauthorized"
+            assert API_KEY not in str(err.value)
+            assert await anonymous.healthz() == {"status": "ok"}  # operations stay open
+
+
+async def test_a_body_the_server_refuses_raises_validation_failed_naming_the_field(
+        client: AsyncHighwayClient, observation: Observation) -> None:
+    # model_copy skips validation: the only way to make the client send what the contract forbids.
+    bad_ego = observation.ego.model_copy(update={"vx_mps": -5.0})
+    bad = observation.model_copy(update={"ego": bad_ego})
+    with pytest.raises(ValidationFailed) as err:
+        await client.decide(bad)
+    assert err.value.status_code == 422 and err.value.code == "validation_error"
+    assert [e["field"] for e in err.value.errors] == ["observation.ego.vx_mps"]
+    assert "observation.ego.vx_mps" in str(err.value)
+
+
+async def test_an_oversized_body_raises_payload_too_large(kb_dir: Path, observation: Observation) -> None:
+    crowded = observation.model_copy(update={"surrounding": [
+        SurroundingVehicle(slot=slot, x_m=100.0 + 10.0 * i, y_m=25.0, vx_mps=28.0) for i, slot in enumerate(Slot)]})
+    assert len(crowded.model_dump_json()) > 1024
+    async for app in _started(app_module.create_app(_settings(kb_dir, max_body_bytes=1024))):
+        async with AsyncHighwayClient.for_asgi_app(app, api_key=API_KEY) as c:
+            with pytest.raises(PayloadTooLarge) as err:
+                await c.decide(crowded)
+            assert err.value.status_code == 413 and err.value.code == "payload_too_large"
+            assert (await c.decide(observation)).action in ACTION_ORDER  # a small body still passes
+
+
+async def test_redis_down_reads_as_not_ready_while_planning_goes_on(kb_dir: Path,
+                                                                     observation: Observation) -> None:
+    settings = _settings(kb_dir, cache_enabled=True, redis_url=_closed_port_redis_url(), redis_timeout_s=0.05)
+    async for app in _started(app_module.create_app(settings)):
+        async with AsyncHighwayClient.for_asgi_app(app, api_key=API_KEY) as c:
+            ready = await c.readyz()  # 503 is an answer here, not an exception
+            assert not ready.ready and ready.status_code == 503
+            assert ready.body["status"] == "degraded" and "redis" in ready.body["down"]
+            plan = await c.plan(observation, Action.LK)
+            assert plan.cache.value == "bypass" and len(plan.waypoints) == 3
+
+
+# ----------------------------------------------------------------------- sync, in process
+
+
+@pytest.fixture
+def sync_client(kb_dir: Path) -> Iterator[HighwayClient]:
+    # Starlette's TestClient is an httpx.Client that runs the app (and its lifespan) in process.
+    with TestClient(app_module.create_app(_settings(kb_dir))) as http:
+        with HighwayClient(http_client=http, api_key=API_KEY) as c:
+            yield c
+
+
+def test_sync_client_contract(sync_client: HighwayClient, observation: Observation) -> None:
+    assert sync_client.healthz() == {"status": "ok"}
+    assert sync_client.readyz().ready
+    decision = sync_client.decide(observation)
+    assert decision.action in ACTION_ORDER
+    plan = sync_client.plan(observation, Action.RLC)
+    assert plan.action is Action.RLC and plan.waypoints[-1].y_m > observation.ego.y_m
+    check = sync_client.safety_check(observation, Action.RLC)
+    assert check.proposed_action is Action.RLC
+    assert check.executed_action in (Action.RLC, Action.LK)
+    assert check.agreed == (check.executed_action is Action.RLC)
+
+
+def test_sync_client_errors(sync_client: HighwayClient, observation: Observation) -> None:
+    bad = observation.model_copy(update={"ego": EgoState.model_construct(
+        **{**observation.ego.model_dump(), "ay_mps2": float("nan")})})
+    with pytest.raises(ValidationFailed) as err:
+        sync_client.plan(bad)
+    assert err.value.errors and err.value.errors[0]["field"] == "observation.ego.ay_mps2"

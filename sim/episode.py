@@ -1,0 +1,416 @@
+"""One simulated episode: a recorded vehicle replaced by the controlled ego among replayed traffic.
+
+Layering (DESIGN.md): a policy picks a meta-action (:class:`client.models.Action`);
+:meth:`Episode.apply` turns it into a target lane; controllers turn targets into
+accelerations (IDM longitudinal, PID lateral, or the waypoint tracker on both
+axes); ``sim.vehicle`` integrates; ``sim.collisions`` checks.  Each tick, at the
+recording's rate (25 Hz in highD): act -> step -> collisions.
+
+Meta-action semantics (also mid-lane-change):
+
+* ``LK`` keeps the current *target* lane: a lane change in progress continues.
+* ``LLC`` / ``RLC`` while not changing lanes: the target becomes the adjacent lane
+  if it exists; otherwise the action is invalid (``invalid_action``) and runs as LK.
+* The same direction during a lane change: nothing new (the change continues; not
+  invalid, not a new start).
+* The opposite direction during a lane change: abort, the target returns to the lane
+  the change started from (``lane_change_aborted``).
+* A lane change is in progress from its start until the ego's centre is within
+  ``lane_change_done_m`` of the target lane's centre.
+* ``lane_changes`` in the metrics counts how often the lane of the ego's centre
+  changed (highD's definition), so an abort after crossing a marking counts twice.
+
+IDM's leader is the nearest vehicle ahead in the ego lane and, during a lane change,
+in the target lane (and any vehicle whose box overlaps the ego's laterally).
+
+Termination: ``collision`` (first collision, with ``stop_on_collision``), then
+``end_of_road`` (the ego's front reaches the end of the recorded section), then
+``time_limit`` (``max_time_s`` reached, or the recording has no more frames).
+Contacts that exist at the ego's initial state are not reported (they are data,
+not driving).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from client.models import RADAR_RANGE_M, Action, Observation, Waypoint
+from sim.collisions import Collision, CollisionDetector
+from sim.control.idm import IDMParams, idm_acceleration
+from sim.control.pid import PID, PIDGains
+from sim.control.waypoints import WaypointTracker, WaypointTrackerParams
+from sim.data.highd import Recording
+from sim.metrics import EpisodeMetrics
+from sim.sensors import lane_of, leader_index, nearest_lane, neighbour_indices, observe
+from sim.vehicle import VehicleLimits, VehicleState, step
+from sim.world import Replay, Traffic, traffic_index
+
+log = logging.getLogger(__name__)
+
+INF = float("inf")
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    """Tunables of an episode."""
+
+    decision_period_s: float = 1.0  # time between decisions [s]
+    max_time_s: float = 60.0  # time limit [s]
+    stop_on_collision: bool = True  # end the episode at the first collision
+    min_road_ahead_m: float = 300.0  # ego candidates need this much road ahead of their front at start [m]
+    idm: IDMParams = IDMParams()  # longitudinal control (paper's values, sim/control/idm.py)
+    pid: PIDGains = PIDGains()  # lateral control (sim/control/pid.py)
+    limits: VehicleLimits = VehicleLimits()  # physical limits of the ego (sim/vehicle.py)
+    waypoint_tracker: WaypointTrackerParams = WaypointTrackerParams()  # LLM-trajectory mode
+    idm_guard_waypoints: bool = False  # in waypoint mode, never accelerate more than IDM allows
+    lane_change_done_m: float = 0.3  # a lane change ends this close to the target centre [m]
+    sim_rate_hz: float | None = None  # dynamics rate [Hz]; None = the recording's frame rate
+    radar_range_m: float = RADAR_RANGE_M  # sensor range along x [m]
+    record_trace: bool = True  # keep the per-tick ego trace (plots, rendering)
+
+    def __post_init__(self) -> None:
+        for name in ("decision_period_s", "max_time_s", "lane_change_done_m", "radar_range_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"EpisodeConfig.{name} must be a positive finite number, got {v!r}")
+        if not (math.isfinite(self.min_road_ahead_m) and self.min_road_ahead_m >= 0):
+            raise ValueError(f"EpisodeConfig.min_road_ahead_m must be >= 0, got {self.min_road_ahead_m!r}")
+        if self.sim_rate_hz is not None and not (math.isfinite(self.sim_rate_hz) and self.sim_rate_hz > 0):
+            raise ValueError(f"EpisodeConfig.sim_rate_hz must be positive or None, got {self.sim_rate_hz!r}")
+
+
+@dataclass(frozen=True)
+class DecisionOutcome:
+    """What one decision period (one :meth:`Episode.apply`) did."""
+
+    ticks: int  # dynamics steps run
+    collisions: tuple[Collision, ...]  # collisions that began during the period
+    invalid_action: bool  # a lane change towards a lane that does not exist (run as LK)
+    lane_change_started: bool
+    done: bool
+    termination: str | None
+    speed_mps: float  # ego speed at the end [m/s]
+    mean_speed_mps: float  # mean ego speed over the period [m/s]
+    min_ttc_s: float  # minimum time to collision to the leader [s]; inf when not closing in
+    min_thw_s: float  # minimum time headway to the leader [s]; inf when no leader
+    lane_change_aborted: bool = False  # the opposite action during a lane change
+    time_s: float = 0.0  # episode time at the end [s]
+    target_lane: int = 0  # target lane after the action
+
+
+@dataclass
+class _Trace:
+    t_s: list[float] = field(default_factory=list)
+    x_m: list[float] = field(default_factory=list)
+    y_m: list[float] = field(default_factory=list)
+    vx_mps: list[float] = field(default_factory=list)
+    vy_mps: list[float] = field(default_factory=list)
+    ax_mps2: list[float] = field(default_factory=list)
+    ay_mps2: list[float] = field(default_factory=list)
+    target_lane: list[int] = field(default_factory=list)
+
+    def add(self, t: float, ego: VehicleState, target_lane: int) -> None:
+        self.t_s.append(t)
+        self.x_m.append(ego.x_m)
+        self.y_m.append(ego.y_m)
+        self.vx_mps.append(ego.vx_mps)
+        self.vy_mps.append(ego.vy_mps)
+        self.ax_mps2.append(ego.ax_mps2)
+        self.ay_mps2.append(ego.ay_mps2)
+        self.target_lane.append(target_lane)
+
+
+class Episode:
+    """Replay of ``recording`` with vehicle ``ego_id`` replaced by the controlled ego."""
+
+    def __init__(self, recording: Recording, ego_id: int, config: EpisodeConfig = EpisodeConfig()) -> None:
+        if ego_id not in recording.vehicles.index:
+            raise ValueError(f"ego_id {ego_id} is not a vehicle of recording {recording.recording_id}")
+        self.recording = recording
+        self.recording_id = int(recording.recording_id)
+        self.ego_id = int(ego_id)
+        self.config = config
+        self.direction = int(recording.vehicles.loc[ego_id, "drivingDirection"])
+        cw = recording.carriageways[self.direction]
+        self.markings_y_m: list[float] = [float(m) for m in cw.lane_markings_y_m]
+        self.lane_centres_y_m: list[float] = [float(c) for c in cw.lane_centres_y_m]
+        self.n_lanes = cw.n_lanes
+        self.road_end_m = float(cw.x_extent_m)
+
+        track = recording.track(ego_id)
+        first = track.iloc[0]
+        self.first_frame = int(first["frame"])
+        self.ego = VehicleState(
+            x_m=float(first["x_m"]), y_m=float(first["y_m"]), vx_mps=max(0.0, float(first["vx_mps"])),
+            vy_mps=float(first["vy_mps"]), ax_mps2=float(first["ax_mps2"]), ay_mps2=float(first["ay_mps2"]),
+            length_m=float(first["length_m"]), width_m=float(first["width_m"]))
+        index = traffic_index(recording, self.direction)
+        fps = recording.frame_rate_hz
+        last_frame = min(index.last_frame, self.first_frame + int(math.ceil(config.max_time_s * fps - 1e-9)))
+        self.replay = Replay(recording, self.direction, self.first_frame, max(last_frame, self.first_frame),
+                             exclude_id=self.ego_id, sim_rate_hz=config.sim_rate_hz)
+        self.dt_s = self.replay.dt_s
+        self.ticks_per_decision = max(1, int(round(config.decision_period_s * self.replay.sim_rate_hz)))
+        self._max_ticks = int(round(config.max_time_s * self.replay.sim_rate_hz))
+
+        self.tick = 0
+        self.time_s = 0.0
+        self.done = False
+        self.termination: str | None = None
+        self.lane = nearest_lane(self.ego.y_m, self.markings_y_m)  # lane of the ego's centre
+        self.target_lane = self.lane
+        self._origin_lane = self.lane
+        self._pid = PID(config.pid)
+        self._pid.reset(output=0.0)
+        self._detector = CollisionDetector(self.markings_y_m[0], self.markings_y_m[-1])
+        self._traffic = self.replay.at(0)
+        self._detector.check(self.ego, self._traffic, 0.0)  # prime: contacts at the start are not reported
+        self._leader, self._gap_m = self._find_leader()
+
+        self._x0_m = self.ego.x_m
+        self._collisions: list[Collision] = []
+        self._sum_vx = 0.0
+        self._lane_changes = 0
+        self._min_ttc_s = INF
+        self._min_thw_s = INF
+        self._peak_ay = 0.0
+        self._peak_ax = 0.0
+        self._peak_jerk = 0.0
+        self._decisions = 0
+        self._invalid = 0
+        self._trace = _Trace() if config.record_trace else None
+        if self._trace is not None:
+            self._trace.add(0.0, self.ego, self.target_lane)
+        self.plans: list[tuple[float, tuple[Waypoint, ...]]] = []  # (time given [s], waypoints)
+        if self.replay.last_tick == 0:
+            self._finish("time_limit")
+
+    # ------------------------------------------------------------------ selection
+    @staticmethod
+    def candidate_egos(recording: Recording, config: EpisodeConfig = EpisodeConfig()) -> np.ndarray:
+        """Ids of vehicles usable as ego: on a lane at their first frame, moving, with
+        ``min_road_ahead_m`` of road ahead of their front and at least one decision
+        period of recording left after it."""
+        t = recording.tracks
+        ids = t["id"].to_numpy()
+        first = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])  # rows sorted by (id, frame)
+        fid = ids[first]
+        direction = t["direction"].to_numpy()[first]
+        x_front = t["x_m"].to_numpy()[first] + t["length_m"].to_numpy()[first] / 2.0
+        extent = np.array([recording.carriageways[int(d)].x_extent_m for d in direction], dtype=float)
+        last_frame = int(t["frame"].max())
+        frames_left = last_frame - t["frame"].to_numpy()[first]
+        ok = (t["lane"].to_numpy()[first] >= 0) & (t["vx_mps"].to_numpy()[first] > 0.0) & \
+             (extent - x_front >= config.min_road_ahead_m) & \
+             (frames_left >= config.decision_period_s * recording.frame_rate_hz)
+        return np.sort(fid[ok]).astype(np.int64)
+
+    @classmethod
+    def sample(cls, recordings: Sequence[Recording], n: int, seed: int,
+               config: EpisodeConfig = EpisodeConfig()) -> list[tuple[int, int]]:
+        """``n`` seeded ``(recording_id, ego_id)`` pairs drawn from every recording's candidates,
+        without replacement (with replacement only when ``n`` exceeds the candidates)."""
+        if n < 0:
+            raise ValueError(f"n must be >= 0, got {n}")
+        pool = [(int(r.recording_id), int(e)) for r in recordings for e in cls.candidate_egos(r, config)]
+        if not pool:
+            raise ValueError(f"no ego candidates in recordings {[r.recording_id for r in recordings]} "
+                             f"(need {config.min_road_ahead_m} m of road ahead; lower min_road_ahead_m)")
+        rng = np.random.default_rng(seed)
+        replace = n > len(pool)
+        if replace:
+            log.warning("sampling %d episodes from %d candidates: with replacement", n, len(pool))
+        return [pool[i] for i in rng.choice(len(pool), size=n, replace=replace)]
+
+    # ------------------------------------------------------------------ sensing
+    def traffic(self) -> Traffic:
+        """The replayed vehicles now (views: do not modify)."""
+        return self._traffic
+
+    def observe(self) -> Observation:
+        """The paper's radar: 8 neighbour slots within the radar range, lanes, ego state."""
+        return observe(self.ego, self._traffic, self.markings_y_m, self.time_s, self.config.radar_range_m)
+
+    def neighbour_ids(self) -> dict[str, int]:
+        """Vehicle id in each occupied neighbour slot (highD semantics), by slot name."""
+        idx = neighbour_indices(self.ego, self._traffic, self.lane, self.config.radar_range_m)
+        return {slot.value: int(self._traffic.ids[i]) for slot, i in idx.items()}
+
+    @property
+    def lane_change_in_progress(self) -> bool:
+        return self.target_lane != self._origin_lane
+
+    def valid_actions(self) -> tuple[Action, ...]:
+        """LK always; LLC / RLC when the lane they lead to exists (during a lane change one
+        continues it and the other aborts it: both valid)."""
+        if self.lane_change_in_progress:
+            return (Action.LLC, Action.RLC, Action.LK)
+        out = []
+        if self._origin_lane - 1 >= 0:
+            out.append(Action.LLC)
+        if self._origin_lane + 1 < self.n_lanes:
+            out.append(Action.RLC)
+        out.append(Action.LK)
+        return tuple(out)
+
+    # ------------------------------------------------------------------ acting
+    def _set_target(self, action: Action) -> tuple[bool, bool, bool]:
+        """Update the target lane; returns (invalid, started, aborted)."""
+        if action is Action.LK:
+            return False, False, False
+        d = -1 if action is Action.LLC else 1
+        if self.lane_change_in_progress:
+            if (self.target_lane - self._origin_lane) * d > 0:
+                return False, False, False  # same direction: the change continues
+            self.target_lane = self._origin_lane  # opposite: abort
+            self._pid.integral_ms = 0.0
+            return False, False, True
+        new = self._origin_lane + d
+        if not 0 <= new < self.n_lanes:
+            return True, False, False
+        self.target_lane = new
+        self._pid.integral_ms = 0.0  # the old lane's integral means nothing for the new one
+        return False, True, False
+
+    def apply(self, action: Action, waypoints: Sequence[Waypoint] | None = None,
+              on_tick: Callable[[Episode], None] | None = None) -> DecisionOutcome:
+        """Run one decision period with ``action`` (and, in the LLM-trajectory mode, ``waypoints``:
+        absolute road-frame positions at ``t_s`` after now, followed on both axes).
+
+        ``on_tick`` is called after every tick (rendering); None costs nothing.
+        """
+        if self.done:
+            raise RuntimeError(f"episode is over ({self.termination}); start a new one")
+        if not isinstance(action, Action):
+            raise ValueError(f"action must be an Action (LLC, RLC, LK), got {action!r}")
+        invalid, started, aborted = self._set_target(action)
+        self._decisions += 1
+        self._invalid += int(invalid)
+        tracker = None
+        if waypoints is not None:
+            tracker = WaypointTracker(waypoints, self.ego.x_m, self.ego.y_m, self.config.waypoint_tracker,
+                                      pid=self._pid)
+            self.plans.append((self.time_s, tuple(waypoints)))
+        n_coll = len(self._collisions)
+        sum_vx = 0.0
+        min_ttc = min_thw = INF
+        ticks = 0
+        while ticks < self.ticks_per_decision and not self.done:
+            ttc, thw = self._tick(tracker, ticks * self.dt_s)
+            ticks += 1
+            sum_vx += self.ego.vx_mps
+            min_ttc = min(min_ttc, ttc)
+            min_thw = min(min_thw, thw)
+            if on_tick is not None:
+                on_tick(self)
+        return DecisionOutcome(
+            ticks=ticks, collisions=tuple(self._collisions[n_coll:]), invalid_action=invalid,
+            lane_change_started=started, done=self.done, termination=self.termination,
+            speed_mps=self.ego.vx_mps, mean_speed_mps=sum_vx / ticks if ticks else self.ego.vx_mps,
+            min_ttc_s=min_ttc, min_thw_s=min_thw, lane_change_aborted=aborted, time_s=self.time_s,
+            target_lane=self.target_lane)
+
+    def _find_leader(self) -> tuple[int, float]:
+        lanes = (self.lane, self.target_lane) if self.target_lane != self.lane else (self.lane,)
+        return leader_index(self.ego, self._traffic, lanes)
+
+    def _tick(self, tracker: WaypointTracker | None, tau_s: float) -> tuple[float, float]:
+        """act -> step -> collisions; returns (TTC, THW) to the leader after the step."""
+        ego, cfg, dt = self.ego, self.config, self.dt_s
+        tr = self._traffic
+        # act
+        if self._leader >= 0:
+            a_idm = idm_acceleration(ego.vx_mps, self._gap_m, float(tr.vx_mps[self._leader]), cfg.idm)
+        else:
+            a_idm = idm_acceleration(ego.vx_mps, None, None, cfg.idm)
+        if tracker is None:
+            ax = a_idm
+            ay = self._pid.update(self.lane_centres_y_m[self.target_lane] - ego.y_m, -ego.vy_mps, dt)
+        else:
+            ax, ay = tracker.command(tau_s, ego.x_m, ego.y_m, ego.vx_mps, ego.vy_mps, dt)
+            if cfg.idm_guard_waypoints:
+                ax = min(ax, a_idm)
+        prev_ax, prev_ay = ego.ax_mps2, ego.ay_mps2
+        # step
+        step(ego, ax, ay, dt, cfg.limits)
+        self.tick += 1
+        self.time_s = self.tick * dt
+        self._traffic = tr = self.replay.at(self.tick)
+        # collisions
+        new = self._detector.check(ego, tr, self.time_s)
+        if new:
+            self._collisions.extend(new)
+        # bookkeeping
+        lane = lane_of(ego.y_m, self.markings_y_m)
+        if lane >= 0 and lane != self.lane:
+            self._lane_changes += 1
+            self.lane = lane
+        if self.lane_change_in_progress and \
+                abs(ego.y_m - self.lane_centres_y_m[self.target_lane]) < cfg.lane_change_done_m:
+            self._origin_lane = self.target_lane
+        self._leader, self._gap_m = self._find_leader()
+        ttc = thw = INF
+        if self._leader >= 0:
+            gap = self._gap_m
+            closing = ego.vx_mps - float(tr.vx_mps[self._leader])
+            if gap <= 0.0:
+                ttc = thw = 0.0
+            else:
+                if closing > 0.0:
+                    ttc = gap / closing
+                if ego.vx_mps > 0.0:
+                    thw = gap / ego.vx_mps
+        self._sum_vx += ego.vx_mps
+        self._min_ttc_s = min(self._min_ttc_s, ttc)
+        self._min_thw_s = min(self._min_thw_s, thw)
+        self._peak_ax = max(self._peak_ax, abs(ego.ax_mps2))
+        self._peak_ay = max(self._peak_ay, abs(ego.ay_mps2))
+        if self.tick > 1:  # the first step's "previous" acceleration is the recorded one
+            jerk = max(abs(ego.ax_mps2 - prev_ax), abs(ego.ay_mps2 - prev_ay)) / dt
+            self._peak_jerk = max(self._peak_jerk, jerk)
+        if self._trace is not None:
+            self._trace.add(self.time_s, ego, self.target_lane)
+        # termination
+        if new and cfg.stop_on_collision:
+            self._finish("collision")
+        elif ego.x_m + ego.length_m / 2.0 >= self.road_end_m:
+            self._finish("end_of_road")
+        elif self.tick >= self._max_ticks or self.tick >= self.replay.last_tick:
+            self._finish("time_limit")
+        return ttc, thw
+
+    def _finish(self, termination: str) -> None:
+        self.done = True
+        self.termination = termination
+
+    # ------------------------------------------------------------------ results
+    def metrics(self) -> EpisodeMetrics:
+        """Metrics so far (final once ``done``)."""
+        return EpisodeMetrics(
+            recording_id=self.recording_id, ego_id=self.ego_id, termination=self.termination,
+            duration_s=self.time_s, distance_m=self.ego.x_m - self._x0_m,
+            mean_speed_kmh=(self._sum_vx / self.tick if self.tick else self.ego.vx_mps) * 3.6,
+            collisions=tuple(self._collisions), lane_changes=self._lane_changes,
+            min_ttc_s=self._min_ttc_s, min_thw_s=self._min_thw_s, peak_abs_ay_mps2=self._peak_ay,
+            peak_abs_ax_mps2=self._peak_ax, peak_jerk_mps3=self._peak_jerk, decisions=self._decisions,
+            invalid_actions=self._invalid, ticks=self.tick)
+
+    def trace(self) -> dict[str, np.ndarray]:
+        """Per-tick ego trace (t_s, x_m, y_m, vx_mps, vy_mps, ax_mps2, ay_mps2, target_lane)."""
+        if self._trace is None:
+            raise ValueError("the trace was not recorded (EpisodeConfig.record_trace=False)")
+        return {k: np.asarray(v) for k, v in vars(self._trace).items()}
+
+    def recorded_ego(self) -> dict[str, np.ndarray]:
+        """What the human driver of ``ego_id`` actually did (t_s, x_m, y_m, vx_mps) over the episode's frames."""
+        tr = self.recording.track(self.ego_id)
+        f = tr["frame"].to_numpy()
+        sel = (f >= self.first_frame) & (f <= self.replay.last_frame)
+        return {"t_s": (f[sel] - self.first_frame) / self.recording.frame_rate_hz,
+                "x_m": tr["x_m"].to_numpy()[sel], "y_m": tr["y_m"].to_numpy()[sel],
+                "vx_mps": tr["vx_mps"].to_numpy()[sel]}

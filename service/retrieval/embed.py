@@ -30,9 +30,9 @@ def _v(row: np.ndarray, name: str) -> float:
     return float(row[col(name)])
 
 
-def _vehicle(row: np.ndarray, prefix: str, where: str) -> str:
-    gap = _v(row, f"{prefix}_gap_m")
-    dv = _v(row, f"{prefix}_dv_mps")
+def _vehicle(row: np.ndarray, gap_name: str, dv_name: str, where: str) -> str:
+    gap = _v(row, gap_name)
+    dv = _v(row, dv_name)
     rel = "same speed" if abs(dv) < 0.5 else f"{abs(dv):.0f} m/s {'faster' if dv > 0 else 'slower'}"
     return f"a vehicle {gap:.0f} m {where}, {rel}"
 
@@ -60,7 +60,7 @@ def describe(raw: np.ndarray) -> str:
     else:
         parts.append(f"Ahead: free road for {RADAR_RANGE_M:.0f} m.")
     if _v(r, "following_present") > 0.5:
-        parts.append(f"Behind: {_vehicle(r, 'following', 'behind')}.")
+        parts.append(f"Behind: {_vehicle(r, 'back_gap_m', 'following_dv_mps', 'behind')}.")
     else:
         parts.append("Behind: nobody.")
     for s in ("left", "right"):
@@ -71,9 +71,9 @@ def describe(raw: np.ndarray) -> str:
         if _v(r, f"{s}_alongside_present") > 0.5:
             seen.append("a vehicle alongside")
         if _v(r, f"{s}_preceding_present") > 0.5:
-            seen.append(_vehicle(r, f"{s}_preceding", "ahead"))
+            seen.append(_vehicle(r, f"{s}_preceding_gap_m", f"{s}_preceding_dv_mps", "ahead"))
         if _v(r, f"{s}_following_present") > 0.5:
-            seen.append(_vehicle(r, f"{s}_following", "behind"))
+            seen.append(_vehicle(r, f"{s}_following_gap_m", f"{s}_following_dv_mps", "behind"))
         parts.append(f"{s.capitalize()} lane: " + ("; ".join(seen) if seen else "empty") + ".")
     return " ".join(parts)
 

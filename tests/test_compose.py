@@ -13,6 +13,8 @@ import os
 import re
 import shutil
 import subprocess
+import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -253,3 +255,36 @@ def test_dockerignore_keeps_what_the_build_copies() -> None:
     assert copied == {"pyproject.toml", "README.md", "client", "sim", "service"}
     assert not copied & ignored
     assert {".venv", ".git", ".env"} <= ignored
+
+
+# --------------------------------------------------------------------- the wheel the image installs
+
+
+@pytest.mark.slow
+def test_the_wheel_built_like_the_image_ships_the_package_data(tmp_path: Path) -> None:
+    """Builds the project wheel from exactly what the Dockerfile copies, as its builder stage does.
+
+    The image installs that wheel (not an editable tree), so every data file the code
+    reads at run time must be in it: the policy checkpoint, py.typed, the shipped sample.
+    """
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(ROOT / name, src / name)
+    for pkg in ("client", "sim", "service"):
+        shutil.copytree(ROOT / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+         "-w", str(tmp_path / "wheels"), str(src)],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (wheel,) = (tmp_path / "wheels").glob("highwayllm-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    assert "client/py.typed" in names
+    assert any(n.startswith("service/policy/checkpoints/") and n.endswith(".pt") for n in names)
+    # Every non-Python file of the packages (checkpoints, the shipped sample...) must travel.
+    data_files = sorted(
+        p.relative_to(src).as_posix() for pkg in ("client", "sim", "service") for p in (src / pkg).rglob("*")
+        if p.is_file() and p.suffix not in (".py", ".pyc"))
+    missing = [n for n in data_files if n not in names]
+    assert not missing, f"package data missing from the wheel (add them to [tool.setuptools.package-data]): {missing}"

@@ -10,6 +10,7 @@ trained on a different observation layout would otherwise silently give nonsense
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -86,7 +87,11 @@ def save_checkpoint(path: Path | str, net: QNetwork, config: CheckpointConfig) -
                          f"{(config.obs_dim, config.n_actions, config.hidden)}")
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
-    torch.save({"config": config.to_dict(), "state_dict": state}, path)
+    try:  # plain JSON types only, so that weights_only loading (no pickled classes) works
+        plain = json.loads(json.dumps(config.to_dict(), allow_nan=True))
+    except TypeError as exc:
+        raise ValueError(f"checkpoint config must hold plain JSON types: {exc}") from exc
+    torch.save({"config": plain, "state_dict": state}, path)
     log.info("saved checkpoint %s", path)
     return path
 

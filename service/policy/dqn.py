@@ -179,7 +179,7 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
         ckpt_cfg = CheckpointConfig(
             hidden=cfg.hidden, seed=cfg.seed, hyperparameters={"dqn": hp, **(extra_config or {})},
             training={"steps": cfg.total_steps, "episodes": len(result.history),
-                      "wall_time_s": round(result.wall_time_s, 1), "torch": torch.__version__})
+                      "wall_time_s": round(result.wall_time_s, 1), "torch": str(torch.__version__)})
         result.checkpoint = save_checkpoint(out_dir / "dqn.pt", q_net, ckpt_cfg)
         if result.history:
             result.plot = plot_training_curve(result.history, out_dir / "training_curve.png")

@@ -1,0 +1,156 @@
+"""The DQN's training environment: replayed highD-format traffic around a controlled ego.
+
+Each ``step`` is one decision period of ``sim.episode.Episode``: the chosen meta-action
+is carried out by the simulator (IDM longitudinal, PID lateral, at the recording's
+25 Hz) while the recorded vehicles follow their tracks.  ``reset`` draws the next
+(recording, ego) pair from a seeded pool of the TRAINING recordings only.
+
+Reward per decision (all weights in :class:`RewardConfig`):
+
+* ``+ speed_weight * clip(mean_speed / target_speed, 0, 1)``: progress at high speed;
+* ``- collision_penalty`` when the ego causes a collision (rear-ends someone, side-swipes,
+  leaves the road), ``- rear_ended_penalty`` when a replayed car runs into it (replayed
+  cars do not react, so this is only partly the ego's doing: cutting in closely);
+* ``- lane_change_cost`` per lane change started;
+* ``- headway_penalty * (1 - THW / thw_safe)`` when the minimum time headway of the
+  period is below ``thw_safe_s``, and ``- ttc_penalty * (1 - TTC / ttc_safe)`` when the
+  minimum time-to-collision is below ``ttc_safe_s``;
+* ``- invalid_action_penalty`` for an invalid action (a lane change towards a lane that
+  does not exist, or one the simulator refuses), which the simulator executes as LK.
+  The DQN never picks one (invalid actions are masked at decision time, in exploration
+  and in the bootstrap target), so this only matters to other callers.
+
+Termination: a collision *terminates* the episode (a true end: no bootstrap); reaching
+the end of the recorded road or the time limit *truncates* it (the MDP goes on, DQN
+bootstraps).  ``info`` always holds ``action_mask`` (bool over ``ACTION_ORDER``) and,
+at the end of an episode, ``episode`` (return, length, mean speed, collision, lane
+changes, termination code).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from client.models import ACTION_ORDER, Action, Observation
+from service.policy.config import RewardConfig
+from service.policy.encoding import OBS_DIM, action_mask, encode
+from sim.data.highd import Recording
+from sim.episode import DecisionOutcome, Episode, EpisodeConfig
+
+log = logging.getLogger(__name__)
+
+#: Collision kinds the ego is at fault for (replay mode: replayed cars do not react).
+EGO_AT_FAULT_KINDS: frozenset[str] = frozenset({"ego_rear_end", "side_swipe", "off_road"})
+
+
+def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig) -> dict[str, float]:
+    """The reward of one decision period, term by term (their sum is the reward)."""
+    kinds = [c.kind for c in outcome.collisions]
+    at_fault = any(k in EGO_AT_FAULT_KINDS for k in kinds)
+    rear_ended = (not at_fault) and any(k == "rear_ended" for k in kinds)
+    thw = outcome.min_thw_s
+    ttc = outcome.min_ttc_s
+    return {
+        "speed": cfg.speed_weight * float(np.clip(outcome.mean_speed_mps / cfg.target_speed_mps, 0.0, 1.0)),
+        "collision": -cfg.collision_penalty * at_fault - cfg.rear_ended_penalty * rear_ended,
+        "lane_change": -cfg.lane_change_cost * bool(outcome.lane_change_started),
+        "headway": (-cfg.headway_penalty * (1.0 - max(thw, 0.0) / cfg.thw_safe_s)
+                    if thw is not None and np.isfinite(thw) and thw < cfg.thw_safe_s else 0.0),
+        "ttc": (-cfg.ttc_penalty * (1.0 - max(ttc, 0.0) / cfg.ttc_safe_s)
+                if ttc is not None and np.isfinite(ttc) and ttc < cfg.ttc_safe_s else 0.0),
+        "invalid": -cfg.invalid_action_penalty * bool(outcome.invalid_action),
+    }
+
+
+def valid_mask(episode: Episode, obs: Observation) -> np.ndarray:
+    """Valid actions over ``ACTION_ORDER``: the target lane exists (the serving mask) and the
+    simulator accepts the action now."""
+    allowed = set(episode.valid_actions())
+    sim_mask = np.array([a in allowed for a in ACTION_ORDER], bool)
+    mask = action_mask(obs) & sim_mask
+    mask[ACTION_ORDER.index(Action.LK)] = True
+    return mask
+
+
+class HighwayEnv:
+    """Gym-style environment over ``sim.episode.Episode`` (actions are indices into ACTION_ORDER)."""
+
+    obs_dim = OBS_DIM
+    n_actions = len(ACTION_ORDER)
+
+    def __init__(self, recordings: Mapping[int, Recording], *, n_episodes: int = 1000, seed: int = 0,
+                 episode_config: EpisodeConfig | None = None, reward: RewardConfig | None = None,
+                 pool: Sequence[tuple[int, int]] | None = None) -> None:
+        if not recordings:
+            raise ValueError("HighwayEnv needs at least one recording")
+        self.recordings = dict(recordings)
+        self.episode_config = episode_config or EpisodeConfig()
+        self.reward_config = reward or RewardConfig()
+        if pool is None:
+            pool = Episode.sample(list(self.recordings.values()), n_episodes, seed, self.episode_config)
+        self.pool = [(int(r), int(e)) for r, e in pool]
+        if not self.pool:
+            raise ValueError("no candidate ego vehicles in the given recordings")
+        missing = {r for r, _ in self.pool} - set(self.recordings)
+        if missing:
+            raise ValueError(f"episode pool names recordings not given: {sorted(missing)}")
+        self.rng = np.random.default_rng(seed)
+        self.episode: Episode | None = None
+        self.current: tuple[int, int] | None = None
+        self._ret = 0.0
+        self._len = 0
+        self._speed_sum = 0.0
+        self._lane_changes = 0
+
+    def _info(self, obs: Observation) -> dict[str, Any]:
+        assert self.episode is not None
+        return {"action_mask": valid_mask(self.episode, obs), "observation": obs}
+
+    def reset(self, seed: int | None = None, pair: tuple[int, int] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start the next episode: ``pair`` if given, else a random pool entry (re-seeded by ``seed``)."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        if pair is None:
+            pair = self.pool[int(self.rng.integers(len(self.pool)))]
+        rec_id, ego_id = pair
+        self.episode = Episode(self.recordings[rec_id], ego_id, self.episode_config)
+        self.current = (rec_id, ego_id)
+        self._ret, self._len, self._speed_sum, self._lane_changes = 0.0, 0, 0.0, 0
+        obs = self.episode.observe()
+        return encode(obs), self._info(obs)
+
+    def step(self, action: int | Action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One decision period; returns (obs, reward, terminated, truncated, info)."""
+        if self.episode is None or self.episode.done:
+            raise RuntimeError("call reset() before step() and after an episode ends")
+        act = action if isinstance(action, Action) else ACTION_ORDER[int(action)]
+        outcome = self.episode.apply(act)
+        terms = reward_terms(outcome, self.reward_config)
+        reward = float(sum(terms.values()))
+        terminated = outcome.termination == "collision" or (
+            bool(outcome.collisions) and outcome.done)
+        truncated = outcome.done and not terminated
+        self._ret += reward
+        self._len += 1
+        self._speed_sum += outcome.mean_speed_mps
+        self._lane_changes += int(bool(outcome.lane_change_started))
+        obs = self.episode.observe()
+        info = self._info(obs)
+        info["reward_terms"] = terms
+        info["outcome"] = outcome
+        if outcome.done:
+            kinds = [c.kind for c in outcome.collisions]
+            info["episode"] = {
+                "return": self._ret, "length": float(self._len),
+                "mean_speed_mps": self._speed_sum / max(self._len, 1),
+                "collision": float(bool(kinds)),
+                "at_fault": float(any(k in EGO_AT_FAULT_KINDS for k in kinds)),
+                "lane_changes": float(self._lane_changes),
+            }
+            info["termination"] = outcome.termination
+        return encode(obs), reward, terminated, truncated, info

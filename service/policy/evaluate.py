@@ -1,0 +1,168 @@
+"""Closed-loop evaluation of the DQN beside the rule-based baselines, on the same episodes.
+
+Every policy drives the same seeded list of (recording, ego) episodes of the held-out
+recordings (``Episode.sample(recordings, n, seed, config)``); the simulator carries the
+actions out (IDM longitudinal, PID lateral) and ``sim.metrics`` aggregates.
+
+Collisions are split as the replay world requires (DESIGN.md): replayed cars do not
+react, so ``rear_ended`` (a recorded car drives into the ego) is reported apart from
+the *ego-at-fault* kinds: ``ego_rear_end``, ``side_swipe`` and ``off_road``.  Counting
+every side swipe against the ego is the conservative choice for the DQN's claim.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from client.models import Action, Observation
+from service.ports import DecisionPolicy
+from sim.collisions import CollisionKind
+from sim.data.highd import Recording
+from sim.episode import Episode, EpisodeConfig
+from sim.metrics import AggregateMetrics, EpisodeMetrics, Stat, aggregate
+
+log = logging.getLogger(__name__)
+
+EGO_AT_FAULT: tuple[CollisionKind, ...] = (CollisionKind.EGO_REAR_END, CollisionKind.SIDE_SWIPE,
+                                           CollisionKind.OFF_ROAD)
+"""Collision kinds counted as the ego's fault."""
+
+ActionFn = Callable[[Observation], Action]
+
+
+@dataclass(frozen=True)
+class PolicyReport:
+    """One policy's figures over the evaluation episodes."""
+
+    name: str
+    aggregate: AggregateMetrics
+    episodes: tuple[EpisodeMetrics, ...]
+    wall_time_s: float
+
+    @property
+    def at_fault_per_episode(self) -> Stat:
+        return Stat.of([float(sum(m.collisions_by_kind[k] for k in EGO_AT_FAULT)) for m in self.episodes])
+
+
+@dataclass(frozen=True)
+class EvaluationReport:
+    """All policies on the same episodes."""
+
+    pairs: tuple[tuple[int, int], ...]  # (recording_id, ego_id) in order
+    seed: int
+    recordings: tuple[int, ...]
+    policies: dict[str, PolicyReport] = field(default_factory=dict)
+    model_version: str = ""
+
+
+def run_episode(recording: Recording, ego_id: int, act: ActionFn, config: EpisodeConfig) -> EpisodeMetrics:
+    """Drive one episode to its end with ``act`` choosing each decision's meta-action."""
+    ep = Episode(recording, ego_id, config)
+    while not ep.done:
+        ep.apply(act(ep.observe()))
+    return ep.metrics()
+
+
+def run_policy(name: str, act: ActionFn, recordings: Mapping[int, Recording],
+               pairs: Sequence[tuple[int, int]], config: EpisodeConfig, progress: bool = True) -> PolicyReport:
+    """Run ``act`` on every episode of ``pairs``."""
+    t0 = time.perf_counter()
+    ms = [run_episode(recordings[r], e, act, config)
+          for r, e in tqdm(pairs, desc=name, unit="ep", disable=not progress, leave=False)]
+    return PolicyReport(name, aggregate(ms), tuple(ms), time.perf_counter() - t0)
+
+
+def baselines() -> dict[str, ActionFn]:
+    """The in-process rule-based baselines of ``sim.policies``."""
+    from sim.policies import IDMKeepLane, MobilPolicy
+
+    return {"IDM keep-lane": IDMKeepLane(), "IDM + MOBIL": MobilPolicy()}
+
+
+def evaluate(policy: DecisionPolicy, recordings: Mapping[int, Recording], *, n_episodes: int = 100,
+             seed: int = 1234, episode_config: EpisodeConfig | None = None,
+             include_baselines: bool = True, progress: bool = True) -> EvaluationReport:
+    """The DQN (and the baselines) on ``n_episodes`` seeded episodes of ``recordings``."""
+    cfg = episode_config or EpisodeConfig()
+    pairs = tuple((int(r), int(e)) for r, e in Episode.sample(list(recordings.values()), n_episodes, seed, cfg))
+    if not pairs:
+        raise ValueError("no candidate ego vehicles in the evaluation recordings")
+    acts: dict[str, ActionFn] = {"DQN": lambda obs: policy.decide(obs).action}
+    if include_baselines:
+        acts.update(baselines())
+    report = EvaluationReport(pairs=pairs, seed=seed, recordings=tuple(sorted(recordings)),
+                              model_version=policy.version)
+    for name, act in acts.items():
+        report.policies[name] = run_policy(name, act, recordings, pairs, cfg, progress)
+        log.info("%s: %d episodes in %.1f s", name, len(pairs), report.policies[name].wall_time_s)
+    return report
+
+
+def summary(report: EvaluationReport) -> dict[str, dict[str, object]]:
+    """Per policy: mean (and std) of the table's figures, JSON-friendly."""
+    out: dict[str, dict[str, object]] = {}
+    for name, pr in report.policies.items():
+        a = pr.aggregate
+        row: dict[str, object] = {
+            "episodes": a.episodes,
+            "at_fault_collisions_per_episode": _stat(pr.at_fault_per_episode),
+            "collisions_per_episode": _stat(a.stats["n_collisions"]),
+            "collisions_by_kind_per_episode": {k.value: _stat(s) for k, s in a.collisions_by_kind.items()},
+            "episodes_with_collision": a.episodes_with_collision,
+            "mean_speed_kmh": _stat(a.stats["mean_speed_kmh"]),
+            "lane_changes_per_episode": _stat(a.stats["lane_changes"]),
+            "min_ttc_s": _stat(a.stats["min_ttc_s"]),
+            "duration_s": _stat(a.stats["duration_s"]),
+            "invalid_actions_per_episode": _stat(a.stats["invalid_actions"]),
+            "terminations": dict(a.terminations),
+            "wall_time_s": round(pr.wall_time_s, 1),
+        }
+        out[name] = row
+    return out
+
+
+def _stat(s: Stat) -> dict[str, float | int]:
+    return {"mean": s.mean, "std": s.std, "n": s.n}
+
+
+def write_json(report: EvaluationReport, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"seed": report.seed, "recordings": list(report.recordings),
+                                "episodes": len(report.pairs), "model_version": report.model_version,
+                                "policies": summary(report)}, indent=2))
+    return path
+
+
+def print_table(report: EvaluationReport) -> None:
+    """The comparison as a rich table on stdout (CLI only)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    kinds = list(CollisionKind)
+    t = Table(title=f"{len(report.pairs)} held-out episodes, recordings {list(report.recordings)}, "
+                    f"seed {report.seed} (mean ± std per episode)")
+    t.add_column("policy")
+    t.add_column("ego-at-fault coll./ep", justify="right")
+    for k in kinds:
+        t.add_column(f"{k.value}/ep", justify="right")
+    t.add_column("eps. w/ coll.", justify="right")
+    t.add_column("mean v [km/h]", justify="right")
+    t.add_column("lane changes/ep", justify="right")
+    t.add_column("duration [s]", justify="right")
+    for name, pr in report.policies.items():
+        a = pr.aggregate
+        t.add_row(name, f"{pr.at_fault_per_episode.mean:.3f}",
+                  *(f"{a.collisions_by_kind[k].mean:.3f}" for k in kinds),
+                  f"{a.episodes_with_collision}",
+                  str(a.stats["mean_speed_kmh"]), str(a.stats["lane_changes"]), str(a.stats["duration_s"]))
+    console = Console()
+    console.print(t)
+    console.print(f"DQN checkpoint: {report.model_version}; ego-at-fault = "
+                  f"{', '.join(k.value for k in EGO_AT_FAULT)}")

@@ -1,0 +1,62 @@
+"""A tiny DQN run on the real environment completes, learns something and saves a usable checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from service.policy import load_policy
+from service.policy.config import DQNConfig
+from service.policy.dqn import linear_epsilon, train_dqn
+from service.policy.env import HighwayEnv
+from service.policy.network import QNetwork
+from sim.episode import EpisodeConfig
+from sim.scenes import dense_traffic_specs
+
+from .conftest import SceneFactory
+
+
+def test_epsilon_schedule() -> None:
+    cfg = DQNConfig(total_steps=1000, exploration_fraction=0.5, epsilon_start=1.0, epsilon_end=0.1)
+    assert linear_epsilon(cfg, 0) == 1.0
+    assert linear_epsilon(cfg, 250) == pytest.approx(0.55)
+    assert linear_epsilon(cfg, 500) == pytest.approx(0.1)
+    assert linear_epsilon(cfg, 999) == pytest.approx(0.1)
+
+
+def test_tiny_training_run_changes_weights_and_saves(scene: SceneFactory, tmp_path: Path) -> None:
+    rec = scene(dense_traffic_specs(24), 25 * 40)
+    env = HighwayEnv({1: rec}, n_episodes=5, seed=0,
+                     episode_config=EpisodeConfig(record_trace=False, max_time_s=15.0, min_road_ahead_m=100.0))
+    cfg = DQNConfig(total_steps=300, learning_starts=100, batch_size=32, target_update_interval=50,
+                    hidden=(32, 32), seed=1)
+    torch.manual_seed(cfg.seed)
+    initial = QNetwork(env.obs_dim, env.n_actions, cfg.hidden).state_dict()  # what train_dqn starts from
+    result = train_dqn(cfg, env, tmp_path / "run", extra_config={"note": "test"}, progress=False)
+
+    changed = [not torch.equal(initial[k], v) for k, v in result.net.state_dict().items()]
+    assert all(changed), "every layer should have been updated by 200 gradient steps"
+    assert result.losses and all(np.isfinite(result.losses))
+    assert result.history and all("return" in h for h in result.history)
+    assert result.plot is not None and result.plot.stat().st_size > 1000
+    policy = load_policy(result.checkpoint)
+    assert policy.config is not None and policy.config.seed == 1
+    assert policy.config.hyperparameters["dqn"]["total_steps"] == 300
+    assert policy.config.hyperparameters["note"] == "test"
+    obs, _ = env.reset(seed=0)
+    with torch.no_grad():
+        want = result.net(torch.from_numpy(obs)[None])[0].numpy()
+    np.testing.assert_allclose(policy.net(obs), want, rtol=1e-5, atol=1e-6)
+
+
+def test_training_is_seeded(scene: SceneFactory) -> None:
+    rec = scene(dense_traffic_specs(12), 25 * 30)
+    ep_cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)
+    cfg = DQNConfig(total_steps=150, learning_starts=50, batch_size=16, hidden=(16,), seed=3)
+    nets = [train_dqn(cfg, HighwayEnv({1: rec}, n_episodes=3, seed=3, episode_config=ep_cfg),
+                      progress=False).net for _ in range(2)]
+    for k, v in nets[0].state_dict().items():
+        torch.testing.assert_close(v, nets[1].state_dict()[k])

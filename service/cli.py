@@ -18,6 +18,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sim.data.cli",  # data generate / data info
     "service.retrieval.cli",  # kb build / kb query
     "service.policy.cli",  # train dqn / train evaluate
+    "service.serve",  # serve
 )
 
 

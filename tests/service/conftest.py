@@ -5,10 +5,12 @@ Nothing here is autouse, so the sub-folders (retrieval/, policy/, llm/) are unaf
 
 from __future__ import annotations
 
+import copy
 import shutil
 import signal
 import socket
 import subprocess
+import tempfile
 import time
 import uuid
 from collections.abc import Iterator
@@ -109,3 +111,54 @@ def cache_prefix() -> str:
 def closed_port_url() -> str:
     """A Redis URL on a port where nothing listens (connection refused)."""
     return f"redis://127.0.0.1:{free_port()}/0"
+
+
+# --- a small real knowledge base and app settings ----------------------------------------
+
+
+@pytest.fixture(scope="session")
+def kb_recording():  # type: ignore[no-untyped-def]
+    """The recording the test KB is built from: the shipped sample's first recording, else a synthetic one."""
+    from sim.data.highd import read_recording
+
+    try:
+        from sim.data.sample import sample_recordings
+
+        return read_recording(sample_recordings("train")[0])
+    except (ImportError, FileNotFoundError):
+        from tests.service.retrieval.synth import write_synthetic_recording
+
+        folder = write_synthetic_recording(Path(tempfile.mkdtemp(prefix="hwllm-synth-")))
+        return read_recording(folder, 1)
+
+
+@pytest.fixture(scope="session")
+def kb_dir(kb_recording, tmp_path_factory: pytest.TempPathFactory) -> Path:  # type: ignore[no-untyped-def]
+    """A real knowledge base (FAISS indexes + metadata) saved in a session folder."""
+    from service.retrieval.kb import KBConfig, build_knowledge_base
+    from service.retrieval.windows import WindowConfig
+
+    kb = build_knowledge_base([kb_recording], KBConfig(window=WindowConfig(stride_frames=5)), progress=False)
+    return kb.save(tmp_path_factory.mktemp("kb") / "kb")
+
+
+@pytest.fixture
+def make_settings(kb_dir: Path, cache_prefix: str):  # type: ignore[no-untyped-def]
+    """Settings for a test app: the session KB, backend none, Redis on 6379, a per-test key prefix."""
+    from service.settings import Settings
+
+    def make(**overrides: object) -> Settings:
+        values: dict[str, object] = {"kb_dir": kb_dir, "llm_backend": "none", "cache_prefix": cache_prefix,
+                                     "redis_url": REDIS_6379_URL}
+        values.update(overrides)
+        return Settings(**values)  # type: ignore[arg-type]
+
+    return make
+
+
+@pytest.fixture
+def example_body() -> dict:  # type: ignore[type-arg]
+    """A valid request body: the contract's own example observation (lane 1 of 3)."""
+    from client.models import DecideRequest
+
+    return copy.deepcopy(DecideRequest.model_config["json_schema_extra"]["examples"][0])  # type: ignore[index]

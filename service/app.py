@@ -1,0 +1,137 @@
+"""The FastAPI app factory: ``create_app(settings)``.
+
+Nothing is built at import time. ``create_app`` wires routes, error handlers and
+middleware; its lifespan loads the parts once, in this order, failing fast with a
+message that names what to fix: thread counts, the policy checkpoint, the knowledge
+base, the LLM backend, the Redis cache client and the bounded worker pool.
+
+Serve it with ``highwayllm serve`` or ``uvicorn --factory service.app:create_app``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from importlib import metadata
+
+from fastapi import Depends, FastAPI
+
+from service.cache import CacheConfig, RetrievalCache
+from service.deps import Services, WorkerPool
+from service.errors import install_error_handlers
+from service.metrics import Metrics, MetricsMiddleware
+from service.routes import decide, health, plan, safety
+from service.security import BodySizeLimitMiddleware, install_cors, require_api_key
+from service.settings import Settings, load_settings
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """\
+An RL-informed LLM planning service for highway driving, after *HighwayLLM*
+(Yildirim, Dagda, Fallah, 2024).
+
+* **POST /decide**: a DQN picks the meta-action (`LLC`, `RLC`, `LK`).
+* **POST /plan**: similar past trajectories are retrieved with FAISS (cached in Redis) and the
+  LLM returns the next three (x, y) waypoints with a reason; invalid or late answers are
+  replaced by a deterministic planner, and the answer says so.
+* **POST /safety-check**: the LLM picks an action on its own; the RL's action runs only when
+  both agree.
+
+Units are SI; the road frame has x along the driving direction and y lateral, downwards
+(a left lane change decreases y). Errors have the body `{"detail": ..., "code": ...}`;
+invalid requests are 422 with the field and the reason. When the server has an API key,
+the planning endpoints need the header `X-API-Key`.
+"""
+
+
+def _version() -> str:
+    try:
+        return metadata.version("highwayllm")
+    except metadata.PackageNotFoundError:
+        return "0.0.0"
+
+
+def set_thread_counts(settings: Settings) -> None:
+    """One thread each for torch and FAISS by default: faster and steadier on 2 shared cores."""
+    os.environ.setdefault("OMP_NUM_THREADS", str(settings.faiss_threads))
+    import faiss
+    import torch
+
+    torch.set_num_threads(settings.torch_threads)
+    faiss.omp_set_num_threads(settings.faiss_threads)
+
+
+def build_services(settings: Settings, metrics: Metrics) -> Services:
+    """Load every part once (the lifespan calls this); ValueError / FileNotFoundError name what to fix."""
+    from service.llm import LLMConfig, create_backend
+    from service.planner import PlannerConfig, plan_trajectory
+    from service.policy import DEFAULT_CHECKPOINT, load_policy
+    from service.retrieval.kb import KnowledgeBase
+    from service.safety import safety_check
+
+    settings.check_artifacts()
+    set_thread_counts(settings)
+    policy = load_policy(settings.policy_checkpoint or DEFAULT_CHECKPOINT)
+    kb = KnowledgeBase.load(settings.kb_dir)
+    if settings.plan_step_s is not None and abs(settings.plan_step_s - kb.plan_step_s) > 1e-9:
+        raise ValueError(
+            f"HIGHWAYLLM_PLAN_STEP_S={settings.plan_step_s} disagrees with the knowledge base at {settings.kb_dir}, "
+            f"built with plan step {kb.plan_step_s} s: unset it or rebuild the KB with that step")
+    planner_config = PlannerConfig(plan_step_s=kb.plan_step_s)
+    backend = create_backend(LLMConfig(
+        backend=settings.llm_backend, model_path=settings.llm_model_path, n_threads=settings.llm_threads,
+        n_ctx=settings.llm_ctx, seed=settings.llm_seed, openai_base_url=settings.openai_base_url,
+        openai_model=settings.openai_model,
+        openai_api_key=settings.openai_api_key.get_secret_value() if settings.openai_api_key else None,
+        timeout_s=settings.llm_timeout_s, relative_positions=settings.llm_relative_positions))
+    cache = RetrievalCache(CacheConfig(
+        url=settings.redis_url, enabled=settings.cache_enabled, ttl_s=settings.cache_ttl_s,
+        quantum=settings.cache_quantum, prefix=settings.cache_prefix, timeout_s=settings.redis_timeout_s,
+        retry_s=settings.redis_retry_s))
+    if cache.enabled:
+        up = cache.ping()
+        metrics.redis_up.set(1 if up else 0)
+        log.info("redis cache at %s: %s", settings.redis_url, "up" if up else "DOWN (bypassing until it returns)")
+    log.info("ready: policy %s, kb %s (plan step %.2f s), llm %s/%s, %d worker threads", policy.version,
+             kb.version, kb.plan_step_s, backend.name, backend.model, settings.worker_threads)
+    return Services(settings=settings, metrics=metrics, policy=policy, retriever=kb, cache=cache, backend=backend,
+                    planner_config=planner_config, plan=plan_trajectory, safety=safety_check,
+                    pool=WorkerPool(settings.worker_threads))
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    services = build_services(app.state.settings, app.state.metrics)
+    app.state.services = services
+    try:
+        yield
+    finally:
+        app.state.services = None
+        services.close()
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The app, configured by ``settings`` (default: from the ``HIGHWAYLLM_*`` environment)."""
+    settings = settings if settings is not None else load_settings()
+    metrics = Metrics()
+    app = FastAPI(
+        title="HighwayLLM planning service", version=_version(), description=DESCRIPTION, lifespan=lifespan,
+        openapi_tags=[{"name": "planning", "description": "Decisions, trajectories and safety checks."},
+                      {"name": "operations", "description": "Liveness, readiness and metrics (no API key)."}])
+    app.state.settings = settings
+    app.state.metrics = metrics
+    app.state.api_key = settings.api_key.get_secret_value().encode() if settings.api_key is not None else None
+    app.state.services = None
+    install_error_handlers(app)
+    protected = [Depends(require_api_key)]
+    app.include_router(decide.router, dependencies=protected)
+    app.include_router(plan.router, dependencies=protected)
+    app.include_router(safety.router, dependencies=protected)
+    app.include_router(health.router)
+    # add_middleware wraps: the last added is the outermost.
+    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    install_cors(app, settings.cors_origins)
+    return app

@@ -1,0 +1,130 @@
+"""Dependency providers of the routes (``Annotated[..., Depends(...)]``) and the worker pool.
+
+Everything the routes use is built once by ``create_app``'s lifespan and kept in
+``app.state.services`` (:class:`Services`); each provider below hands one part to a
+route, so tests can swap any part with ``app.dependency_overrides[get_x] = ...``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import functools
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Annotated, Any, Protocol, TypeVar
+
+from fastapi import Depends, Request
+
+from client.models import Action, Observation
+from service.cache import RetrievalCache
+from service.metrics import Metrics
+from service.ports import DecisionPolicy, Neighbour, Retriever
+from service.settings import Settings
+
+if TYPE_CHECKING:
+    from service.planner import PlannerConfig, PlanOutcome
+    from service.safety import SafetyOutcome
+
+T = TypeVar("T")
+
+
+class LLMBackend(Protocol):
+    """What the HTTP layer needs of an LLM backend (``service.llm.LLMBackend``)."""
+
+    name: str
+    model: str
+
+    def healthy(self) -> bool: ...
+
+    def close(self) -> None: ...
+
+
+PlanFn = Callable[[Observation, Action, Sequence[Neighbour], Any, Any], "PlanOutcome"]
+SafetyFn = Callable[[Observation, Action, Any, Any], "SafetyOutcome"]
+
+
+class WorkerPool:
+    """A bounded thread pool for CPU-bound work (torch, FAISS, llama.cpp), off the event loop."""
+
+    def __init__(self, threads: int) -> None:
+        if threads < 1:
+            raise ValueError(f"worker threads must be >= 1, got {threads}")
+        self.threads = threads
+        self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="highwayllm-worker")
+
+    async def run(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        call = functools.partial(fn, *args, **kwargs)
+        return await asyncio.get_running_loop().run_in_executor(self._executor, call)
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+
+@dataclass
+class Services:
+    """The parts of a running app, loaded once by the lifespan."""
+
+    settings: Settings
+    metrics: Metrics
+    policy: DecisionPolicy
+    retriever: Retriever
+    cache: RetrievalCache
+    backend: LLMBackend
+    planner_config: Any  # service.planner.PlannerConfig
+    plan: PlanFn  # service.planner.plan_trajectory
+    safety: SafetyFn  # service.safety.safety_check
+    pool: WorkerPool
+    closers: list[Callable[[], None]] = field(default_factory=list)
+
+    def close(self) -> None:
+        for close in (self.pool.close, self.cache.close, self.backend.close, *self.closers):
+            close()
+
+
+def get_services(request: Request) -> Services:
+    services: Services | None = getattr(request.app.state, "services", None)
+    if services is None:
+        # Only when the app is served without running its lifespan (a wiring bug).
+        raise RuntimeError("the app's lifespan has not run: serve it with uvicorn or `with TestClient(app)`")
+    return services
+
+
+ServicesDep = Annotated[Services, Depends(get_services)]
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_metrics(request: Request) -> Metrics:
+    return request.app.state.metrics
+
+
+def get_policy(services: ServicesDep) -> DecisionPolicy:
+    return services.policy
+
+
+def get_retriever(services: ServicesDep) -> Retriever:
+    return services.retriever
+
+
+def get_cache(services: ServicesDep) -> RetrievalCache:
+    return services.cache
+
+
+def get_backend(services: ServicesDep) -> LLMBackend:
+    return services.backend
+
+
+def get_pool(services: ServicesDep) -> WorkerPool:
+    return services.pool
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+PolicyDep = Annotated[DecisionPolicy, Depends(get_policy)]
+RetrieverDep = Annotated[Retriever, Depends(get_retriever)]
+CacheDep = Annotated[RetrievalCache, Depends(get_cache)]
+BackendDep = Annotated[LLMBackend, Depends(get_backend)]
+PoolDep = Annotated[WorkerPool, Depends(get_pool)]

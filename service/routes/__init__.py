@@ -1,0 +1,1 @@
+"""HTTP routes of the planning service: decide, plan, safety (protected) and health (open)."""

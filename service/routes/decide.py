@@ -1,0 +1,30 @@
+"""POST /decide: the DQN's meta-action for an observation."""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+from fastapi import APIRouter, Body
+
+from client.models import DecideRequest, DecideResponse, Timing
+from service.deps import MetricsDep, PolicyDep, PoolDep
+from service.routes.common import ERROR_RESPONSES, elapsed_ms, openapi_examples, timed
+
+router = APIRouter(tags=["planning"])
+
+
+@router.post(
+    "/decide", response_model=DecideResponse, responses=ERROR_RESPONSES,
+    summary="Pick a meta-action (LLC / RLC / LK) with the DQN",
+    description="The paper's high-level RL planner: the DQN scores the three meta-actions for the observed "
+                "state; lane changes into a lane that does not exist are masked out. Returns the greedy action, "
+                "every Q-value, the checkpoint's version and the time spent [ms].")
+async def decide(request: Annotated[DecideRequest, Body(openapi_examples=openapi_examples(DecideRequest))],
+                 policy: PolicyDep, pool: PoolDep, metrics: MetricsDep) -> DecideResponse:
+    t0 = time.perf_counter()
+    decision, policy_ms = await pool.run(timed, policy.decide, request.observation)
+    metrics.actions.labels("/decide", decision.action.value).inc()
+    return DecideResponse(
+        action=decision.action, q_values=decision.q_values, masked=list(decision.masked),
+        model_version=policy.version, timing=Timing(total_ms=elapsed_ms(t0), stages_ms={"policy": policy_ms}))

@@ -1,0 +1,106 @@
+"""POST /plan: retrieval (Redis-cached FAISS search) + the LLM planner -> three waypoints."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body
+
+from client.models import (
+    Action,
+    CacheStatus,
+    Observation,
+    PlanRequest,
+    PlanResponse,
+    PlanSource,
+    RetrievedNeighbour,
+    Timing,
+)
+from service.deps import ServicesDep, Services
+from service.ports import Neighbour
+from service.routes.common import ERROR_RESPONSES, check_feasible, elapsed_ms, openapi_examples
+
+router = APIRouter(tags=["planning"])
+
+
+@dataclass(frozen=True)
+class _PlanResult:
+    action: Action
+    neighbours: list[Neighbour]
+    cache: CacheStatus
+    outcome: Any  # service.planner.PlanOutcome
+    stages_ms: dict[str, float]
+
+
+def _plan_pipeline(services: Services, obs: Observation, action: Action | None) -> _PlanResult:
+    """The whole CPU-bound pipeline, run in one worker-pool hop."""
+    stages: dict[str, float] = {}
+    t = time.perf_counter()
+    if action is None:
+        action = services.policy.decide(obs).action
+        stages["policy"] = elapsed_ms(t)
+        t = time.perf_counter()
+    retriever = services.retriever
+    features = retriever.features(obs)
+    stages["features"] = elapsed_ms(t)
+    k = services.settings.retrieval_k
+    search_ms = 0.0
+
+    def search() -> list[Neighbour]:
+        nonlocal search_ms
+        t_search = time.perf_counter()
+        # Only windows in which the driver did the commanded maneuver (the paper's retrieval).
+        found = retriever.search(features, k=k, maneuver=action)
+        search_ms = elapsed_ms(t_search)
+        return found
+
+    t = time.perf_counter()
+    neighbours, status = services.cache.lookup(features, retriever.version, k, action, search)
+    stages["cache"] = elapsed_ms(t) - search_ms
+    if status is not CacheStatus.HIT:
+        stages["retrieval"] = search_ms
+    t = time.perf_counter()
+    outcome = services.plan(obs, action, neighbours, services.backend, services.planner_config)
+    stages["planner"] = elapsed_ms(t)
+    for name, ms in outcome.timings_ms.items():
+        stages[f"planner.{name}"] = float(ms)
+    return _PlanResult(action, neighbours, status, outcome, stages)
+
+
+@router.post(
+    "/plan", response_model=PlanResponse, responses=ERROR_RESPONSES,
+    summary="Plan the next three waypoints for a meta-action",
+    description="The ego state is vectorised and FAISS (L2) retrieves the k most similar windows of the knowledge "
+                "base in which the driver did the same maneuver (results cached in Redis: `cache` says hit, miss "
+                "or bypass). The LLM (function calling) returns three (x, y) waypoints, spaced by the plan step, "
+                "and a reason; every answer is validated and replaced by the deterministic planner when invalid "
+                "or late (`source` = fallback, `validation.failed_checks` says why). Without `action`, the DQN "
+                "picks it. An explicit lane change into a lane that does not exist is a 422.")
+async def plan(request: Annotated[PlanRequest, Body(openapi_examples=openapi_examples(PlanRequest))],
+               services: ServicesDep) -> PlanResponse:
+    t0 = time.perf_counter()
+    obs = request.observation
+    if request.action is not None:
+        check_feasible(obs, request.action, "action")
+    result: _PlanResult = await services.pool.run(_plan_pipeline, services, obs, request.action)
+    outcome = result.outcome
+    m = services.metrics
+    m.cache.labels(result.cache.value).inc()
+    m.actions.labels("/plan", result.action.value).inc()
+    m.plan_sources.labels("/plan", outcome.source.value).inc()
+    if services.backend.name != "none":
+        m.llm_calls.labels("/plan", services.backend.name).inc()
+    if outcome.source is PlanSource.FALLBACK:
+        m.fallbacks.labels("/plan").inc()
+    for check in outcome.validation.failed_checks:
+        m.validation_failures.labels(check).inc()
+    m.observe_stages("/plan", result.stages_ms)
+    return PlanResponse(
+        action=result.action, waypoints=list(outcome.waypoints), reason=outcome.reason, source=outcome.source,
+        neighbours=[RetrievedNeighbour(distance=n.distance, maneuver=n.maneuver, future_dx_m=list(n.future_dx_m),
+                                       future_dy_m=list(n.future_dy_m), source=n.source)
+                    for n in result.neighbours],
+        cache=result.cache, validation=outcome.validation, llm=outcome.llm,
+        timing=Timing(total_ms=elapsed_ms(t0), stages_ms=result.stages_ms))

@@ -1,0 +1,45 @@
+"""POST /safety-check: the LLM chooses on its own; the RL's action runs only when both agree."""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+from fastapi import APIRouter, Body
+
+from client.models import PlanSource, SafetyCheckRequest, SafetyCheckResponse, Timing
+from service.deps import ServicesDep
+from service.routes.common import ERROR_RESPONSES, elapsed_ms, openapi_examples, timed
+
+router = APIRouter(tags=["planning"])
+
+
+@router.post(
+    "/safety-check", response_model=SafetyCheckResponse, responses=ERROR_RESPONSES,
+    summary="Check the RL's proposed action with the LLM safety layer",
+    description="The paper's RL+IDM+LLM_safety mode: the LLM picks an action from the observation without seeing "
+                "the proposal; the proposed action is executed only when the LLM agrees and the deterministic "
+                "gap-acceptance check of the target lane passes, otherwise the vehicle keeps its lane (LK). "
+                "Proposing LK takes the fast path (the LLM is not consulted). When the LLM fails or is late the "
+                "deterministic check decides alone and `source` says fallback.")
+async def safety_check(
+        request: Annotated[SafetyCheckRequest, Body(openapi_examples=openapi_examples(SafetyCheckRequest))],
+        services: ServicesDep) -> SafetyCheckResponse:
+    t0 = time.perf_counter()
+    outcome, safety_ms = await services.pool.run(
+        timed, services.safety, request.observation, request.proposed_action, services.backend,
+        services.planner_config)
+    m = services.metrics
+    m.actions.labels("/safety-check", outcome.executed_action.value).inc()
+    m.plan_sources.labels("/safety-check", outcome.source.value).inc()
+    if not outcome.fast_path and services.backend.name != "none":
+        m.llm_calls.labels("/safety-check", services.backend.name).inc()
+    if outcome.source is PlanSource.FALLBACK:
+        m.fallbacks.labels("/safety-check").inc()
+    stages = {"safety": safety_ms, **{f"safety.{k}": float(v) for k, v in outcome.timings_ms.items()}}
+    m.observe_stages("/safety-check", stages)
+    return SafetyCheckResponse(
+        proposed_action=request.proposed_action, llm_action=outcome.llm_action,
+        executed_action=outcome.executed_action, agreed=outcome.agreed, gap_acceptance_ok=outcome.gap_acceptance_ok,
+        fast_path=outcome.fast_path, reason=outcome.reason, source=outcome.source, llm=outcome.llm,
+        timing=Timing(total_ms=elapsed_ms(t0), stages_ms=stages))

@@ -1,0 +1,23 @@
+"""Backend ``none``: no LLM at all; the deterministic planner answers on its own."""
+
+from __future__ import annotations
+
+from service.llm.base import ChatMessage, LLMReply, LLMTask, LLMUnavailableError
+
+
+class NoneBackend:
+    """Selects the deterministic retrieval + kinematics planner (reported as ``retrieval``)."""
+
+    name = "none"
+    model = "none"
+    relative_positions = False
+
+    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:
+        # The planner never calls this for backend "none"; reaching it is a wiring bug.
+        raise LLMUnavailableError("backend 'none' has no LLM; the deterministic planner answers")
+
+    def healthy(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        return None

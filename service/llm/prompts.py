@@ -1,0 +1,168 @@
+"""Prompts after the paper's Fig. 2 (role text and prompt wording).
+
+Every prompt is two chat messages.  The system message is the constant part (the
+role, the function and its schema, the frame conventions); it depends only on the
+configuration, never on the request, so llama.cpp reuses its evaluated tokens from
+one call to the next (prefix caching).  The user message is the paper's prompt,
+filled with the request.
+
+With ``relative=True`` all positions are given relative to the ego's current
+position (the ego is at x = 0, y = 0); ``to_absolute`` converts an answer back.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+from client.models import Action, Observation, Slot
+from service.llm.base import ChatMessage
+from service.llm.schema import PLAN_PARAMETERS, SAFETY_PARAMETERS
+from service.llm.scene import bumper_gap_m, sight_distances, target_lane
+from service.ports import Neighbour
+
+#: The paper's "LLM role" (Fig. 2), verbatim.
+PLAN_ROLE = (
+    "You are an AI assistant capable of predicting a vehicle's next position on a highway. "
+    "You will be provided with commands to change to the left lane, right lane, or keep in the same lane. "
+    "You are given information about the current velocity, acceleration, and position of the ego-vehicle. "
+    "Additionally, you are provided with information about the front and back sight distance with other "
+    "vehicles, including the preceding vehicle's x velocity. "
+    "You are also given past similar trajectories for the given state information."
+)
+
+SAFETY_ROLE = (
+    "You are an AI assistant acting as the safety layer of a vehicle on a highway. "
+    "You are given information about the current velocity, acceleration, and position of the ego-vehicle, "
+    "the front and back sight distance with other vehicles, including the preceding vehicle's x velocity, "
+    "and the vehicles ahead and behind in the lanes to the left and right. "
+    "Choose the safest high-level action: LLC (change to the left lane), RLC (change to the right lane) "
+    "or LK (keep in the same lane). Change lanes only when the target lane exists and the gaps to the "
+    "vehicles ahead and behind in it are large; otherwise keep the lane."
+)
+
+_FRAME = ("Units: metres, seconds, m/s, m/s^2. x grows in the driving direction; y grows to the right, "
+          "so a change to the left lane decreases y and a change to the right lane increases y.")
+
+COMMANDS: dict[Action, str] = {
+    Action.LLC: "change to the left lane",
+    Action.RLC: "change to the right lane",
+    Action.LK: "keep in the same lane",
+}
+
+
+def _f(v: float) -> str:
+    return f"{v:.1f}"
+
+
+def plan_system_message(plan_step_s: float, relative: bool) -> str:
+    """The constant prefix of every planning prompt (role, function, schema, frame)."""
+    origin = ("All positions are relative to the ego-vehicle's current position, which is x 0, y 0. "
+              if relative else "All positions are absolute road coordinates. ")
+    return (
+        f"{PLAN_ROLE}\n\n"
+        "LLM Prediction Functions: Predict the next x,y coordinate of the ego-vehicle with respect to given "
+        "Position Parameters (x, y, velocity, acceleration).\n"
+        f"Function predict_next_states, parameters (JSON schema): {json.dumps(PLAN_PARAMETERS)}\n"
+        f"Answer with the JSON arguments only. States t1, t2, t3 are {plan_step_s:g} s, "
+        f"{2 * plan_step_s:g} s and {3 * plan_step_s:g} s ahead. {_FRAME} {origin}"
+    )
+
+
+def _neighbours_text(obs: Observation, neighbours: Sequence[Neighbour], relative: bool) -> str:
+    if not neighbours:
+        return "none"
+    x0, y0 = (0.0, 0.0) if relative else (obs.ego.x_m, obs.ego.y_m)
+    items = []
+    for i, nb in enumerate(neighbours, start=1):
+        pts = ", ".join(f"({_f(x0 + dx)}, {_f(y0 + dy)})" for dx, dy in zip(nb.future_dx_m, nb.future_dy_m))
+        items.append(f"[{i}] a driver who did {nb.maneuver.value} moved through {pts}")
+    return "; ".join(items)
+
+
+def plan_user_message(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
+                      relative: bool) -> str:
+    """The paper's prompt, filled with the state, surroundings, neighbours and command."""
+    ego, lanes = obs.ego, obs.lanes
+    x0, y0 = (ego.x_m, ego.y_m) if not relative else (0.0, 0.0)
+    dy = 0.0 if not relative else -ego.y_m
+    sight = sight_distances(obs)
+    marks = ", ".join(_f(m + dy) for m in lanes.markings_y_m)
+    lane_t = target_lane(obs, action)
+    target = ("the target lane does not exist, so keep the lane" if lane_t is None
+              else f"the target lane centre is at y {_f(lanes.centre_y_m(lane_t) + dy)}")
+    return (
+        f"You are given the current state with x position {_f(x0)}, y position {_f(y0)}, "
+        f"x velocity {_f(ego.vx_mps)}, y velocity {ego.vy_mps:.2f}, acceleration in x {ego.ax_mps2:.2f}, "
+        f"acceleration in y {ego.ay_mps2:.2f}, front sight distance {_f(sight.front_m)}, "
+        f"back sight distance {_f(sight.back_m)}, and preceding vehicle's x velocity "
+        f"{_f(sight.preceding_vx_mps)}, along with similar past trajectories: "
+        f"{_neighbours_text(obs, neighbours, relative)}. "
+        f"You are also given a command to {COMMANDS[action]}. "
+        f"The highway boundaries for the y-position are {_f(lanes.markings_y_m[0] + dy)} and "
+        f"{_f(lanes.markings_y_m[-1] + dy)}, the lane markings are at y {marks}, and {target}. "
+        "Considering the state information and command, predict the next x and y position for the "
+        "ego-vehicle for the next three states. You should make logical predictions to avoid collision with "
+        "other vehicles, ensure safe travel, and smooth speed transitions. You should briefly explain your "
+        "reason for the predictions made."
+    )
+
+
+def plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
+                  plan_step_s: float, relative: bool) -> list[ChatMessage]:
+    return [{"role": "system", "content": plan_system_message(plan_step_s, relative)},
+            {"role": "user", "content": plan_user_message(obs, action, neighbours, relative)}]
+
+
+def safety_system_message() -> str:
+    """The constant prefix of every safety prompt."""
+    return (f"{SAFETY_ROLE}\n\nAnswer with a JSON object of this schema only: {json.dumps(SAFETY_PARAMETERS)}\n"
+            f"{_FRAME}")
+
+
+def _lane_text(obs: Observation, side: str, lead: Slot, along: Slot, follow: Slot, lane: int | None) -> str:
+    if lane is None:
+        return f"There is no lane to the {side}."
+    parts = []
+    for slot, where in ((lead, "ahead"), (along, "alongside"), (follow, "behind")):
+        v = obs.neighbour(slot)
+        if v is None:
+            parts.append(f"no vehicle {where}")
+        elif slot is along:
+            parts.append("a vehicle alongside")
+        else:
+            parts.append(f"a vehicle {where} at gap {_f(max(0.0, bumper_gap_m(obs.ego, v)))} "
+                         f"with x velocity {_f(v.vx_mps)}")
+    return f"In the lane to the {side}: " + ", ".join(parts) + "."
+
+
+def safety_user_message(obs: Observation) -> str:
+    """The state alone (no RL action): ego state, own-lane gaps, the neighbouring lanes."""
+    ego = obs.ego
+    sight = sight_distances(obs)
+    left = _lane_text(obs, "left", Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING,
+                      target_lane(obs, Action.LLC))
+    right = _lane_text(obs, "right", Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING,
+                       target_lane(obs, Action.RLC))
+    return (
+        f"You are given the current state with x velocity {_f(ego.vx_mps)}, y velocity {ego.vy_mps:.2f}, "
+        f"acceleration in x {ego.ax_mps2:.2f}, acceleration in y {ego.ay_mps2:.2f}, "
+        f"lane {obs.lanes.ego_lane + 1} of {obs.lanes.n_lanes} counted from the left, "
+        f"front sight distance {_f(sight.front_m)}, back sight distance {_f(sight.back_m)}, and preceding "
+        f"vehicle's x velocity {_f(sight.preceding_vx_mps)}. {left} {right} "
+        "Considering the state information, choose the safe action for the ego-vehicle and briefly explain "
+        "your reason."
+    )
+
+
+def safety_messages(obs: Observation) -> list[ChatMessage]:
+    return [{"role": "system", "content": safety_system_message()},
+            {"role": "user", "content": safety_user_message(obs)}]
+
+
+def to_absolute(obs: Observation, xs_m: Sequence[float], ys_m: Sequence[float],
+                relative: bool) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Positions of an answer in the absolute road frame [m]."""
+    if not relative:
+        return tuple(xs_m), tuple(ys_m)
+    return (tuple(obs.ego.x_m + x for x in xs_m), tuple(obs.ego.y_m + y for y in ys_m))

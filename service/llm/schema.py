@@ -1,0 +1,152 @@
+"""The answer schemas: the function ``predict_next_states`` and the safety action.
+
+Each schema exists twice, kept in step by construction here: as a JSON schema (the
+OpenAI ``tools`` parameters, or ``response_format``) and as a GBNF grammar for
+llama.cpp.  The grammar is stricter than the JSON schema: fixed key order, numbers
+with at most 5 integer digits and 2 decimals, a bounded reason; that keeps a small
+model's answer short (fewer generated tokens = lower latency) and always parseable.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from client.models import Action
+from service.llm.base import LLMMalformedError, LLMTask
+
+PLAN_FUNCTION_NAME = "predict_next_states"
+SAFETY_FUNCTION_NAME = "choose_action"
+N_WAYPOINTS = 3
+#: Position keys in answer order: t1_x, t1_y, t2_x, ... (the paper's Func_x / Func_y, n = 1..3).
+PLAN_POSITION_KEYS: tuple[str, ...] = tuple(f"t{k}_{a}" for k in range(1, N_WAYPOINTS + 1) for a in ("x", "y"))
+PLAN_REASON_MAX_CHARS = 160
+SAFETY_REASON_MAX_CHARS = 120
+
+PLAN_PARAMETERS: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        **{k: {"type": "number", "description": f"{'x' if k.endswith('x') else 'y'} position [m] of the "
+                                                  f"ego-vehicle at state {k[1]}"} for k in PLAN_POSITION_KEYS},
+        "reason": {"type": "string", "maxLength": PLAN_REASON_MAX_CHARS,
+                   "description": "Brief explanation of the predicted states."},
+    },
+    "required": [*PLAN_POSITION_KEYS, "reason"],
+    "additionalProperties": False,
+}
+
+SAFETY_PARAMETERS: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "action": {"type": "string", "enum": [a.value for a in Action],
+                   "description": "LLC = change to the left lane, RLC = change to the right lane, "
+                                  "LK = keep the lane."},
+        "reason": {"type": "string", "maxLength": SAFETY_REASON_MAX_CHARS,
+                   "description": "Brief explanation of the choice."},
+    },
+    "required": ["action", "reason"],
+    "additionalProperties": False,
+}
+
+TOOLS: dict[LLMTask, dict[str, Any]] = {
+    LLMTask.PLAN: {"type": "function", "function": {
+        "name": PLAN_FUNCTION_NAME,
+        "description": "Predict the next x,y coordinate of the ego-vehicle for the next three states, "
+                       "with a reason.",
+        "parameters": PLAN_PARAMETERS}},
+    LLMTask.SAFETY: {"type": "function", "function": {
+        "name": SAFETY_FUNCTION_NAME,
+        "description": "Choose the safe high-level action of the ego-vehicle, with a reason.",
+        "parameters": SAFETY_PARAMETERS}},
+}
+
+_GBNF_COMMON = r'''
+ws ::= " "?
+num ::= "-"? [0-9] [0-9]? [0-9]? [0-9]? [0-9]? ("." [0-9] [0-9]?)?
+'''
+
+
+def _gbnf_string(max_chars: int) -> str:
+    return f'str ::= "\\"" [^"\\\\\\x00-\\x1f]{{1,{max_chars}}} "\\""'
+
+
+def plan_gbnf() -> str:
+    """GBNF of the ``predict_next_states`` arguments, keys in the schema's order."""
+    parts = [f'"\\"{k}\\":" ws num' for k in PLAN_POSITION_KEYS]
+    body = ' "," ws '.join(parts)
+    return (f'root ::= "{{" ws {body} "," ws "\\"reason\\":" ws str ws "}}"\n'
+            f"{_gbnf_string(PLAN_REASON_MAX_CHARS)}{_GBNF_COMMON}")
+
+
+def safety_gbnf() -> str:
+    """GBNF of the safety answer {"action": "LLC|RLC|LK", "reason": "..."}."""
+    actions = " | ".join(f'"\\"{a.value}\\""' for a in Action)
+    return (f'root ::= "{{" ws "\\"action\\":" ws ({actions}) "," ws "\\"reason\\":" ws str ws "}}"\n'
+            f"{_gbnf_string(SAFETY_REASON_MAX_CHARS)}{_GBNF_COMMON}")
+
+
+GBNF: dict[LLMTask, str] = {LLMTask.PLAN: plan_gbnf(), LLMTask.SAFETY: safety_gbnf()}
+
+
+@dataclass(frozen=True)
+class PlanAnswer:
+    """Parsed ``predict_next_states`` arguments, positions as the model gave them [m]."""
+
+    xs_m: tuple[float, ...]
+    ys_m: tuple[float, ...]
+    reason: str
+
+
+@dataclass(frozen=True)
+class SafetyAnswer:
+    action: Action
+    reason: str
+
+
+def _load_object(text: str) -> dict[str, Any]:
+    try:
+        obj = json.loads(text)
+    except (json.JSONDecodeError, TypeError) as exc:
+        raise LLMMalformedError(f"answer is not JSON: {exc}") from exc
+    if not isinstance(obj, dict):
+        raise LLMMalformedError(f"answer is not a JSON object but {type(obj).__name__}")
+    return obj
+
+
+def parse_plan_answer(text: str) -> PlanAnswer:
+    """Parse the function arguments; raises LLMMalformedError naming the bad field.
+
+    Non-finite numbers are accepted here (JSON allows NaN/Infinity in Python's parser)
+    so that validation can report them as the ``finite`` check.
+    """
+    obj = _load_object(text)
+    values: list[float] = []
+    for key in PLAN_POSITION_KEYS:
+        v = obj.get(key)
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise LLMMalformedError(f"field {key!r} must be a number, got {v!r}")
+        values.append(float(v))
+    reason = obj.get("reason", "")
+    if not isinstance(reason, str):
+        raise LLMMalformedError(f"field 'reason' must be a string, got {reason!r}")
+    return PlanAnswer(xs_m=tuple(values[0::2]), ys_m=tuple(values[1::2]), reason=reason.strip())
+
+
+def parse_safety_answer(text: str) -> SafetyAnswer:
+    """Parse {"action", "reason"}; raises LLMMalformedError naming the bad field."""
+    obj = _load_object(text)
+    raw = obj.get("action")
+    try:
+        action = Action(raw)
+    except ValueError as exc:
+        raise LLMMalformedError(f"field 'action' must be one of LLC, RLC, LK, got {raw!r}") from exc
+    reason = obj.get("reason", "")
+    if not isinstance(reason, str):
+        raise LLMMalformedError(f"field 'reason' must be a string, got {reason!r}")
+    return SafetyAnswer(action=action, reason=reason.strip())
+
+
+def is_finite(values: tuple[float, ...]) -> bool:
+    return all(math.isfinite(v) for v in values)

@@ -1,0 +1,60 @@
+"""Tunables of the planner, its validation and the safety check (one frozen dataclass)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Limits and tolerances; every field is in SI units as its name says."""
+
+    plan_step_s: float = 1.0  # spacing of the three waypoints [s]
+    # Kinematic limits checked on the implied accelerations (second differences).
+    max_accel_mps2: float = 3.5  # longitudinal acceleration [m/s2]
+    max_decel_mps2: float = 8.0  # longitudinal braking [m/s2] (emergency braking of a car ~9)
+    max_lat_accel_mps2: float = 3.0  # lateral acceleration [m/s2] (lane changes use 0.5-2)
+    # Forward progress: |x_k - x_0 - vx * t_k| <= rel * vx * t_k + abs.
+    progress_rel_tol: float = 0.25
+    progress_abs_tol_m: float = 2.0
+    # Road: the box must stay within the outer markings, with this tolerance [m].
+    road_tol_m: float = 0.3
+    # Maneuver consistency: a lane change must move at least this far laterally by t3 [m],
+    # and y may step back against the maneuver by at most this much [m].
+    min_lane_change_dy_m: float = 0.5
+    lateral_backtrack_tol_m: float = 0.2
+    # Lane keeping: the box centre stays within the ego lane's markings widened by this [m].
+    lane_keep_tol_m: float = 0.2
+    # Neighbour overlap: boxes at the waypoint times, grown by these margins [m].
+    overlap_margin_x_m: float = 0.5
+    overlap_margin_y_m: float = 0.1
+    # Fallback planner.
+    lane_change_duration_s: float = 4.0  # min-jerk lateral profile to the target lane centre [s]
+    lane_keep_duration_s: float = 3.0  # return to the lane centre when keeping the lane [s]
+    neighbour_lateral_weight: float = 0.5  # share of the neighbours' dy in the lateral blend
+    limit_margin: float = 0.9  # the fallback uses this share of the limits, leaving headroom
+    # The fallback keeps at least min_front_gap_m + front_headway_s * vx to a leader predicted
+    # at constant velocity (the IDM's s0 + v T).
+    min_front_gap_m: float = 2.0  # [m]
+    front_headway_s: float = 1.0  # [s]
+    # Safety check: deterministic gap acceptance in the target lane (see service.safety).
+    min_gap_m: float = 2.0  # bumper gap to the new leader and follower [m]
+    min_lead_headway_s: float = 1.0  # gap / ego speed to the new leader [s]
+    min_follow_headway_s: float = 0.5  # gap / follower speed to the new follower [s]
+    min_ttc_s: float = 4.0  # time to collision with the new leader or follower when closing [s]
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"PlannerConfig.{f.name} must be a finite number >= 0, got {v!r}")
+        for name in ("plan_step_s", "max_accel_mps2", "max_decel_mps2", "max_lat_accel_mps2",
+                     "lane_change_duration_s", "lane_keep_duration_s"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"PlannerConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 < self.limit_margin <= 1:
+            raise ValueError(f"PlannerConfig.limit_margin must be in (0, 1], got {self.limit_margin!r}")
+        if not 0 <= self.neighbour_lateral_weight <= 1:
+            raise ValueError("PlannerConfig.neighbour_lateral_weight must be in [0, 1], "
+                             f"got {self.neighbour_lateral_weight!r}")

@@ -1,0 +1,159 @@
+"""The LLM safety layer (the paper's RL + IDM + LLM_safety) with deterministic gap acceptance.
+
+As in the paper, the LLM chooses an action from the state alone, without seeing the
+RL's proposal; the proposal runs only when both agree, otherwise the ego keeps its
+lane.  On top, a deterministic gap-acceptance check of the target lane can only make
+the decision more conservative:
+
+* the target lane must exist and nobody may drive alongside in it;
+* new leader (ahead in the target lane): bumper gap >= ``min_gap_m``, time headway
+  gap / v_ego >= ``min_lead_headway_s``, and, when the ego is closing in,
+  TTC = gap / (v_ego - v_leader) >= ``min_ttc_s``;
+* new follower (behind in the target lane): bumper gap >= ``min_gap_m``, time headway
+  gap / v_follower >= ``min_follow_headway_s``, and, when it is closing in,
+  TTC = gap / (v_follower - v_ego) >= ``min_ttc_s``.
+
+Fast path: when the RL proposes LK the answer is LK whatever the LLM would say, so
+the LLM is not asked (``fast_path=True``, ``llm_action=None``).
+
+With backend ``none`` there is no LLM: gap acceptance alone decides
+(``source=retrieval``).  When the LLM fails (timeout, malformed answer, server gone)
+the answer is LK (fail closed, ``source=fallback``) and the reason names the failure.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+from client.models import Action, LLMUsage, Observation, PlanSource, Slot
+from service.llm.base import LLMBackend, LLMError, LLMTask
+from service.llm.prompts import safety_messages
+from service.llm.scene import bumper_gap_m, target_lane
+from service.llm.schema import parse_safety_answer
+from service.planner import usage_of
+from service.planner.config import PlannerConfig
+
+log = logging.getLogger(__name__)
+
+_TARGET_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {  # leader, alongside, follower
+    Action.LLC: (Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
+    Action.RLC: (Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING),
+}
+
+
+@dataclass(frozen=True)
+class GapAcceptance:
+    ok: bool
+    reason: str
+
+
+@dataclass(frozen=True)
+class SafetyOutcome:
+    """The executed action, who decided it and what it cost."""
+
+    llm_action: Action | None  # the LLM's own choice; None when it was not asked or failed
+    executed_action: Action
+    agreed: bool  # LLM and RL chose the same action (True when the LLM was not consulted)
+    gap_acceptance_ok: bool
+    fast_path: bool  # LK proposed: the LLM was not consulted
+    reason: str
+    source: PlanSource
+    llm: LLMUsage | None
+    timings_ms: dict[str, float] = field(default_factory=dict)  # gap, prompt, llm, total
+    failed_checks: tuple[str, ...] = ()  # why the LLM's answer was unusable (llm_timeout, schema, ...)
+
+
+def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig) -> GapAcceptance:
+    """Deterministic headway / TTC check of the target lane (module docstring); LK always passes."""
+    if action is Action.LK:
+        return GapAcceptance(True, "lane keeping needs no gap")
+    if target_lane(obs, action) is None:
+        return GapAcceptance(False, f"there is no lane for {action.value}")
+    ego = obs.ego
+    lead_slot, along_slot, follow_slot = _TARGET_SLOTS[action]
+    if obs.neighbour(along_slot) is not None:
+        return GapAcceptance(False, "a vehicle is alongside in the target lane")
+    lead = obs.neighbour(lead_slot)
+    if lead is not None:
+        gap = bumper_gap_m(ego, lead)
+        if gap < cfg.min_gap_m:
+            return GapAcceptance(False, f"gap to the new leader {gap:.1f} m < {cfg.min_gap_m:g} m")
+        if ego.vx_mps > 0 and gap / ego.vx_mps < cfg.min_lead_headway_s:
+            return GapAcceptance(False, f"headway to the new leader {gap / ego.vx_mps:.2f} s "
+                                        f"< {cfg.min_lead_headway_s:g} s")
+        closing = ego.vx_mps - lead.vx_mps
+        if closing > 0 and gap / closing < cfg.min_ttc_s:
+            return GapAcceptance(False, f"TTC to the new leader {gap / closing:.1f} s < {cfg.min_ttc_s:g} s")
+    follow = obs.neighbour(follow_slot)
+    if follow is not None:
+        gap = bumper_gap_m(ego, follow)
+        if gap < cfg.min_gap_m:
+            return GapAcceptance(False, f"gap to the new follower {gap:.1f} m < {cfg.min_gap_m:g} m")
+        if follow.vx_mps > 0 and gap / follow.vx_mps < cfg.min_follow_headway_s:
+            return GapAcceptance(False, f"headway of the new follower {gap / follow.vx_mps:.2f} s "
+                                        f"< {cfg.min_follow_headway_s:g} s")
+        closing = follow.vx_mps - ego.vx_mps
+        if closing > 0 and gap / closing < cfg.min_ttc_s:
+            return GapAcceptance(False, f"TTC of the new follower {gap / closing:.1f} s < {cfg.min_ttc_s:g} s")
+    return GapAcceptance(True, "the gaps to the new leader and follower are acceptable")
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+def safety_check(obs: Observation, proposed: Action, backend: LLMBackend, cfg: PlannerConfig) -> SafetyOutcome:
+    """Decide whether ``proposed`` may run (module docstring); never raises on LLM failure."""
+    t_total = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def done(**kw: object) -> SafetyOutcome:
+        timings["total"] = _ms(t_total)
+        return SafetyOutcome(timings_ms=timings, **kw)  # type: ignore[arg-type]
+
+    if proposed is Action.LK:
+        return done(llm_action=None, executed_action=Action.LK, agreed=True, gap_acceptance_ok=True,
+                    fast_path=True, reason="LK proposed: keeping the lane is always allowed; LLM not consulted.",
+                    source=PlanSource.RETRIEVAL, llm=None)
+
+    t0 = time.perf_counter()
+    gap = gap_acceptance(obs, proposed, cfg)
+    timings["gap"] = _ms(t0)
+
+    if backend.name == "none":
+        executed = proposed if gap.ok else Action.LK
+        return done(llm_action=None, executed_action=executed, agreed=True, gap_acceptance_ok=gap.ok,
+                    fast_path=False, source=PlanSource.RETRIEVAL, llm=None,
+                    reason=f"No LLM (backend none): gap acceptance {'passed' if gap.ok else 'failed'}: "
+                           f"{gap.reason}; executing {executed.value}.")
+
+    t0 = time.perf_counter()
+    messages = safety_messages(obs)
+    timings["prompt"] = _ms(t0)
+    t0 = time.perf_counter()
+    try:
+        reply = backend.generate(LLMTask.SAFETY, messages)
+        answer = parse_safety_answer(reply.text)
+    except Exception as exc:  # any LLM failure fails closed: keep the lane
+        timings["llm"] = _ms(t0)
+        check = exc.check if isinstance(exc, LLMError) else "llm_error"
+        if not isinstance(exc, LLMError):
+            log.exception("safety: LLM backend %s raised", backend.name)
+        usage = usage_of(backend, exc.reply if isinstance(exc, LLMError) else None)
+        return done(llm_action=None, executed_action=Action.LK, agreed=False, gap_acceptance_ok=gap.ok,
+                    fast_path=False, source=PlanSource.FALLBACK, llm=usage, failed_checks=(check,),
+                    reason=f"LLM safety layer failed ({check}); keeping the lane. Gap acceptance: {gap.reason}.")
+    timings["llm"] = _ms(t0)
+    agreed = answer.action is proposed
+    executed = proposed if agreed and gap.ok else Action.LK
+    if not agreed:
+        verdict = f"LLM chose {answer.action.value}, RL proposed {proposed.value}: no agreement, keeping the lane."
+    elif not gap.ok:
+        verdict = f"LLM and RL agree on {proposed.value}, but gap acceptance failed ({gap.reason}): keeping the lane."
+    else:
+        verdict = f"LLM and RL agree on {proposed.value} and the gaps are acceptable."
+    return done(llm_action=answer.action, executed_action=executed, agreed=agreed, gap_acceptance_ok=gap.ok,
+                fast_path=False, source=PlanSource.LLM, llm=usage_of(backend, reply),
+                reason=f"{verdict} LLM reason: {answer.reason or '(none given)'}")

@@ -1,0 +1,88 @@
+"""safety_check: consensus of LLM and RL, gap acceptance on top, the LK fast path."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from client.models import Action, PlanSource, Slot
+from service.llm.base import LLMTask, LLMTimeoutError
+from service.llm.none import NoneBackend
+from service.planner.config import PlannerConfig
+from service.safety import gap_acceptance, safety_check
+from tests.service.llm.helpers import ScriptedBackend, car, obs
+
+CFG = PlannerConfig()
+
+
+def says(action: Action) -> ScriptedBackend:
+    return ScriptedBackend(json.dumps({"action": action.value, "reason": "because"}))
+
+
+def test_lk_fast_path_never_asks_the_llm():
+    backend = says(Action.LLC)
+    out = safety_check(obs(), Action.LK, backend, CFG)
+    assert backend.calls == []
+    assert out.fast_path and out.llm_action is None and out.executed_action is Action.LK and out.llm is None
+
+
+def test_agreement_executes_the_proposal():
+    backend = says(Action.LLC)
+    out = safety_check(obs(), Action.LLC, backend, CFG)
+    assert out.executed_action is Action.LLC and out.agreed and out.llm_action is Action.LLC
+    assert out.source is PlanSource.LLM and not out.fast_path and "because" in out.reason
+    task, messages = backend.calls[0]
+    assert task is LLMTask.SAFETY
+    # The LLM decides from the state alone: the RL's proposal is not in the prompt.
+    assert "LLC" not in messages[1]["content"] and "propos" not in messages[1]["content"].lower()
+
+
+def test_disagreement_keeps_the_lane():
+    out = safety_check(obs(), Action.LLC, says(Action.RLC), CFG)
+    assert out.executed_action is Action.LK and not out.agreed and out.llm_action is Action.RLC
+
+
+def test_gap_rejection_overrides_agreement():
+    o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -8.0, 21.2, 36.0)])  # fast car close behind on the left
+    out = safety_check(o, Action.LLC, says(Action.LLC), CFG)
+    assert out.agreed and not out.gap_acceptance_ok and out.executed_action is Action.LK
+
+
+def test_llm_failure_fails_closed():
+    out = safety_check(obs(), Action.RLC, ScriptedBackend(LLMTimeoutError("late")), CFG)
+    assert out.executed_action is Action.LK and out.source is PlanSource.FALLBACK
+    assert out.failed_checks == ("llm_timeout",) and "llm_timeout" in out.reason
+
+
+def test_malformed_action_fails_closed():
+    out = safety_check(obs(), Action.RLC, ScriptedBackend('{"action": "JUMP", "reason": ""}'), CFG)
+    assert out.executed_action is Action.LK and out.failed_checks == ("schema",)
+
+
+def test_none_backend_uses_gap_acceptance_alone():
+    assert safety_check(obs(), Action.RLC, NoneBackend(), CFG).executed_action is Action.RLC
+    o = obs(surrounding=[car(Slot.RIGHT_ALONGSIDE, 0.0, 28.95, 30.0)])
+    out = safety_check(o, Action.RLC, NoneBackend(), CFG)
+    assert out.executed_action is Action.LK and out.source is PlanSource.RETRIEVAL and out.llm is None
+
+
+@pytest.mark.parametrize("surrounding, ok, words", [
+    ([], True, "acceptable"),
+    ([car(Slot.LEFT_ALONGSIDE, 1.0, 21.2, 30.0)], False, "alongside"),
+    ([car(Slot.LEFT_PRECEDING, 6.0, 21.2, 30.0)], False, "gap to the new leader"),
+    ([car(Slot.LEFT_PRECEDING, 25.0, 21.2, 30.0)], False, "headway to the new leader"),
+    ([car(Slot.LEFT_PRECEDING, 50.0, 21.2, 15.0)], False, "TTC to the new leader"),
+    ([car(Slot.LEFT_PRECEDING, 50.0, 21.2, 31.0)], True, "acceptable"),
+    ([car(Slot.LEFT_FOLLOWING, -10.0, 21.2, 30.0)], False, "headway of the new follower"),
+    ([car(Slot.LEFT_FOLLOWING, -40.0, 21.2, 45.0)], False, "TTC of the new follower"),
+    ([car(Slot.LEFT_FOLLOWING, -40.0, 21.2, 28.0)], True, "acceptable"),
+])
+def test_gap_acceptance_thresholds(surrounding, ok, words):
+    g = gap_acceptance(obs(surrounding=surrounding), Action.LLC, CFG)
+    assert g.ok is ok and words in g.reason
+
+
+def test_no_target_lane_is_rejected():
+    assert not gap_acceptance(obs(lane=0), Action.LLC, CFG).ok
+    assert gap_acceptance(obs(lane=0), Action.LK, CFG).ok

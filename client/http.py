@@ -79,7 +79,7 @@ __all__ = [
     "HighwayError", "TransportError", "ConnectionFailed", "RequestTimeout",
     "ApiError", "ClientError", "BadRequest", "Unauthorized", "Forbidden", "NotFound",
     "PayloadTooLarge", "ValidationFailed", "RateLimited", "ServerError",
-    "ServiceUnavailable", "ResponseInvalid",
+    "ServiceUnavailable", "ResponseInvalid", "error_from_response",
 ]
 
 DEFAULT_BASE_URL = "http://127.0.0.1:8000"
@@ -377,6 +377,9 @@ class HighwayClient(_Base):
         super().__init__(retry=retry, on_call=on_call, rng=rng)
         if http_client is not None and transport is not None:
             raise ValueError("pass either transport= or http_client=, not both")
+        if transport is not None and not isinstance(transport, httpx.BaseTransport):
+            raise ValueError(f"{type(transport).__name__} is an async transport: use AsyncHighwayClient, or pass "
+                             "http_client=starlette.testclient.TestClient(app) for a synchronous in-process client")
         self._sleep = sleep
         self._owns_client = http_client is None
         if http_client is None:
@@ -478,6 +481,8 @@ class AsyncHighwayClient(_Base):
         super().__init__(retry=retry, on_call=on_call, rng=rng)
         if http_client is not None and transport is not None:
             raise ValueError("pass either transport= or http_client=, not both")
+        if transport is not None and not isinstance(transport, httpx.AsyncBaseTransport):
+            raise ValueError(f"{type(transport).__name__} is a sync transport: use HighwayClient")
         self._sleep = sleep
         self._owns_client = http_client is None
         if http_client is None:

@@ -353,3 +353,13 @@ def test_timeout_argument_is_validated() -> None:
     client = HighwayClient(timeout=1.5)
     assert client._http.timeout.read == pytest.approx(1.5)  # noqa: SLF001 - checking the wiring
     client.close()
+
+
+def test_a_transport_of_the_wrong_kind_is_refused_clearly() -> None:
+    async def app(scope: Any, receive: Any, send: Any) -> None:  # pragma: no cover - never called
+        raise AssertionError
+
+    with pytest.raises(ValueError, match="AsyncHighwayClient"):
+        HighwayClient(transport=httpx.ASGITransport(app=app))
+    with pytest.raises(ValueError, match="HighwayClient"):
+        AsyncHighwayClient(transport=httpx.HTTPTransport())

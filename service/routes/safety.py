@@ -36,6 +36,8 @@ async def safety_check(
         m.llm_calls.labels("/safety-check", services.backend.name).inc()
     if outcome.source is PlanSource.FALLBACK:
         m.fallbacks.labels("/safety-check").inc()
+    for check in outcome.failed_checks:
+        m.validation_failures.labels(check).inc()
     stages = {"safety": safety_ms, **{f"safety.{k}": float(v) for k, v in outcome.timings_ms.items()}}
     m.observe_stages("/safety-check", stages)
     return SafetyCheckResponse(

@@ -146,23 +146,23 @@ def print_table(report: EvaluationReport) -> None:
     from rich.table import Table
 
     kinds = list(CollisionKind)
-    t = Table(title=f"{len(report.pairs)} held-out episodes, recordings {list(report.recordings)}, "
-                    f"seed {report.seed} (mean ± std per episode)")
+    t = Table(title=f"{len(report.pairs)} episodes on recordings {list(report.recordings)}, seed {report.seed}: "
+                    "per episode, mean (± std)")
     t.add_column("policy")
-    t.add_column("ego-at-fault coll./ep", justify="right")
+    t.add_column("at-fault coll./ep", justify="right")
     for k in kinds:
-        t.add_column(f"{k.value}/ep", justify="right")
-    t.add_column("eps. w/ coll.", justify="right")
+        t.add_column(k.value, justify="right")
+    t.add_column("eps with coll.", justify="right")
     t.add_column("mean v [km/h]", justify="right")
     t.add_column("lane changes/ep", justify="right")
-    t.add_column("duration [s]", justify="right")
     for name, pr in report.policies.items():
         a = pr.aggregate
+        v, lc = a.stats["mean_speed_kmh"], a.stats["lane_changes"]
         t.add_row(name, f"{pr.at_fault_per_episode.mean:.3f}",
                   *(f"{a.collisions_by_kind[k].mean:.3f}" for k in kinds),
-                  f"{a.episodes_with_collision}",
-                  str(a.stats["mean_speed_kmh"]), str(a.stats["lane_changes"]), str(a.stats["duration_s"]))
-    console = Console()
+                  f"{a.episodes_with_collision}/{a.episodes}", f"{v.mean:.1f} ± {v.std:.1f}",
+                  f"{lc.mean:.2f} ± {lc.std:.2f}")
+    console = Console(width=160)  # the table must not wrap into unreadable cells
     console.print(t)
     console.print(f"DQN checkpoint: {report.model_version}; ego-at-fault = "
                   f"{', '.join(k.value for k in EGO_AT_FAULT)}")

@@ -27,6 +27,7 @@ def test_epsilon_schedule() -> None:
     assert linear_epsilon(cfg, 999) == pytest.approx(0.1)
 
 
+@pytest.mark.slow
 def test_tiny_training_run_changes_weights_and_saves(scene: SceneFactory, tmp_path: Path) -> None:
     rec = scene(dense_traffic_specs(24), 25 * 40)
     env = HighwayEnv({1: rec}, n_episodes=5, seed=0,
@@ -52,6 +53,7 @@ def test_tiny_training_run_changes_weights_and_saves(scene: SceneFactory, tmp_pa
     np.testing.assert_allclose(policy.net(obs), want, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_training_is_seeded(scene: SceneFactory) -> None:
     rec = scene(dense_traffic_specs(12), 25 * 30)
     ep_cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)

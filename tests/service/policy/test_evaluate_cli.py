@@ -1,0 +1,63 @@
+"""Evaluation runs every policy on the same episodes; the train/evaluate commands work end to end."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from service.policy import load_policy
+from service.policy import cli as policy_cli
+from service.policy.evaluate import evaluate, summary
+from sim.episode import EpisodeConfig
+from sim.scenes import dense_traffic_specs, write_scene
+
+from .conftest import SceneFactory
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser()
+    policy_cli.register(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+def test_evaluate_runs_all_policies_on_the_same_episodes(scene: SceneFactory, tmp_path: Path) -> None:
+    rec = scene(dense_traffic_specs(24), 25 * 40)
+    cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)
+    report = evaluate(load_policy(), {1: rec}, n_episodes=3, seed=0, episode_config=cfg, progress=False)
+    assert list(report.policies) == ["DQN", "IDM keep-lane", "IDM + MOBIL"]
+    for pr in report.policies.values():
+        assert [(m.recording_id, m.ego_id) for m in pr.episodes] == list(report.pairs)
+    assert report.policies["IDM keep-lane"].aggregate.stats["lane_changes"].mean == 0.0
+    s = summary(report)
+    assert s["DQN"]["episodes"] == 3 and "ego_rear_end" in s["DQN"]["collisions_by_kind_per_episode"]
+
+
+@pytest.mark.slow
+def test_train_then_evaluate_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = write_scene(tmp_path / "data", dense_traffic_specs(24), 25 * 40)
+    out = tmp_path / "run"
+    args = _parser().parse_args(["train", "dqn", "--data", str(data), "--train-ids", "1", "--out", str(out),
+                                 "--total-steps", "120", "--learning-starts", "60", "--hidden", "16",
+                                 "--n-train-episodes", "3", "--max-time-s", "8"])
+    assert args.handler(args) == 0
+    assert (out / "dqn.pt").is_file() and (out / "training_curve.png").is_file()
+    assert json.loads((out / "history.json").read_text())
+    args = _parser().parse_args(["train", "evaluate", "--episodes", "2", "--checkpoint", str(out / "dqn.pt"),
+                                 "--data", str(data), "--ids", "1", "--max-time-s", "8",
+                                 "--json", str(tmp_path / "eval.json")])
+    assert args.handler(args) == 0
+    text = capsys.readouterr().out
+    assert "IDM + MOBIL" in text and "at-fault" in text
+    assert json.loads((tmp_path / "eval.json").read_text())["episodes"] == 2
+
+
+def test_bad_cli_values_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="gamma"):
+        args = _parser().parse_args(["train", "dqn", "--gamma", "2", "--out", str(tmp_path)])
+        args.handler(args)
+    args = _parser().parse_args(["train", "evaluate", "--episodes", "0"])
+    with pytest.raises(ValueError, match="--episodes"):
+        args.handler(args)

@@ -20,7 +20,9 @@ flag, plus an "alongside" flag and whether the lane exists at all.
 
 Slot rules (identical for both inputs, because both go through ``compute_features``):
 
-* a neighbour counts as present only when its gap is below ``RADAR_RANGE_M``;
+* a neighbour counts as present only when its centre is within ``RADAR_RANGE_M``
+  of the ego's along x (the simulator's radar, ``sim/sensors.py``, reports exactly
+  those), so a recorded neighbour id beyond the radar is ignored;
 * absent in an existing lane: gap = ``RADAR_RANGE_M``, relative speed = 0;
 * the lane does not exist: gap = 0 (the side is blocked), relative speed = 0, flags 0;
 * gaps are clipped to [0, RADAR_RANGE_M] (0 = touching or overlapping);
@@ -120,7 +122,7 @@ def _slot(inp: FeatureInputs, slot: Slot, ahead: bool,
     """(gap_m, dv_mps, present) of one slot with the absent / no-lane rules above."""
     s = inp.slots[slot]
     gap = _gap_ahead(inp, s) if ahead else _gap_behind(inp, s)
-    present = s.present.astype(bool) & lane_exists & (gap < RADAR_RANGE_M)
+    present = s.present.astype(bool) & lane_exists & (np.abs(s.x_m - inp.x_m) <= RADAR_RANGE_M)
     gap = np.where(present, np.clip(gap, 0.0, RADAR_RANGE_M), np.where(lane_exists, RADAR_RANGE_M, 0.0))
     dv = np.where(present, s.vx_mps - inp.vx_mps, 0.0)
     return gap, dv, present.astype(np.float64)

@@ -50,6 +50,17 @@ def test_gaps_are_bumper_to_bumper_and_capped() -> None:
     assert f[col("right_preceding_gap_m")] == 0 and f[col("right_following_present")] == 0
 
 
+def test_radar_range_is_centre_to_centre_like_the_simulator() -> None:
+    near = from_observation(_obs([SurroundingVehicle(slot=Slot.PRECEDING, x_m=300.0, y_m=27.0, vx_mps=25.0,
+                                                     length_m=12.0)]))
+    assert near[col("preceding_present")] == 1  # centre 200 m ahead: seen
+    assert near[col("front_gap_m")] == pytest.approx(300.0 - 6.0 - 102.0)
+    far = from_observation(_obs([SurroundingVehicle(slot=Slot.PRECEDING, x_m=300.5, y_m=27.0, vx_mps=25.0,
+                                                    length_m=12.0)]))
+    assert far[col("preceding_present")] == 0 and far[col("front_gap_m")] == RADAR_RANGE_M
+    assert far[col("preceding_vx_mps")] == pytest.approx(30.0)
+
+
 def test_empty_road_uses_radar_range_and_own_speed() -> None:
     f = from_observation(_obs([], lane=0, y_m=23.0))
     assert f[col("front_gap_m")] == RADAR_RANGE_M and f[col("back_gap_m")] == RADAR_RANGE_M

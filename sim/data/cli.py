@@ -1,4 +1,4 @@
-"""``highwayllm data ...``: inspect recordings (``generate`` lands with the SUMO generator)."""
+"""``highwayllm data ...``: inspect recordings and generate new ones with SUMO."""
 
 from __future__ import annotations
 
@@ -17,6 +17,24 @@ def register(sub: argparse._SubParsersAction) -> None:
                       help="folder with NN_tracks.csv, NN_tracksMeta.csv, NN_recordingMeta.csv")
     info.set_defaults(handler=_info)
 
+    gen = dsub.add_parser(
+        "generate", help="generate highD-format recordings with Eclipse SUMO (needs highwayllm[sumo])",
+        description="Simulate a straight motorway in both directions with SUMO (cars and trucks, "
+                    "sublane lane changes, 25 Hz) and write highD-format recordings.")
+    gen.add_argument("--out", type=Path, required=True, help="output folder (created if missing)")
+    gen.add_argument("--recordings", type=int, default=1, help="number of recordings (default 1)")
+    gen.add_argument("--first-id", type=int, default=1, help="id of the first recording (default 1)")
+    gen.add_argument("--seed", type=int, default=0,
+                     help="seed of recording FIRST_ID; recording k uses SEED + (k - FIRST_ID) (default 0)")
+    gen.add_argument("--lanes", type=int, default=3, help="lanes per direction (default 3)")
+    gen.add_argument("--length-m", type=float, default=1000.0, help="recorded section [m] (default 1000)")
+    gen.add_argument("--duration-s", type=float, default=180.0, help="recorded time [s] (default 180)")
+    gen.add_argument("--density-veh-per-km-lane", type=float, default=12.0,
+                     help="target density [veh/km/lane]; sets the inflow (default 12)")
+    gen.add_argument("--truck-share", type=float, default=0.15, help="fraction of trucks (default 0.15)")
+    gen.add_argument("--no-compress", action="store_true", help="write .csv instead of .csv.gz")
+    gen.set_defaults(handler=_generate)
+
 
 def _info(args: argparse.Namespace) -> int:
     from sim.data.highd import find_recordings, read_recording
@@ -29,4 +47,31 @@ def _info(args: argparse.Namespace) -> int:
               f"{rec.tracks['frame'].nunique()} frames at {rec.frame_rate_hz:g} Hz, lanes per direction {lanes}, "
               f"{int(v['numLaneChanges'].sum())} lane changes, mean speed "
               f"{rec.tracks['vx_mps'].mean() * 3.6:.1f} km/h")
+    return 0
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sim.data.highd import read_recording
+    from sim.data.sumo import ScenarioConfig, generate_recording, sumo_available
+
+    if not sumo_available():
+        raise ValueError("Eclipse SUMO is not installed: pip install 'highwayllm[sumo]' (eclipse-sumo)")
+    if args.recordings < 1:
+        raise ValueError(f"--recordings must be >= 1, got {args.recordings}")
+    if args.first_id < 1:
+        raise ValueError(f"--first-id must be >= 1, got {args.first_id}")
+    cfg = ScenarioConfig(n_lanes=args.lanes, length_m=args.length_m, duration_s=args.duration_s,
+                         density_veh_per_km_lane=args.density_veh_per_km_lane, truck_share=args.truck_share)
+    with tqdm(total=args.recordings, unit="rec", desc="generating") as bar:
+        for k in range(args.recordings):
+            rid, seed = args.first_id + k, args.seed + k
+            rep = generate_recording(cfg, rid, seed, args.out, compress=not args.no_compress)
+            rec = read_recording(rep.files)  # validate what was written
+            bar.set_postfix(vehicles=len(rec.vehicles), lane_changes=rep.n_lane_changes,
+                            s_per_min=f"{rep.total_s / (cfg.duration_s / 60):.1f}")
+            bar.update()
+            tqdm.write(f"recording {rid:02d} (seed {seed}): {rep.n_vehicles} vehicles, {rep.n_lane_changes} lane "
+                       f"changes, SUMO {rep.sumo_s:.1f} s, total {rep.total_s:.1f} s -> {rep.files.tracks}")
     return 0

@@ -1,0 +1,479 @@
+"""Synthetic highD-format recordings from Eclipse SUMO (the ``eclipse-sumo`` PyPI package).
+
+The scenario is a straight motorway with ``n_lanes`` lanes in each direction, written
+by this module as plain XML (nodes, edges) and compiled with SUMO's ``netconvert``;
+routes and vehicle types are drawn from a seeded numpy generator, and SUMO itself
+runs with the same seed, so a (config, seed) pair always gives the same recording.
+
+Layout (SUMO network coordinates, metres; the recorded section is x in [0, L]):
+
+* direction 2 (highD's lower carriageway, towards +x) drives from x = -upstream to
+  L + downstream; direction 1 (upper carriageway, towards -x) from L + upstream to
+  -downstream.  Vehicles are inserted upstream and the warm-up time fills the road
+  before recording starts, so they enter the section at speed, as in highD.
+* Lane changes use SUMO's sublane model (``--lateral-resolution``): the lateral
+  position moves continuously at most ``maxSpeedLat`` [m/s]; nobody jumps lanes.
+* SUMO steps at 0.04 s (25 Hz, highD's frame rate) and writes its floating-car data
+  (FCD) as CSV, which is turned into highD's image frame: x to the right, y downwards,
+  box upper-left corners, upper carriageway (direction 1) above the lower one, lanes
+  ``lane_width_m`` wide with a ``median_m`` gap between the carriageways.
+
+Only the frames in which a vehicle's whole box lies inside the section are recorded
+(vehicles at the start or end of a recording appear partially, as in highD); the
+derived columns come from :mod:`sim.data.derive`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sim.data.derive import derive_tracks, derive_tracks_meta
+from sim.data.highd import RecordingFiles, write_recording
+
+log = logging.getLogger(__name__)
+
+FRAME_RATE_HZ = 25.0
+STEP_LENGTH_S = 1.0 / FRAME_RATE_HZ
+#: recordingMeta ``locationId`` of generated recordings (highD uses 1-6).
+SYNTHETIC_LOCATION_ID = 0
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """A synthetic motorway recording: road, traffic and SUMO settings.
+
+    Speeds in m/s, lengths in m, times in s.  Everything not in the CLI has a
+    highD-inspired default.
+    """
+
+    n_lanes: int = 3  # lanes per direction
+    length_m: float = 1000.0  # recorded section
+    duration_s: float = 180.0  # recorded time
+    density_veh_per_km_lane: float = 12.0  # target traffic density; sets the inflow
+    truck_share: float = 0.15  # fraction of trucks in the inflow
+    lane_width_m: float = 3.75
+    median_m: float = 4.0  # gap between the carriageways' inner markings
+    first_marking_y_m: float = 8.0  # image y of the upper carriageway's outer marking
+    upstream_m: float = 1000.0  # insertion zone before the section (lets vehicles settle)
+    downstream_m: float = 200.0  # road after the section (no end effects inside it)
+    warmup_s: float | None = None  # simulated before recording; None: fill the road once
+    lane_speed_mps: float = 36.11  # SUMO lane speed that speed factors multiply (130 km/h)
+    car_speed_factor_mean: float = 0.95  # cars' desired speed / lane speed
+    car_speed_factor_std: float = 0.12
+    car_max_speed_mps: float = 55.0  # [m/s] cars' vehicle maximum (198 km/h)
+    truck_speed_factor_mean: float = 0.68  # trucks' desired speed / lane speed (88 km/h)
+    truck_speed_factor_std: float = 0.03
+    truck_max_speed_mps: float = 25.0  # [m/s] trucks' limiter (90 km/h; EU trucks: 89 km/h)
+    car_tau_range_s: tuple[float, float] = (0.8, 1.5)  # IDM time headway, uniform per car type
+    truck_tau_range_s: tuple[float, float] = (1.2, 1.8)
+    car_lc_speed_gain: float = 0.4  # SUMO lcSpeedGain (default 1): eagerness to overtake
+    truck_lc_speed_gain: float = 0.05
+    car_max_speed_lat_mps: float = 1.0  # [m/s] lateral speed of a lane change
+    truck_max_speed_lat_mps: float = 0.7
+    lateral_resolution_m: float = 0.8  # sublane width of SUMO's SL2015 model
+    expected_speed_mps: float = 31.0  # used only to turn density into an inflow
+    n_car_types: int = 8  # car sizes are drawn per type (SUMO draws types per vehicle)
+    n_truck_types: int = 4
+
+    def __post_init__(self) -> None:
+        checks = {
+            "n_lanes": self.n_lanes >= 1,
+            "length_m": self.length_m >= 50.0,
+            "duration_s": self.duration_s >= 1.0,
+            "density_veh_per_km_lane": self.density_veh_per_km_lane > 0.0,
+            "truck_share": 0.0 <= self.truck_share <= 1.0,
+            "lane_width_m": 2.5 <= self.lane_width_m <= 5.0,
+            "median_m": self.median_m >= 0.0,
+            "upstream_m": self.upstream_m >= 100.0,
+            "downstream_m": self.downstream_m >= 30.0,
+            "lane_speed_mps": self.lane_speed_mps > 0.0,
+            "expected_speed_mps": self.expected_speed_mps > 0.0,
+            "lateral_resolution_m": 0.1 <= self.lateral_resolution_m <= self.lane_width_m,
+            "n_car_types": self.n_car_types >= 1,
+            "n_truck_types": self.n_truck_types >= 1,
+        }
+        bad = [name for name, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid scenario settings: {', '.join(f'{b}={getattr(self, b)!r}' for b in bad)}")
+        if self.warmup_s is not None and self.warmup_s < 0:
+            raise ValueError(f"warmup_s must be >= 0, got {self.warmup_s}")
+        if self.inflow_veh_per_s_lane * STEP_LENGTH_S > 0.5:
+            raise ValueError(f"density_veh_per_km_lane={self.density_veh_per_km_lane} asks for more than one "
+                             "vehicle per lane every two steps; lower it")
+
+    @property
+    def inflow_veh_per_s_lane(self) -> float:
+        """Poisson inflow per lane [veh/s] = density [veh/m] * expected speed [m/s]."""
+        return self.density_veh_per_km_lane / 1000.0 * self.expected_speed_mps
+
+    @property
+    def warmup_time_s(self) -> float:
+        """Time simulated before the first frame: long enough for a slow truck to cross."""
+        if self.warmup_s is not None:
+            return self.warmup_s
+        return (self.upstream_m + self.length_m) / (0.8 * self.truck_max_speed_mps)
+
+    @property
+    def upper_markings_m(self) -> np.ndarray:
+        """Image-frame y [m] of the upper carriageway's markings (direction 1), ascending."""
+        return self.first_marking_y_m + self.lane_width_m * np.arange(self.n_lanes + 1)
+
+    @property
+    def lower_markings_m(self) -> np.ndarray:
+        """Image-frame y [m] of the lower carriageway's markings (direction 2), ascending."""
+        return self.upper_markings_m[-1] + self.median_m + self.lane_width_m * np.arange(self.n_lanes + 1)
+
+
+# ---------------------------------------------------------------------------------
+# SUMO binaries and scenario files
+# ---------------------------------------------------------------------------------
+
+def sumo_home() -> Path:
+    """``SUMO_HOME`` of the ``eclipse-sumo`` package (raises a clear error when absent)."""
+    try:
+        import sumo  # the eclipse-sumo wheel
+    except ImportError:
+        raise RuntimeError("Eclipse SUMO is not installed: pip install 'highwayllm[sumo]' "
+                           "(the eclipse-sumo package) to generate recordings") from None
+    return Path(sumo.SUMO_HOME)
+
+
+def sumo_binary(name: str) -> Path:
+    """Path of a SUMO executable (``sumo``, ``netconvert``, ...) shipped by eclipse-sumo."""
+    path = sumo_home() / "bin" / name
+    if not path.exists():
+        raise RuntimeError(f"SUMO executable {name} not found in {path.parent}")
+    return path
+
+
+def sumo_available() -> bool:
+    """Whether recordings can be generated here (eclipse-sumo importable, binaries present)."""
+    try:
+        sumo_binary("sumo")
+        sumo_binary("netconvert")
+    except RuntimeError:
+        return False
+    return True
+
+
+def _run(cmd: list[str], what: str) -> None:
+    env = dict(os.environ, SUMO_HOME=str(sumo_home()))
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{what} failed (exit {proc.returncode}): {(proc.stderr or proc.stdout).strip()[-2000:]}")
+
+
+@dataclass(frozen=True)
+class VehicleType:
+    """One SUMO vType: class, size [m], desired-speed distribution."""
+
+    type_id: str
+    vehicle_class: str  # "Car" or "Truck" (highD's names)
+    length_m: float
+    width_m: float
+    probability: float
+    tau_s: float  # IDM desired time headway [s]
+
+
+def draw_vehicle_types(cfg: ScenarioConfig, rng: np.random.Generator) -> list[VehicleType]:
+    """Car and truck types with highD-like sizes (cars ~4-5 m, trucks ~10-19 m)."""
+    types = []
+    car_len = np.clip(rng.normal(4.6, 0.4, cfg.n_car_types), 3.6, 5.6)
+    car_w = np.clip(rng.normal(1.85, 0.08, cfg.n_car_types), 1.6, 2.1)
+    # Drivers differ in how closely they follow: one IDM time headway per type.
+    car_tau = rng.uniform(*cfg.car_tau_range_s, cfg.n_car_types)
+    for i, (ln, w, tau) in enumerate(zip(car_len, car_w, car_tau)):
+        types.append(VehicleType(f"car{i}", "Car", round(float(ln), 2), round(float(w), 2),
+                                 (1.0 - cfg.truck_share) / cfg.n_car_types, round(float(tau), 2)))
+    truck_len = rng.uniform(10.0, 18.75, cfg.n_truck_types)
+    truck_tau = rng.uniform(*cfg.truck_tau_range_s, cfg.n_truck_types)
+    for i, (ln, tau) in enumerate(zip(truck_len, truck_tau)):
+        types.append(VehicleType(f"truck{i}", "Truck", round(float(ln), 2), 2.55,
+                                 cfg.truck_share / cfg.n_truck_types, round(float(tau), 2)))
+    return [t for t in types if t.probability > 0]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Files of one generated scenario and the types it uses."""
+
+    net: Path
+    routes: Path
+    types: tuple[VehicleType, ...]
+    end_s: float  # last simulated time
+
+
+def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
+    """Write the network (via netconvert) and the routes for one seeded recording."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    L, up, down = cfg.length_m, cfg.upstream_m, cfg.downstream_m
+    # Direction 1 lies at larger SUMO y: the image frame flips y, putting it on top.
+    gap_y = cfg.n_lanes * cfg.lane_width_m + cfg.median_m
+    nodes = ET.Element("nodes")
+    for nid, x, y in (("w2", -up, 0.0), ("e2", L + down, 0.0), ("e1", L + up, gap_y), ("w1", -down, gap_y)):
+        ET.SubElement(nodes, "node", id=nid, x=f"{x:.2f}", y=f"{y:.2f}")
+    edges = ET.Element("edges")
+    for eid, a, b in (("d2", "w2", "e2"), ("d1", "e1", "w1")):
+        ET.SubElement(edges, "edge", id=eid, attrib={"from": a, "to": b}, numLanes=str(cfg.n_lanes),
+                      speed=f"{cfg.lane_speed_mps:.2f}", width=f"{cfg.lane_width_m:.2f}")
+    nod, edg, net = folder / "road.nod.xml", folder / "road.edg.xml", folder / "road.net.xml"
+    ET.ElementTree(nodes).write(nod)
+    ET.ElementTree(edges).write(edg)
+    _run([str(sumo_binary("netconvert")), "--node-files", str(nod), "--edge-files", str(edg),
+          "--output-file", str(net), "--offset.disable-normalization", "true",
+          "--no-turnarounds", "true", "--no-warnings", "true"], "netconvert")
+
+    types = draw_vehicle_types(cfg, rng)
+    end_s = cfg.warmup_time_s + cfg.duration_s
+    routes = ET.Element("routes")
+    for t in types:
+        truck = t.vehicle_class == "Truck"
+        mean = cfg.truck_speed_factor_mean if truck else cfg.car_speed_factor_mean
+        std = cfg.truck_speed_factor_std if truck else cfg.car_speed_factor_std
+        ET.SubElement(routes, "vType", id=t.type_id, vClass="truck" if truck else "passenger",
+                      length=f"{t.length_m:.2f}", width=f"{t.width_m:.2f}",
+                      minGap="2.5" if truck else "2.0",
+                      maxSpeed=f"{cfg.truck_max_speed_mps if truck else cfg.car_max_speed_mps:.2f}",
+                      speedFactor=f"norm({mean:.3f},{std:.3f},{max(mean - 3 * std, 0.2):.3f},{mean + 3 * std:.3f})",
+                      # IDM (Treiber et al. 2000): smooth accelerations like highD's filtered
+                      # tracks, and the same law the project's simulator uses.
+                      carFollowModel="IDM", accel="0.8" if truck else "1.6", decel="2.0" if truck else "2.5",
+                      tau=f"{t.tau_s:.2f}", delta="4",
+                      latAlignment="center",
+                      maxSpeedLat=f"{cfg.truck_max_speed_lat_mps if truck else cfg.car_max_speed_lat_mps:.2f}",
+                      # Less eager overtaking than SUMO's default: highD has ~0.12 lane
+                      # changes per vehicle-km.
+                      lcKeepRight="1.0", lcSpeedGain=f"{cfg.truck_lc_speed_gain if truck else cfg.car_lc_speed_gain:.2f}")
+    for cls, dist in (("Car", "cars"), ("Truck", "trucks")):
+        members = [t for t in types if t.vehicle_class == cls]
+        if members:
+            ET.SubElement(routes, "vTypeDistribution", id=dist, vTypes=" ".join(t.type_id for t in members),
+                          probabilities=" ".join(f"{t.probability:.6f}" for t in members))
+    for direction in ("d2", "d1"):
+        ET.SubElement(routes, "route", id=f"r_{direction}", edges=direction)
+    total = cfg.inflow_veh_per_s_lane * cfg.n_lanes  # [veh/s] per direction
+    for direction in ("d2", "d1"):
+        # Poisson flows with per-second probabilities (SUMO scales them to the step).
+        # Cars enter on every lane; trucks on the rightmost lane (SUMO index 0), where
+        # German trucks drive, so that they do not all have to sort themselves out.
+        for lane in range(cfg.n_lanes):
+            if cfg.truck_share < 1.0:
+                ET.SubElement(routes, "flow", id=f"{direction}_car{lane}", route=f"r_{direction}", type="cars",
+                              begin="0", end=f"{end_s:.2f}",
+                              probability=f"{total * (1.0 - cfg.truck_share) / cfg.n_lanes:.6f}",
+                              departLane=str(lane), departSpeed="max", departPos="base")
+        if cfg.truck_share > 0.0:
+            ET.SubElement(routes, "flow", id=f"{direction}_truck", route=f"r_{direction}", type="trucks",
+                          begin="0", end=f"{end_s:.2f}", probability=f"{min(total * cfg.truck_share, 1.0):.6f}",
+                          departLane="0", departSpeed="max", departPos="base")
+    rou = folder / "traffic.rou.xml"
+    ET.ElementTree(routes).write(rou)
+    return Scenario(net, rou, tuple(types), end_s)
+
+
+def lane_centre_sumo_y(net: Path) -> dict[str, np.ndarray]:
+    """SUMO y [m] of every lane's centre line, per edge id, by lane index (0 = rightmost)."""
+    out: dict[str, dict[int, float]] = {}
+    for edge in ET.parse(net).getroot().iter("edge"):
+        if edge.get("function") == "internal":
+            continue
+        for lane in edge.iter("lane"):
+            ys = [float(p.split(",")[1]) for p in lane.get("shape", "").split()]
+            out.setdefault(edge.get("id", ""), {})[int(lane.get("index", "0"))] = float(np.mean(ys))
+    return {e: np.array([v[i] for i in sorted(v)]) for e, v in out.items()}
+
+
+def run_sumo(cfg: ScenarioConfig, scenario: Scenario, seed: int, fcd_csv: Path) -> pd.DataFrame:
+    """Run SUMO headless at 25 Hz and return its floating-car data (one row per vehicle-step)."""
+    cmd = [str(sumo_binary("sumo")), "--net-file", str(scenario.net), "--route-files", str(scenario.routes),
+           "--step-length", f"{STEP_LENGTH_S:g}", "--lateral-resolution", f"{cfg.lateral_resolution_m:g}",
+           "--seed", str(seed), "--begin", "0", "--end", f"{scenario.end_s:.2f}",
+           "--fcd-output", str(fcd_csv), "--output.format", "csv", "--precision", "3",
+           "--fcd-output.attributes", "x,y,angle,type,speed,lane,acceleration",
+           "--device.fcd.begin", f"{cfg.warmup_time_s - STEP_LENGTH_S:.2f}",
+           "--no-step-log", "true", "--no-warnings", "true", "--collision.action", "warn",
+           "--time-to-teleport", "-1"]
+    _run(cmd, "sumo")
+    fcd = pd.read_csv(fcd_csv, sep=";")
+    fcd.columns = [c.removeprefix("vehicle_").removeprefix("timestep_") for c in fcd.columns]
+    return fcd.dropna(subset=["id"])
+
+
+# ---------------------------------------------------------------------------------
+# FCD -> highD
+# ---------------------------------------------------------------------------------
+
+def _per_vehicle_gradient(values: np.ndarray, vid: np.ndarray, dt: float) -> np.ndarray:
+    """d(values)/dt along rows sorted by (id, time): central inside a track, one-sided at its ends."""
+    n = len(values)
+    grad = np.zeros(n)
+    if n < 2:
+        return grad
+    same_next = np.r_[vid[1:] == vid[:-1], False]
+    same_prev = np.r_[False, vid[1:] == vid[:-1]]
+    nxt = np.r_[values[1:], values[-1:]]
+    prv = np.r_[values[:1], values[:-1]]
+    both = same_next & same_prev
+    grad[both] = (nxt[both] - prv[both]) / (2 * dt)
+    only_next = same_next & ~same_prev
+    grad[only_next] = (nxt[only_next] - values[only_next]) / dt
+    only_prev = same_prev & ~same_next
+    grad[only_prev] = (values[only_prev] - prv[only_prev]) / dt
+    return grad
+
+
+def fcd_to_raw_tracks(fcd: pd.DataFrame, cfg: ScenarioConfig, scenario: Scenario) -> tuple[pd.DataFrame, pd.Series]:
+    """Turn SUMO FCD into highD image-frame raw tracks inside the section.
+
+    Returns (raw tracks with :data:`sim.data.derive.RAW_COLUMNS` plus velocities and
+    accelerations, vehicle class by highD id).
+    """
+    types = {t.type_id: t for t in scenario.types}
+    unknown = set(fcd["type"].unique()) - set(types)
+    if unknown:
+        raise RuntimeError(f"SUMO reported vehicle types not in the scenario: {sorted(unknown)}")
+    length = fcd["type"].map({k: t.length_m for k, t in types.items()}).to_numpy(dtype=float)
+    width = fcd["type"].map({k: t.width_m for k, t in types.items()}).to_numpy(dtype=float)
+    edge = fcd["lane"].astype(str).str.rsplit("_", n=1).str[0].to_numpy()
+    direction = np.where(edge == "d1", 1, 2)
+
+    # SUMO gives the front-bumper centre; the box centre lies half a length behind it.
+    angle = np.deg2rad(fcd["angle"].to_numpy(dtype=float))  # navigational: 0 = +y, 90 = +x
+    xc = fcd["x"].to_numpy(dtype=float) - np.sin(angle) * length / 2.0
+    yc_sumo = fcd["y"].to_numpy(dtype=float) - np.cos(angle) * length / 2.0
+    # Image y = offset - SUMO y (both carriageways), matching SUMO's lane 0 (rightmost)
+    # to the outer lane: the bottom one of the lower carriageway, the top one of the upper.
+    centres = lane_centre_sumo_y(scenario.net)
+    w = cfg.lane_width_m
+    offset = {
+        2: cfg.lower_markings_m[-1] - w / 2.0 + centres["d2"][0],
+        1: cfg.upper_markings_m[0] + w / 2.0 + centres["d1"][0],
+    }
+    yc = np.where(direction == 1, offset[1], offset[2]) - yc_sumo
+    sign = np.where(direction == 1, -1.0, 1.0)
+    frame = np.rint((fcd["time"].to_numpy(dtype=float) - cfg.warmup_time_s) * FRAME_RATE_HZ).astype(np.int64) + 1
+    n_frames = int(round(cfg.duration_s * FRAME_RATE_HZ))
+    raw = pd.DataFrame({
+        "frame": frame, "sumo_id": fcd["id"].astype(str).to_numpy(), "xc": xc, "yc": yc,
+        "width": length, "height": width, "xVelocity": sign * fcd["speed"].to_numpy(dtype=float),
+        "xAcceleration": sign * fcd["acceleration"].to_numpy(dtype=float),
+        "drivingDirection": direction, "type": fcd["type"].to_numpy(),
+    })
+    inside = (raw["frame"] >= 1) & (raw["frame"] <= n_frames) & \
+             (raw["xc"] - raw["width"] / 2.0 >= 0.0) & (raw["xc"] + raw["width"] / 2.0 <= cfg.length_m)
+    raw = raw.loc[inside.to_numpy()].copy()
+    if raw.empty:
+        raise RuntimeError("no vehicle entered the recorded section; raise the density or the duration")
+    # highD ids from 1 in order of appearance.
+    first = raw.groupby("sumo_id")["frame"].min().reset_index().sort_values(["frame", "sumo_id"])
+    id_map = pd.Series(np.arange(1, len(first) + 1), index=first["sumo_id"].to_numpy())
+    raw["id"] = id_map.reindex(raw["sumo_id"].to_numpy()).to_numpy()
+    raw = raw.sort_values(["id", "frame"], kind="stable").reset_index(drop=True)
+    vid = raw["id"].to_numpy()
+    # Lateral velocity/acceleration by differencing the continuous lateral position.
+    yvel = _per_vehicle_gradient(raw["yc"].to_numpy(), vid, STEP_LENGTH_S)
+    raw["yVelocity"] = yvel
+    raw["yAcceleration"] = _per_vehicle_gradient(yvel, vid, STEP_LENGTH_S)
+    raw["x"] = raw["xc"] - raw["width"] / 2.0
+    raw["y"] = raw["yc"] - raw["height"] / 2.0
+    cls = raw.groupby("id")["type"].first().map({k: t.vehicle_class for k, t in types.items()})
+    return raw.drop(columns=["xc", "yc", "sumo_id", "type"]), cls
+
+
+def build_recording(raw: pd.DataFrame, vehicle_class: pd.Series, cfg: ScenarioConfig,
+                    recording_id: int) -> tuple[dict[str, object], pd.DataFrame, pd.DataFrame]:
+    """(recordingMeta dict, tracksMeta, tracks) in highD's layout from raw image-frame tracks."""
+    tracks = derive_tracks(raw, cfg.upper_markings_m, cfg.lower_markings_m, cfg.length_m)
+    # Round like the writer will, so that meta values agree with the written tracks.
+    tracks = tracks.round({c: 2 for c in tracks.columns if tracks[c].dtype.kind == "f"})
+    meta = derive_tracks_meta(tracks, vehicle_class)
+    n_trucks = int((meta["class"] == "Truck").sum())
+    recording_meta: dict[str, object] = {
+        "id": recording_id, "frameRate": int(FRAME_RATE_HZ), "locationId": SYNTHETIC_LOCATION_ID,
+        "speedLimit": -1.0,  # no limit, like most highD sections; desired speeds come from SUMO types
+        "month": "00.0000", "weekDay": "Sim", "startTime": "00:00",  # synthetic: no calendar time
+        "duration": round(cfg.duration_s, 2),
+        "totalDrivenDistance": round(float(meta["traveledDistance"].sum()), 2),
+        "totalDrivenTime": round(float(meta["numFrames"].sum() / FRAME_RATE_HZ), 2),
+        "numVehicles": len(meta), "numCars": len(meta) - n_trucks, "numTrucks": n_trucks,
+        "upperLaneMarkings": cfg.upper_markings_m.tolist(),
+        "lowerLaneMarkings": cfg.lower_markings_m.tolist(),
+    }
+    return recording_meta, meta, tracks
+
+
+@dataclass(frozen=True)
+class GenerationReport:
+    """What one generated recording took and holds."""
+
+    files: RecordingFiles
+    seed: int
+    n_vehicles: int
+    n_lane_changes: int
+    sumo_s: float  # wall time of SUMO itself
+    total_s: float  # wall time including conversion and writing
+
+
+def generate_recording(cfg: ScenarioConfig, recording_id: int, seed: int, out: Path | str,
+                       compress: bool = True, workdir: Path | None = None) -> GenerationReport:
+    """Generate one recording with SUMO and write it to ``out`` in highD format."""
+    if recording_id < 1:
+        raise ValueError(f"recording ids start at 1, got {recording_id}")
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="highwayllm-sumo-", dir=workdir) as tmp:
+        scenario = write_scenario(cfg, seed, Path(tmp))
+        t0 = time.perf_counter()
+        fcd = run_sumo(cfg, scenario, seed, Path(tmp) / "fcd.csv")
+        sumo_s = time.perf_counter() - t0
+        raw, cls = fcd_to_raw_tracks(fcd, cfg, scenario)
+    rmeta, meta, tracks = build_recording(raw, cls, cfg, recording_id)
+    files = write_recording(out, rmeta, meta, tracks, compress=compress)
+    total = time.perf_counter() - start
+    log.info("recording %02d (seed %d): %d vehicles, %d lane changes, SUMO %.1f s, total %.1f s",
+             recording_id, seed, len(meta), int(meta["numLaneChanges"].sum()), sumo_s, total)
+    return GenerationReport(files, seed, len(meta), int(meta["numLaneChanges"].sum()), sumo_s, total)
+
+
+def generate_recordings(cfg: ScenarioConfig, n_recordings: int, seed: int, out: Path | str,
+                        first_id: int = 1, compress: bool = True,
+                        progress: Callable[[GenerationReport], None] | None = None) -> list[GenerationReport]:
+    """Generate ``n_recordings`` recordings ``first_id, first_id+1, ...``.
+
+    Recording ``k`` uses the seed ``seed + (k - first_id)``.  ``progress`` is called
+    after each recording (the CLI hooks tqdm here).
+    """
+    if n_recordings < 1:
+        raise ValueError(f"--recordings must be >= 1, got {n_recordings}")
+    reports = []
+    for k in range(n_recordings):
+        rep = generate_recording(cfg, first_id + k, seed + k, out, compress=compress)
+        reports.append(rep)
+        if progress is not None:
+            progress(rep)
+    return reports
+
+
+def config_summary(cfg: ScenarioConfig) -> dict[str, object]:
+    """The config as plain values (for logs and the sample README)."""
+    d = asdict(cfg)
+    d["inflow_veh_per_h_lane"] = round(cfg.inflow_veh_per_s_lane * 3600.0, 1)
+    d["warmup_time_s"] = round(cfg.warmup_time_s, 2)
+    return d
+
+
+__all__ = ["FRAME_RATE_HZ", "GenerationReport", "Scenario", "ScenarioConfig", "VehicleType", "build_recording",
+           "config_summary", "draw_vehicle_types", "fcd_to_raw_tracks", "generate_recording",
+           "generate_recordings", "lane_centre_sumo_y", "run_sumo", "sumo_available", "sumo_binary",
+           "sumo_home", "write_scenario"]

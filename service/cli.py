@@ -16,9 +16,11 @@ from collections.abc import Sequence
 #: Modules whose ``register(subparsers)`` adds sub-commands, in help order.
 COMMAND_MODULES: tuple[str, ...] = (
     "sim.data.cli",  # data generate / data info
+    "sim.cli",  # sim run
     "service.retrieval.cli",  # kb build / kb query
     "service.policy.cli",  # train dqn / train evaluate
     "service.serve",  # serve
+    "sim.experiment.cli",  # experiment
 )
 
 

@@ -54,11 +54,12 @@ class EpisodeMetrics:
 
 @dataclass(frozen=True)
 class Stat:
-    """Mean and sample standard deviation of the finite values, and how many there were."""
+    """Mean, sample standard deviation and median of the finite values, and how many there were."""
 
     mean: float
     std: float
     n: int
+    median: float = float("nan")
 
     @classmethod
     def of(cls, values: Sequence[float]) -> Stat:
@@ -66,7 +67,8 @@ class Stat:
         a = a[np.isfinite(a)]
         if len(a) == 0:
             return cls(float("nan"), float("nan"), 0)
-        return cls(float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0, int(len(a)))
+        return cls(float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0, int(len(a)),
+                   float(np.median(a)))
 
     def __str__(self) -> str:
         return "n/a" if self.n == 0 else f"{self.mean:.2f} ± {self.std:.2f}"

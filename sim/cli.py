@@ -1,0 +1,201 @@
+"""``highwayllm sim run``: drive a baseline policy through seeded episodes and print the metrics table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+POLICIES = ("idm", "mobil")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="simulator: replay recordings around a controlled ego")
+    ssub = p.add_subparsers(dest="sim_command", metavar="ACTION", required=True)
+    run = ssub.add_parser("run", help="run a baseline policy on seeded episodes and print the metrics table")
+    run.add_argument("--recording", type=Path, default=None,
+                     help="folder with highD-format recordings (default: the shipped sample)")
+    run.add_argument("--ids", type=_ids, default=None,
+                     help="comma-separated recording ids, e.g. 5,6 (default: the sample's held-out ids "
+                          "for the sample, otherwise every recording of the folder)")
+    run.add_argument("--policy", choices=POLICIES, default="mobil", help="idm: keep lane; mobil: IDM + MOBIL")
+    run.add_argument("--episodes", type=_positive_int, default=20, help="number of episodes")
+    run.add_argument("--seed", type=int, default=0, help="seed of the episode draw")
+    run.add_argument("--max-time", type=_positive_float, default=60.0, help="episode time limit [s]")
+    run.add_argument("--decision-period", type=_positive_float, default=1.0, help="time between decisions [s]")
+    run.add_argument("--min-road-ahead", type=float, default=300.0,
+                     help="ego candidates need this much road ahead at their start [m]")
+    run.add_argument("--continue-after-collision", action="store_true",
+                     help="do not stop an episode at its first collision")
+    run.add_argument("--render", type=Path, default=None, metavar="DIR",
+                     help="write a GIF, PNG frames and plots of the first episode into DIR")
+    run.add_argument("--render-every", type=_positive_int, default=5,
+                     help="keep one frame every N dynamics ticks (25 Hz recordings: 5 gives 5 fps)")
+    run.add_argument("--json", type=Path, default=None, help="also write per-episode and aggregate metrics here")
+    run.set_defaults(handler=_run)
+
+
+def _ids(text: str) -> list[int]:
+    try:
+        ids = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers like 5,6, got {text!r}") from None
+    if not ids:
+        raise argparse.ArgumentTypeError("expected at least one recording id")
+    return ids
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def _recordings(folder: Path | None, ids: list[int] | None) -> tuple[Path, list[int] | None]:
+    """The folder and ids to read: the shipped sample's held-out split by default."""
+    from sim.data import sample
+
+    if folder is None:
+        folder = sample.SAMPLE_DIR
+    if ids is None and folder.resolve() == Path(sample.SAMPLE_DIR).resolve():
+        ids = list(sample.HELDOUT_IDS)
+    return folder, ids
+
+
+def _run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from tqdm import tqdm
+
+    from sim.data.highd import read_folder
+    from sim.episode import Episode, EpisodeConfig
+    from sim.metrics import aggregate
+    from sim.policies import IDMKeepLane, MobilPolicy
+
+    if args.min_road_ahead < 0:
+        raise ValueError(f"--min-road-ahead must be >= 0, got {args.min_road_ahead}")
+    folder, ids = _recordings(args.recording, args.ids)
+    recordings = read_folder(folder, ids)
+    by_id = {r.recording_id: r for r in recordings}
+    config = EpisodeConfig(decision_period_s=args.decision_period, max_time_s=args.max_time,
+                           min_road_ahead_m=args.min_road_ahead,
+                           stop_on_collision=not args.continue_after_collision)
+    policy = IDMKeepLane() if args.policy == "idm" else MobilPolicy()
+    pairs = Episode.sample(recordings, args.episodes, args.seed, config)
+
+    renderer = recorder = None
+    if args.render is not None:
+        from sim.render import FrameRecorder, Renderer
+
+        renderer = Renderer()
+        recorder = FrameRecorder(renderer, every=args.render_every)
+    results = []
+    sim_s = 0.0  # wall time of the episodes that were not rendered
+    ticks = 0
+    for i, (rid, ego_id) in enumerate(tqdm(pairs, desc=f"sim {args.policy}", unit="ep")):
+        t0 = time.perf_counter()
+        ep = Episode(by_id[rid], ego_id, config)
+        hook = recorder if i == 0 else None
+        if hook is not None:
+            hook(ep)  # the initial scene
+        while not ep.done:
+            ep.apply(policy(ep.observe()), on_tick=hook)
+        results.append(ep.metrics())
+        if hook is None:
+            sim_s += time.perf_counter() - t0
+            ticks += ep.tick
+        if i == 0 and args.render is not None:
+            _write_render(ep, recorder, args.render, args.render_every)  # type: ignore[arg-type]
+    agg = aggregate(results)
+    console = Console()
+    console.print(_table(agg, args.policy, sorted(by_id), args.seed, config))
+    if ticks:
+        console.print(f"simulation speed: {ticks} ticks in {sim_s:.2f} s = {ticks / sim_s:,.0f} ticks/s "
+                      f"(episodes without rendering, incl. episode set-up, observation and policy; one process, "
+                      f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')})")
+    if args.render is not None:
+        console.print(f"render of episode (recording {pairs[0][0]}, ego {pairs[0][1]}) in {args.render}/")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "policy": args.policy, "seed": args.seed, "recordings": sorted(by_id), "folder": str(folder),
+            "episodes": [m.as_dict() for m in results],
+            "aggregate": {k: _stat_json(s) for k, s in agg.stats.items()},
+            "collisions_by_kind": {k.value: _stat_json(s) for k, s in agg.collisions_by_kind.items()},
+            "terminations": agg.terminations}, indent=2, default=str))
+    return 0
+
+
+def _stat_json(s: object) -> dict[str, float | int | None]:
+    def num(v: float) -> float | None:
+        return v if v == v and abs(v) != float("inf") else None
+
+    return {"mean": num(s.mean), "std": num(s.std), "median": num(s.median), "n": s.n}  # type: ignore[attr-defined]
+
+
+def _write_render(ep: object, recorder: object, out: Path, every: int) -> None:
+    from sim.plots import plot_episode, plot_trajectory
+    from sim.render import write_gif, write_png
+
+    frames = recorder.frames  # type: ignore[attr-defined]
+    frame_dir = out / "frames"
+    for k, f in enumerate(frames):
+        write_png(f, frame_dir / f"frame_{k:04d}.png")
+    fps = 1.0 / (ep.dt_s * every)  # type: ignore[attr-defined]
+    write_gif(frames, out / "episode.gif", fps=fps)
+    plot_episode(ep, out / "episode.png")  # type: ignore[arg-type]
+    plot_trajectory(ep, out / "trajectory.png")  # type: ignore[arg-type]
+    log.info("wrote %d frames, episode.gif, episode.png and trajectory.png to %s", len(frames), out)
+
+
+def _table(agg: object, policy: str, ids: list[int], seed: int, config: object) -> object:
+    from rich.markup import escape
+    from rich.table import Table
+
+    from sim.collisions import CollisionKind
+
+    a = agg  # AggregateMetrics
+    t = Table(title=f"policy {policy}: {a.episodes} episodes of recordings {ids}, seed {seed}, "  # type: ignore[attr-defined]
+                    f"decisions every {config.decision_period_s:g} s, limit {config.max_time_s:g} s")  # type: ignore[attr-defined]
+    t.add_column("metric (per episode)")
+    t.add_column("mean", justify="right")
+    t.add_column("std", justify="right")
+    t.add_column("median", justify="right")
+    t.add_column("N", justify="right")
+    labels = {"n_collisions": "collisions", "mean_speed_kmh": "mean velocity [km/h]", "distance_m": "distance [m]",
+              "duration_s": "duration [s]", "lane_changes": "lane changes", "min_ttc_s": "min TTC [s]",
+              "min_thw_s": "min time headway [s]", "peak_abs_ay_mps2": "peak |ay| [m/s²]",
+              "peak_abs_ax_mps2": "peak |ax| [m/s²]", "peak_jerk_mps3": "peak jerk [m/s³]",
+              "decisions": "decisions", "invalid_actions": "invalid actions"}
+    for key, label in labels.items():
+        s = a.stats[key]  # type: ignore[attr-defined]
+        t.add_row(escape(label), _f(s.mean), _f(s.std), _f(s.median), str(s.n))
+        if key == "n_collisions":
+            for kind in CollisionKind:
+                k = a.collisions_by_kind[kind]  # type: ignore[attr-defined]
+                t.add_row(f"  {kind.value}", _f(k.mean), _f(k.std), _f(k.median), str(k.n))
+    t.add_row("episodes with a collision", str(a.episodes_with_collision), "", "", str(a.episodes))  # type: ignore[attr-defined]
+    t.add_row("terminations", ", ".join(f"{k} {v}" for k, v in sorted(a.terminations.items())), "", "", "")  # type: ignore[attr-defined]
+    return t
+
+
+def _f(v: float) -> str:
+    return "n/a" if v != v else f"{v:.3f}" if abs(v) < 10 else f"{v:.1f}"

@@ -26,19 +26,22 @@ __all__ = [
 from client.http import (  # noqa: E402
     ApiError,
     AsyncHighwayClient,
+    CallInfo,
     ConnectionFailed,
     HighwayClient,
     HighwayError,
+    Readiness,
     RequestTimeout,
     ResponseInvalid,
     RetryPolicy,
+    ServerError,
     TransportError,
     Unauthorized,
     ValidationFailed,
 )
 
 __all__ += [
-    "ApiError", "AsyncHighwayClient", "ConnectionFailed", "HighwayClient", "HighwayError",
-    "RequestTimeout", "ResponseInvalid", "RetryPolicy", "TransportError", "Unauthorized",
-    "ValidationFailed",
+    "ApiError", "AsyncHighwayClient", "CallInfo", "ConnectionFailed", "HighwayClient", "HighwayError",
+    "Readiness", "RequestTimeout", "ResponseInvalid", "RetryPolicy", "ServerError", "TransportError",
+    "Unauthorized", "ValidationFailed",
 ]

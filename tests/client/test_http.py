@@ -363,3 +363,15 @@ def test_a_transport_of_the_wrong_kind_is_refused_clearly() -> None:
         HighwayClient(transport=httpx.ASGITransport(app=app))
     with pytest.raises(ValueError, match="HighwayClient"):
         AsyncHighwayClient(transport=httpx.HTTPTransport())
+
+
+def test_the_client_imports_nothing_of_the_project_nor_heavy_libraries() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys, client, client.http; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('sim', 'service', 'tests', 'numpy', 'torch', 'fastapi', 'starlette', 'faiss', 'redis')); "
+            "print(','.join(bad))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == ""

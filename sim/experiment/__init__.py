@@ -1,0 +1,1 @@
+"""The closed-loop experiment (the paper's Table I): modes, runner, table and report."""

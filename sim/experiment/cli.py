@@ -1,0 +1,104 @@
+"""``highwayllm experiment``: the closed-loop experiment of the paper's Table I."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def _modes(text: str) -> tuple[object, ...]:
+    from sim.experiment.modes import Mode
+
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    valid = [m.value for m in Mode]
+    bad = [n for n in names if n not in valid]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown mode(s) {bad or text!r}; choose from {', '.join(valid)}")
+    return tuple(Mode(n) for n in names)
+
+
+def _ids(text: str) -> list[int]:
+    try:
+        return [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--ids takes comma-separated integers, got {text!r}") from None
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="run the closed-loop experiment (Table I) against the service",
+                       description="Runs every mode on the same seeded held-out episodes through the "
+                                   "planning service and writes the table, CSV/JSON and a report.")
+    p.add_argument("--service-url", default=os.environ.get("HIGHWAYLLM_SERVICE_URL", "http://127.0.0.1:8000"),
+                   help="base URL of a running planning service (default %(default)s)")
+    p.add_argument("--api-key", default=os.environ.get("HIGHWAYLLM_API_KEY"),
+                   help="X-API-Key for a service with auth on (default: $HIGHWAYLLM_API_KEY)")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per mode (default %(default)s)")
+    p.add_argument("--modes", type=_modes, default=None,
+                   help="comma-separated modes (default: rl-idm,rl-llm-trajectory,rl-idm-llm-safety,idm,mobil)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode draw (default %(default)s)")
+    p.add_argument("--recordings", type=Path, default=None,
+                   help="folder of highD-format recordings (default: the shipped sample)")
+    p.add_argument("--ids", type=_ids, default=None,
+                   help="recording ids to draw episodes from (default: the sample's held-out ids)")
+    p.add_argument("--max-time-s", type=float, default=60.0, help="episode time limit [s] (default %(default)s)")
+    p.add_argument("--out", type=Path, default=Path("out/experiment"), help="output folder (default %(default)s)")
+    p.add_argument("--timeout-s", type=float, default=30.0,
+                   help="client read timeout per call [s] (default %(default)s)")
+    p.add_argument("--no-figures", action="store_true", help="skip the report's figures and GIF")
+    p.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    from client.http import HighwayClient
+    from service.cli import CLIError
+    from sim.data.highd import read_folder
+    from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
+    from sim.episode import EpisodeConfig
+    from sim.experiment.modes import Mode
+    from sim.experiment.report import write_report
+    from sim.experiment.runner import ExperimentConfig, run_experiment
+    from sim.experiment.table import summarise, table_rows, write_results
+
+    if args.episodes < 1:
+        raise CLIError("--episodes must be at least 1")
+    folder = args.recordings or SAMPLE_DIR
+    ids = args.ids if args.ids is not None else (list(HELDOUT_IDS) if args.recordings is None else None)
+    recordings = read_folder(folder, ids)
+    modes = args.modes or ExperimentConfig().modes
+    config = ExperimentConfig(modes=modes, episodes=args.episodes, seed=args.seed,
+                              episode=EpisodeConfig(max_time_s=args.max_time_s), figures=not args.no_figures)
+    console = Console()
+    client = None
+    if any(m.uses_service for m in modes):
+        client = HighwayClient(args.service_url, api_key=args.api_key, timeout=args.timeout_s)
+        ready = client.readyz()
+        console.print(f"service {args.service_url}: {ready}")
+    try:
+        results = run_experiment(recordings, config, client)
+    finally:
+        if client is not None:
+            client.close()
+    summaries = summarise(results)
+    write_results(results, summaries, args.out)
+    header, rows = table_rows(summaries)
+    table = Table(title=f"Table I (measured; the paper's figure in brackets), seed {args.seed}, "
+                        f"recordings {[r.recording_id for r in recordings]}")
+    for h in header:
+        table.add_column(escape(h))
+    for row in rows:
+        table.add_row(*(escape(c) for c in row))
+    console.print(table)
+    for s in summaries:
+        if s.rates:
+            console.print(f"{s.mode.paper_label}: " + ", ".join(
+                f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in s.rates.items()))
+    report = write_report(results, summaries, recordings, args.out, figures=not args.no_figures,
+                          meta={"service_url": args.service_url, "seed": args.seed,
+                                "modes": [m.value for m in modes if isinstance(m, Mode)]})
+    console.print(f"report: {report}")
+    return 0

@@ -1,0 +1,136 @@
+"""Driving modes of the closed-loop experiment (the paper's Table I, plus baselines).
+
+A *driver* turns one observation into what the episode executes for one decision
+period: a meta-action and, in the LLM-trajectory mode, the waypoints to track.
+Service-backed drivers call the planning service through ``client.http``; the
+baselines run in-process.  Every service call is logged as a ``CallRecord`` with the
+latency the client saw (lockstep: simulated time waits for the answer).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+
+from client.http import HighwayClient
+from client.models import Action, Observation, PlanSource, Waypoint
+
+
+class Mode(str, Enum):
+    """Experiment modes; the first three are the paper's."""
+
+    RL_IDM = "rl-idm"  # DQN action, PID lateral to the lane centre, IDM longitudinal
+    RL_LLM_TRAJECTORY = "rl-llm-trajectory"  # DQN action; on lane changes the LLM's waypoints
+    RL_IDM_LLM_SAFETY = "rl-idm-llm-safety"  # DQN action through /safety-check, IDM longitudinal
+    IDM = "idm"  # in-process IDM keep-lane baseline
+    MOBIL = "mobil"  # in-process IDM + MOBIL baseline
+
+    @property
+    def uses_service(self) -> bool:
+        return self in (Mode.RL_IDM, Mode.RL_LLM_TRAJECTORY, Mode.RL_IDM_LLM_SAFETY)
+
+    @property
+    def paper_label(self) -> str:
+        return {Mode.RL_IDM: "RL+IDM", Mode.RL_LLM_TRAJECTORY: "RL+LLM_trajectory",
+                Mode.RL_IDM_LLM_SAFETY: "RL+IDM+LLM_safety", Mode.IDM: "IDM (keep lane)",
+                Mode.MOBIL: "IDM+MOBIL"}[self]
+
+
+#: The paper's Table I (collisions, velocity [km/h], inference time [s]).
+PAPER_TABLE_I: dict[Mode, dict[str, float]] = {
+    Mode.RL_IDM: {"collisions": 3.84, "velocity_kmh": 100.8, "inference_s": 0.002},
+    Mode.RL_LLM_TRAJECTORY: {"collisions": 2.0, "velocity_kmh": 121.28, "inference_s": 6.79},
+    Mode.RL_IDM_LLM_SAFETY: {"collisions": 0.28, "velocity_kmh": 111.34, "inference_s": 2.89},
+}
+
+
+@dataclass
+class CallRecord:
+    """One service call at one decision tick."""
+
+    endpoint: str  # "decide" | "plan" | "safety-check"
+    time_s: float  # simulation time of the decision [s]
+    latency_ms: float  # wall-clock latency the client saw [ms]
+    action: Action  # action requested / returned
+    source: PlanSource | None = None
+    valid: bool | None = None  # LLM answer passed validation (plan) / LLM consulted and answered
+    failed_checks: tuple[str, ...] = ()
+    reason: str = ""
+    waypoints: tuple[Waypoint, ...] = ()
+    ego_xy_m: tuple[float, float] = (0.0, 0.0)
+    llm_action: Action | None = None
+    executed: Action | None = None
+    fast_path: bool | None = None
+
+
+@dataclass
+class Decision:
+    """What a driver decided for one period, and the calls it took."""
+
+    action: Action
+    waypoints: Sequence[Waypoint] | None = None
+    calls: list[CallRecord] = field(default_factory=list)
+
+    @property
+    def latency_ms(self) -> float:
+        """Total service latency of this decision [ms] (0 for in-process baselines)."""
+        return sum(c.latency_ms for c in self.calls)
+
+
+#: (observation, direction of the lane change in progress or None) -> decision
+Driver = Callable[[Observation, Action | None], Decision]
+
+
+def _timed(fn: Callable[[], object]) -> tuple[object, float]:
+    t0 = time.perf_counter()
+    out = fn()
+    return out, (time.perf_counter() - t0) * 1e3
+
+
+def service_driver(mode: Mode, client: HighwayClient) -> Driver:
+    """A driver that asks the service, as ``mode`` prescribes."""
+
+    def drive(obs: Observation, changing: Action | None) -> Decision:
+        decided, ms = _timed(lambda: client.decide(obs))
+        d = Decision(action=decided.action)  # type: ignore[attr-defined]
+        d.calls.append(CallRecord("decide", obs.time_s, ms, d.action,
+                                  ego_xy_m=(obs.ego.x_m, obs.ego.y_m)))
+        # The paper plans explicitly only for lane changes (LK keeps IDM + PID); while a
+        # change is under way and the DQN says LK, the LLM keeps planning that change.
+        plan_action = d.action if d.action is not Action.LK else changing
+        if mode is Mode.RL_LLM_TRAJECTORY and plan_action is not None:
+            plan, ms = _timed(lambda: client.plan(obs, plan_action))
+            d.waypoints = plan.waypoints  # type: ignore[attr-defined]
+            d.calls.append(CallRecord(
+                "plan", obs.time_s, ms, plan_action, source=plan.source,  # type: ignore[attr-defined]
+                valid=plan.validation.passed and plan.source is PlanSource.LLM,  # type: ignore[attr-defined]
+                failed_checks=tuple(plan.validation.failed_checks),  # type: ignore[attr-defined]
+                reason=plan.reason, waypoints=tuple(plan.waypoints),  # type: ignore[attr-defined]
+                ego_xy_m=(obs.ego.x_m, obs.ego.y_m)))
+        elif mode is Mode.RL_IDM_LLM_SAFETY:
+            proposed = d.action
+            safe, ms = _timed(lambda: client.safety_check(obs, proposed))
+            d.action = safe.executed_action  # type: ignore[attr-defined]
+            d.calls.append(CallRecord(
+                "safety-check", obs.time_s, ms, proposed, source=safe.source,  # type: ignore[attr-defined]
+                valid=None if safe.fast_path else safe.llm_action is not None,  # type: ignore[attr-defined]
+                reason=safe.reason, llm_action=safe.llm_action,  # type: ignore[attr-defined]
+                executed=safe.executed_action, fast_path=safe.fast_path,  # type: ignore[attr-defined]
+                ego_xy_m=(obs.ego.x_m, obs.ego.y_m)))
+        return d
+
+    return drive
+
+
+def baseline_driver(mode: Mode) -> Driver:
+    """An in-process baseline driver (no service)."""
+    from sim.policies import IDMKeepLane, MobilPolicy
+
+    policy = IDMKeepLane() if mode is Mode.IDM else MobilPolicy()
+
+    def drive(obs: Observation, changing: Action | None) -> Decision:
+        return Decision(action=policy(obs))
+
+    return drive

@@ -1,0 +1,152 @@
+"""The experiment's report: Markdown with Table I, per-mode charts, the planned-vs-driven
+trajectory (the paper's Fig. 4), a strip of frames of one lane change with the LLM's
+reason under each (the paper's Fig. 5), an animated GIF of one episode, and the LLM
+validity / fallback rates."""
+
+from __future__ import annotations
+
+import datetime as dt
+import platform
+import textwrap
+from pathlib import Path
+
+import numpy as np
+
+from sim.data.highd import Recording
+from sim.experiment.modes import Mode
+from sim.experiment.runner import EpisodeResult, PlanFrame
+from sim.experiment.table import ModeSummary, table_rows
+
+#: Frames in the lane-change strip (the paper shows six).
+STRIP_FRAMES = 6
+
+
+def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def plot_mode_charts(summaries: list[ModeSummary], path: Path) -> Path:
+    """Bars per mode: ego-at-fault collisions and rear-endings per episode, mean velocity,
+    and service time per decision (with standard deviations)."""
+    from matplotlib.figure import Figure
+
+    labels = [s.mode.paper_label for s in summaries]
+    x = np.arange(len(summaries))
+    fig = Figure(figsize=(12, 3.8), constrained_layout=True)
+    a1, a2, a3 = fig.subplots(1, 3)
+    w = 0.38
+    a1.bar(x - w / 2, [s.collisions["ego_at_fault"]["mean"] for s in summaries], w,
+           yerr=[s.collisions["ego_at_fault"]["std"] for s in summaries], label="ego at fault", color="tab:red")
+    a1.bar(x + w / 2, [s.collisions["rear_ended"]["mean"] for s in summaries], w,
+           yerr=[s.collisions["rear_ended"]["std"] for s in summaries], label="rear-ended", color="tab:gray")
+    a1.set_ylabel("collisions / episode")
+    a1.legend(fontsize=8)
+    a2.bar(x, [s.velocity_kmh["mean"] for s in summaries], yerr=[s.velocity_kmh["std"] for s in summaries],
+           color="tab:blue")
+    a2.set_ylabel("mean velocity [km/h]")
+    lat = [s.decision_latency_s["p50"] * 1e3 if s.mode.uses_service else 0.0 for s in summaries]
+    a3.bar(x, lat, color="tab:green")
+    a3.set_yscale("symlog", linthresh=1.0)
+    a3.set_ylabel("service time / decision, p50 [ms]")
+    for a in (a1, a2, a3):
+        a.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
+    fig.suptitle(f"per mode, N = {summaries[0].n_episodes} episodes each (bars: mean, whiskers: std)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def plot_strip(frames: list[PlanFrame], path: Path) -> Path:
+    """Frames of one lane change, each with the plan's reason under it (the paper's Fig. 5)."""
+    from matplotlib.figure import Figure
+
+    n = len(frames)
+    h, w = frames[0].image.shape[:2]
+    fig = Figure(figsize=(10, n * (10 * h / w + 1.1)), constrained_layout=True)
+    axes = np.atleast_1d(fig.subplots(n, 1))
+    for k, (ax, f) in enumerate(zip(axes, frames)):
+        ax.imshow(f.image)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        reason = textwrap.fill(f.reason.strip() or "(no reason given)", 140)
+        ax.set_xlabel(f"#{k + 1}  t = {f.time_s:.1f} s  [{f.source}]  {reason}", fontsize=7, loc="left")
+    fig.suptitle("one lane change: planned waypoints (green) and the plan's reason")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def _pick_lane_change(results: list[EpisodeResult]) -> EpisodeResult | None:
+    """The LLM-trajectory episode with the most /plan frames (ties: the first)."""
+    cands = [r for r in results if r.mode is Mode.RL_LLM_TRAJECTORY and r.plan_frames]
+    return max(cands, key=lambda r: len(r.plan_frames)) if cands else None
+
+
+def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], recordings: list[Recording],
+                 out: Path, figures: bool = True, meta: dict[str, object] | None = None) -> Path:
+    """Write ``out/report.md`` (and its figures under ``out/figures``); returns its path."""
+    out.mkdir(parents=True, exist_ok=True)
+    fig_dir = out / "figures"
+    header, rows = table_rows(summaries)
+    now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    md = [
+        "# HighwayLLM closed-loop experiment\n",
+        f"Run {now} on {platform.node()} ({platform.processor() or platform.machine()}), "
+        f"recordings {[r.recording_id for r in recordings]}, "
+        + ", ".join(f"{k} {v}" for k, v in (meta or {}).items()) + ".\n",
+        "Lockstep simulation: simulated time waits for every answer, so the driving results do not "
+        "depend on machine speed; inference time is the wall-clock latency the client saw per decision "
+        "(sum of its service calls). Collisions are split: *ego at fault* (the ego hits the vehicle ahead, "
+        "side-swipes, or leaves the road) and *rear-ended* (a replayed vehicle, which cannot react, runs "
+        "into the ego). Values are mean ± standard deviation over episodes; the paper's figures in brackets.\n",
+        "## Table I\n",
+        _markdown_table(header, rows) + "\n",
+    ]
+    rate_rows = [[s.mode.paper_label, ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
+                                                  for k, v in s.rates.items())]
+                 for s in summaries if s.rates]
+    if rate_rows:
+        md += ["## LLM validity and fallback\n",
+               "`llm_valid_share`: share of /plan answers that came from the LLM and passed validation; "
+               "`fallback_share`: share replaced by the deterministic planner. `fast_path_share`: "
+               "/safety-check calls answered without the LLM (LK proposed); `agreement_share`: consulted "
+               "calls whose executed action is the proposed one.\n",
+               _markdown_table(["mode", "rates"], rate_rows) + "\n"]
+    endpoint_rows = [[s.mode.paper_label, e, f"{v['p50']:.2f}", f"{v['p95']:.2f}", str(v["n"])]
+                     for s in summaries for e, v in s.endpoint_latency_ms.items()]
+    if endpoint_rows:
+        md += ["## Per-call latency [ms] (client-seen)\n",
+               _markdown_table(["mode", "endpoint", "p50", "p95", "calls"], endpoint_rows) + "\n"]
+    if figures:
+        md.append("## Figures\n")
+        md.append(f"![per-mode charts]({plot_mode_charts(summaries, fig_dir / 'modes.png').relative_to(out)})\n")
+        lc = _pick_lane_change(results)
+        kept = [r for r in results if r.episode is not None]
+        if kept:
+            from sim.plots import plot_trajectory
+
+            best = lc if lc is not None and lc.episode is not None else kept[0]
+            p = plot_trajectory(best.episode, fig_dir / "planned_vs_driven.png")  # type: ignore[arg-type]
+            md.append("Planned waypoints (green) vs the driven path (black) and the recorded human "
+                      f"(red), the paper's Fig. 4:\n\n![planned vs driven]({p.relative_to(out)})\n")
+        if lc is not None:
+            p = plot_strip(lc.plan_frames[:STRIP_FRAMES], fig_dir / "lane_change_strip.png")
+            md.append(f"One lane change with the reason under each frame, the paper's Fig. 5:\n\n"
+                      f"![lane change]({p.relative_to(out)})\n")
+            md.append("Sample reasons:\n")
+            md += [f"- t = {f.time_s:.1f} s [{f.source}]: {f.reason.strip()}" for f in lc.plan_frames[:STRIP_FRAMES]]
+            md.append("")
+        gif = next((r for r in results if r.gif_frames), None)
+        if gif is not None:
+            from sim.render import write_gif
+
+            p = write_gif(gif.gif_frames, fig_dir / "episode.gif", fps=5.0)
+            md.append(f"One episode ({gif.mode.value}, recording {gif.recording_id}, ego {gif.ego_id}), "
+                      f"5 frames per simulated second:\n\n![episode]({p.relative_to(out)})\n")
+    md.append("Raw data: `episodes.csv` (one row per episode), `calls.csv` (one row per service call, "
+              "with reasons), `summary.json`.\n")
+    path = out / "report.md"
+    path.write_text("\n".join(md))
+    return path

@@ -1,0 +1,147 @@
+"""The SUMO generator end to end, and the shipped sample.
+
+Generation needs eclipse-sumo (the ``sumo`` extra, installed in CI); the sample tests
+need nothing but the reader.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from service.cli import main
+from sim.data.highd import TRACKS_COLUMNS, find_recordings, read_recording
+from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS, sample_recordings
+from sim.data.sumo import ScenarioConfig, sumo_available
+
+needs_sumo = pytest.mark.skipif(not sumo_available(), reason="eclipse-sumo is not installed")
+
+# Lateral motion per frame at 25 Hz: SUMO's lane changes move at most 1 m/s (0.04 m).
+MAX_DY_PER_FRAME_M = 0.2
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny recording made through the CLI: 400 m, 40 s, dense enough to change lanes."""
+    if not sumo_available():
+        pytest.skip("eclipse-sumo is not installed")
+    out = tmp_path_factory.mktemp("sumo")
+    code = main(["data", "generate", "--out", str(out), "--recordings", "1", "--first-id", "7",
+                 "--lanes", "3", "--length-m", "400", "--duration-s", "40",
+                 "--density-veh-per-km-lane", "10", "--truck-share", "0.2", "--seed", "3"])
+    assert code == 0
+    return out
+
+
+def _assert_continuous_lane_changes(tracks: pd.DataFrame) -> int:
+    """Every frame-to-frame lateral step is small; returns how many lane changes were seen."""
+    t = tracks.sort_values(["id", "frame"])
+    same = t["id"].diff().to_numpy() == 0
+    dy = np.abs(t["y_m"].diff().to_numpy())[same]
+    assert dy.max() < MAX_DY_PER_FRAME_M, f"lateral jump of {dy.max():.2f} m in one frame"
+    lane = t["laneId"].to_numpy()
+    changes = np.flatnonzero(same & (np.r_[0, np.diff(lane)] != 0))
+    for i in changes:
+        # Around the crossing the vehicle is moving sideways: y before and after differ
+        # by far less than a lane, and it keeps moving over several frames.
+        window = t["y_m"].to_numpy()[max(i - 12, 0):i + 12]
+        ids = t["id"].to_numpy()[max(i - 12, 0):i + 12]
+        window = window[ids == ids[12 if i >= 12 else i]]
+        assert 0.2 < np.ptp(window) < 3.0, "a lane change must pass through intermediate positions"
+    return len(changes)
+
+
+@pytest.mark.slow
+@needs_sumo
+def test_generated_recording_reads_back_with_every_column(generated: Path) -> None:
+    files = find_recordings(generated)
+    assert [f.recording_id for f in files] == [7]
+    assert files[0].tracks.name == "07_tracks.csv.gz"
+    raw = pd.read_csv(files[0].tracks)
+    assert tuple(raw.columns) == TRACKS_COLUMNS
+    rec = read_recording(files[0])
+    assert rec.frame_rate_hz == 25 and rec.speed_limit_mps is None
+    assert rec.tracks["frame"].min() == 1 and rec.tracks["frame"].max() == 40 * 25
+    assert {cw.n_lanes for cw in rec.carriageways.values()} == {3}
+    np.testing.assert_allclose(np.diff(rec.carriageways[2].lane_markings_y_m), 3.75)
+    v = rec.vehicles
+    assert len(v) >= 20 and set(v["drivingDirection"]) == {1, 2} and set(v["class"]) == {"Car", "Truck"}
+    assert int(rec.meta["numVehicles"]) == len(v)
+    # Everyone drives forward in the road frame, at motorway speeds, inside the section.
+    t = rec.tracks
+    assert (t["vx_mps"] > 0).all() and t["vx_mps"].median() > 20
+    assert t["x_m"].min() >= 0 and t["x_m"].max() <= 400
+    assert (t["lane"] >= 0).all(), "every vehicle is on a lane of its carriageway"
+    assert set(t["laneId"]) <= {2, 3, 4, 6, 7, 8}
+    # Neighbour ids and headways are filled in (not all zero) and consistent.
+    assert (t["precedingId"] > 0).mean() > 0.3 and (t["leftFollowingId"] > 0).any()
+    with_pre = t["precedingId"] > 0
+    assert (t.loc[with_pre, "dhw"] >= 0).all() and (t.loc[~with_pre, "dhw"] == 0).all()
+    assert np.allclose(t.loc[with_pre & (t["dhw"] > 0), "thw"],
+                       t.loc[with_pre & (t["dhw"] > 0), "dhw"] / t.loc[with_pre & (t["dhw"] > 0), "vx_mps"],
+                       atol=0.02)
+    # Meta agrees with the tracks.
+    counts = t.groupby("id")["laneId"].apply(lambda s: int((s.diff().fillna(0) != 0).sum()))
+    assert (counts == v.loc[counts.index, "numLaneChanges"]).all()
+
+
+@pytest.mark.slow
+@needs_sumo
+def test_generated_lane_changes_move_continuously(generated: Path) -> None:
+    rec = read_recording(find_recordings(generated)[0])
+    assert _assert_continuous_lane_changes(rec.tracks) >= 1, "the seeded scenario has lane changes"
+
+
+@needs_sumo
+def test_generate_rejects_bad_settings(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["data", "generate", "--out", str(tmp_path), "--recordings", "0"]) == 2
+    assert "--recordings" in capsys.readouterr().err
+    assert main(["data", "generate", "--out", str(tmp_path), "--truck-share", "1.5"]) == 2
+    assert "truck_share" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_scenario_config_validates() -> None:
+    with pytest.raises(ValueError, match="n_lanes"):
+        ScenarioConfig(n_lanes=0)
+    with pytest.raises(ValueError, match="density"):
+        ScenarioConfig(density_veh_per_km_lane=1000.0)
+    cfg = ScenarioConfig(n_lanes=2, median_m=4.0)
+    assert cfg.upper_markings_m.tolist() == [8.0, 11.75, 15.5]
+    assert cfg.lower_markings_m.tolist() == [19.5, 23.25, 27.0]
+
+
+# ---------------------------------------------------------------------------------
+# The shipped sample (no SUMO needed)
+# ---------------------------------------------------------------------------------
+
+def test_sample_split_is_disjoint_and_complete() -> None:
+    assert TRAIN_IDS and HELDOUT_IDS and not set(TRAIN_IDS) & set(HELDOUT_IDS)
+    assert [f.recording_id for f in sample_recordings("train")] == list(TRAIN_IDS)
+    assert [f.recording_id for f in sample_recordings("heldout")] == list(HELDOUT_IDS)
+    assert [f.recording_id for f in sample_recordings("all")] == sorted(TRAIN_IDS + HELDOUT_IDS)
+    assert [f.recording_id for f in find_recordings(SAMPLE_DIR)] == sorted(TRAIN_IDS + HELDOUT_IDS)
+    with pytest.raises(ValueError, match="split"):
+        sample_recordings("test")  # type: ignore[arg-type]
+
+
+def test_sample_is_small_enough_to_ship() -> None:
+    total = sum(p.stat().st_size for p in SAMPLE_DIR.glob("*.csv.gz"))
+    assert total < 15e6, f"the sample is {total / 1e6:.1f} MB"
+    assert (SAMPLE_DIR / "README.md").exists()
+
+
+@pytest.mark.slow
+def test_sample_reads_and_looks_like_a_motorway() -> None:
+    for files in sample_recordings("all"):
+        rec = read_recording(files)
+        v, t = rec.vehicles, rec.tracks
+        assert rec.frame_rate_hz == 25 and {cw.n_lanes for cw in rec.carriageways.values()} == {3}
+        assert len(v) >= 100 and set(v["drivingDirection"]) == {1, 2}
+        # Many vehicles cross the whole 1000 m section (ego episodes need ~1000 m).
+        assert (v["traveledDistance"] > 900).sum() >= 50
+        assert v["numLaneChanges"].sum() >= 10
+        _assert_continuous_lane_changes(t)

@@ -56,7 +56,7 @@ def _episode_config(max_time_s: float | None):  # -> EpisodeConfig
 
     from sim.episode import EpisodeConfig
 
-    cfg = EpisodeConfig()
+    cfg = EpisodeConfig(record_trace=False)  # no per-tick trace: nothing here plots or renders it
     if max_time_s is not None:
         if max_time_s <= 0:
             raise ValueError(f"--max-time-s must be positive, got {max_time_s}")
@@ -84,9 +84,8 @@ def _train(args: argparse.Namespace) -> int:
     ep_cfg = _episode_config(args.max_time_s)
     t0 = time.perf_counter()
     recordings = {r.recording_id: r for r in read_folder(folder, ids)}
-    env = HighwayEnv(recordings, n_episodes=cfg.n_train_episodes, seed=cfg.seed, episode_config=ep_cfg,
-                     reward=reward)
-    log.info("training on recordings %s of %s: %d (recording, ego) pairs", ids, folder, len(env.pool))
+    env = HighwayEnv(recordings, seed=cfg.seed, episode_config=ep_cfg, reward=reward)
+    log.info("training on recordings %s of %s: %d candidate egos", ids, folder, len(env.pool))
     extra = {"reward": dataclasses_asdict(reward), "episode": _jsonable(ep_cfg),
              "train_recordings": ids, "data": str(folder)}
     result = train_dqn(cfg, env, args.out, extra_config=extra)

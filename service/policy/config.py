@@ -43,12 +43,10 @@ class DQNConfig:
     """Hidden layer widths of the Q-network."""
     max_grad_norm: float = 10.0
     """Gradient-norm clip."""
-    n_train_episodes: int = 3_000
-    """Size of the seeded pool of (recording, ego) training episodes."""
 
     def __post_init__(self) -> None:
         positive = ("total_steps", "learning_rate", "buffer_size", "batch_size", "train_frequency",
-                    "target_update_interval", "max_grad_norm", "n_train_episodes")
+                    "target_update_interval", "max_grad_norm")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"DQNConfig.{name} must be positive, got {getattr(self, name)}")
@@ -68,7 +66,9 @@ class RewardConfig:
     """Weights of the reward terms (see the module docstring)."""
 
     target_speed_mps: float = 36.0
-    """Speed [m/s] at which the speed reward saturates at speed_weight (130 km/h)."""
+    """Speed [m/s] at which the speed reward saturates at speed_weight (130 km/h, IDM's v0)."""
+    min_speed_mps: float = 20.0
+    """Speed [m/s] at which the speed reward is 0 (72 km/h): the reward is linear in between."""
     speed_weight: float = 1.0
     """Weight of the normalised-speed reward per decision."""
     collision_penalty: float = 30.0
@@ -92,5 +92,5 @@ class RewardConfig:
         for k, v in asdict(self).items():
             if not math.isfinite(v) or v < 0:
                 raise ValueError(f"RewardConfig.{k} must be finite and >= 0, got {v}")
-        if self.target_speed_mps <= 0 or self.thw_safe_s <= 0 or self.ttc_safe_s <= 0:
-            raise ValueError("RewardConfig target_speed_mps, thw_safe_s and ttc_safe_s must be > 0")
+        if self.target_speed_mps <= self.min_speed_mps or self.thw_safe_s <= 0 or self.ttc_safe_s <= 0:
+            raise ValueError("RewardConfig: need target_speed_mps > min_speed_mps, thw_safe_s > 0, ttc_safe_s > 0")

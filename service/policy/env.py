@@ -3,11 +3,13 @@
 Each ``step`` is one decision period of ``sim.episode.Episode``: the chosen meta-action
 is carried out by the simulator (IDM longitudinal, PID lateral, at the recording's
 25 Hz) while the recorded vehicles follow their tracks.  ``reset`` draws the next
-(recording, ego) pair from a seeded pool of the TRAINING recordings only.
+(recording, ego) pair from the episode pool (by default every candidate ego of the
+recordings given, which the CLI restricts to the TRAINING recordings).
 
 Reward per decision (all weights in :class:`RewardConfig`):
 
-* ``+ speed_weight * clip(mean_speed / target_speed, 0, 1)``: progress at high speed;
+* ``+ speed_weight * clip((mean_speed - min_speed) / (target_speed - min_speed), 0, 1)``:
+  progress at high speed (the offset makes the few m/s between lanes a clear signal);
 * ``- collision_penalty`` when the ego causes a collision (rear-ends someone, side-swipes,
   leaves the road), ``- rear_ended_penalty`` when a replayed car runs into it (replayed
   cars do not react, so this is only partly the ego's doing: cutting in closely);
@@ -55,7 +57,8 @@ def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig) -> dict[str, float
     thw = outcome.min_thw_s
     ttc = outcome.min_ttc_s
     return {
-        "speed": cfg.speed_weight * float(np.clip(outcome.mean_speed_mps / cfg.target_speed_mps, 0.0, 1.0)),
+        "speed": cfg.speed_weight * float(np.clip((outcome.mean_speed_mps - cfg.min_speed_mps)
+                                                  / (cfg.target_speed_mps - cfg.min_speed_mps), 0.0, 1.0)),
         "collision": -cfg.collision_penalty * at_fault - cfg.rear_ended_penalty * rear_ended,
         "lane_change": -cfg.lane_change_cost * bool(outcome.lane_change_started),
         "headway": (-cfg.headway_penalty * (1.0 - max(thw, 0.0) / cfg.thw_safe_s)
@@ -82,7 +85,7 @@ class HighwayEnv:
     obs_dim = OBS_DIM
     n_actions = len(ACTION_ORDER)
 
-    def __init__(self, recordings: Mapping[int, Recording], *, n_episodes: int = 1000, seed: int = 0,
+    def __init__(self, recordings: Mapping[int, Recording], *, n_episodes: int | None = None, seed: int = 0,
                  episode_config: EpisodeConfig | None = None, reward: RewardConfig | None = None,
                  pool: Sequence[tuple[int, int]] | None = None) -> None:
         if not recordings:
@@ -90,7 +93,10 @@ class HighwayEnv:
         self.recordings = dict(recordings)
         self.episode_config = episode_config or EpisodeConfig()
         self.reward_config = reward or RewardConfig()
-        if pool is None:
+        if pool is None and n_episodes is None:  # every candidate ego
+            pool = [(rid, int(e)) for rid, rec in sorted(self.recordings.items())
+                    for e in Episode.candidate_egos(rec, self.episode_config)]
+        elif pool is None:
             pool = Episode.sample(list(self.recordings.values()), n_episodes, seed, self.episode_config)
         self.pool = [(int(r), int(e)) for r, e in pool]
         if not self.pool:

@@ -22,7 +22,7 @@ IDX = {a: i for i, a in enumerate(ACTION_ORDER)}
 
 
 def _outcome(**kw: object) -> SimpleNamespace:
-    base = dict(collisions=(), invalid_action=False, lane_change_started=False, mean_speed_mps=18.0,
+    base = dict(collisions=(), invalid_action=False, lane_change_started=False, mean_speed_mps=28.0,
                 min_ttc_s=float("inf"), min_thw_s=float("inf"))
     return SimpleNamespace(**{**base, **kw})
 
@@ -32,6 +32,7 @@ def test_reward_terms_as_documented() -> None:
     assert reward_terms(_outcome(), r) == pytest.approx(
         {"speed": 0.5, "collision": 0.0, "lane_change": 0.0, "headway": 0.0, "ttc": 0.0, "invalid": 0.0})
     assert reward_terms(_outcome(mean_speed_mps=50.0), r)["speed"] == 1.0  # saturates
+    assert reward_terms(_outcome(mean_speed_mps=10.0), r)["speed"] == 0.0
     t = reward_terms(_outcome(min_thw_s=0.5, min_ttc_s=1.5, lane_change_started=True, invalid_action=True), r)
     assert t["headway"] == pytest.approx(-0.5 * r.headway_penalty)
     assert t["ttc"] == pytest.approx(-0.5 * r.ttc_penalty)
@@ -57,7 +58,7 @@ def test_free_road_is_truncated_not_terminated(scene: SceneFactory) -> None:
         assert np.all(np.abs(obs) <= 1.0)
         terms = info["reward_terms"]
         assert reward == pytest.approx(sum(terms.values()))
-        assert terms["speed"] == pytest.approx(min(info["outcome"].mean_speed_mps / 36.0, 1.0))
+        assert terms["speed"] == pytest.approx(np.clip((info["outcome"].mean_speed_mps - 20.0) / 16.0, 0.0, 1.0))
         assert {k: v for k, v in terms.items() if k != "speed"} == dict.fromkeys(
             ("collision", "lane_change", "headway", "ttc", "invalid"), 0.0)
         if terminated or truncated:
@@ -130,5 +131,7 @@ def test_reset_draws_from_the_seeded_pool(scene: SceneFactory) -> None:
     drawn_a = [(a.reset(seed=9 if i == 0 else None), a.current)[1] for i in range(5)]
     drawn_b = [(b.reset(seed=9 if i == 0 else None), b.current)[1] for i in range(5)]
     assert drawn_a == drawn_b
+    every = HighwayEnv({1: rec}, episode_config=CFG)  # default: every candidate ego
+    assert sorted(e for _, e in every.pool) == list(range(1, 7))
     with pytest.raises(ValueError, match="not given"):
         HighwayEnv({1: rec}, pool=[(2, 1)], episode_config=CFG)

@@ -16,6 +16,9 @@ ARG PYTHON_IMAGE=python:3.11-slim-bookworm
 # ---------------------------------------------------------------------------- builder
 FROM ${PYTHON_IMAGE} AS builder
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1
+# Unpinned apt packages: the base image pins the Debian release, and security updates
+# replace exact versions (a pinned one disappears from the mirror and breaks the build).
+# hadolint ignore=DL3008
 RUN apt-get update \
  && apt-get install -y --no-install-recommends build-essential cmake \
  && rm -rf /var/lib/apt/lists/*
@@ -40,6 +43,7 @@ ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 \
     HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 \
     HIGHWAYLLM_KB_DIR=/opt/highwayllm/kb
 # libgomp1: OpenMP runtime of llama.cpp, FAISS and torch.
+# hadolint ignore=DL3008
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libgomp1 \
  && rm -rf /var/lib/apt/lists/*
@@ -59,7 +63,7 @@ RUN mkdir -p /opt/highwayllm/models \
 RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin highwayllm \
  && mkdir -p /opt/highwayllm/kb /data/out \
  && chown -R highwayllm:highwayllm /opt/highwayllm/kb /data/out
-USER highwayllm
+USER 10001:10001
 WORKDIR /home/highwayllm
 # Fails the build loudly when the shipped sample is missing from the wheel.
 RUN highwayllm data info \

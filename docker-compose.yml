@@ -103,12 +103,14 @@ services:
       planner:
         condition: service_healthy
     environment:
-      # The client's key (the same secret the planner checks).
+      # The client's key (the same secret the planner checks); `--api-key` defaults to it.
       HIGHWAYLLM_API_KEY: ${HIGHWAYLLM_API_KEY:?set HIGHWAYLLM_API_KEY (see .env.example)}
     command: ["highwayllm", "experiment",
               "--service-url", "${EXPERIMENT_SERVICE_URL:-http://planner:8000}",
-              "--episodes", "${EXPERIMENT_EPISODES:-5}"]
-    # Reports land in the working folder, kept in a named volume.
+              "--episodes", "${EXPERIMENT_EPISODES:-5}",
+              "--out", "/data/out/experiment"]
+    # The table, CSV/JSON and report land in a named volume; to get them on the host, mount a
+    # folder that uid 10001 may write instead:  ... run --rm -v "$PWD/out:/data/out" experiment
     working_dir: /data/out
     volumes:
       - experiment-out:/data/out

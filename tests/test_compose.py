@@ -155,6 +155,9 @@ def test_experiment_drives_the_planner(config: dict[str, Any]) -> None:
     assert cmd[:2] == ["highwayllm", "experiment"]
     assert cmd[cmd.index("--service-url") + 1] == "http://planner:8000"
     assert int(cmd[cmd.index("--episodes") + 1]) >= 1
+    out = cmd[cmd.index("--out") + 1]
+    (volume,) = exp["volumes"]
+    assert out.startswith(volume.split(":")[1] + "/"), "the report must land in the volume"
     assert exp["depends_on"]["planner"] == {"condition": "service_healthy"}
     assert exp["environment"]["HIGHWAYLLM_API_KEY"]  # the client needs the key too
 

@@ -54,7 +54,7 @@ def _run(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
 
-    from client.http import HighwayClient
+    from client.http import HighwayClient, HighwayError
     from service.cli import CLIError
     from sim.data.highd import read_folder
     from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
@@ -72,14 +72,17 @@ def _run(args: argparse.Namespace) -> int:
     modes = args.modes or ExperimentConfig().modes
     config = ExperimentConfig(modes=modes, episodes=args.episodes, seed=args.seed,
                               episode=EpisodeConfig(max_time_s=args.max_time_s), figures=not args.no_figures)
-    console = Console()
+    console = Console(width=160)  # Table I has six columns; a pipe gets 80 otherwise
     client = None
-    if any(m.uses_service for m in modes):
-        client = HighwayClient(args.service_url, api_key=args.api_key, timeout=args.timeout_s)
-        ready = client.readyz()
-        console.print(f"service {args.service_url}: {ready}")
     try:
+        if any(m.uses_service for m in modes):
+            client = HighwayClient(args.service_url, api_key=args.api_key, timeout=args.timeout_s)
+            ready = client.readyz()
+            console.print(f"service {args.service_url}: {'ready' if ready.ready else 'DEGRADED'} {ready.body}")
         results = run_experiment(recordings, config, client)
+    except HighwayError as exc:
+        raise CLIError(f"planning service at {args.service_url}: {exc} (start it with `highwayllm serve` "
+                       "or pass --service-url)") from exc
     finally:
         if client is not None:
             client.close()

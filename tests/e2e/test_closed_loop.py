@@ -1,0 +1,112 @@
+"""End to end: real uvicorn on loopback, real Redis, the local LLM, every mode through the client.
+
+The service runs as a separate process (``highwayllm serve``) on a free port with a
+knowledge base built from the shipped sample's training recordings; the simulator
+drives one short held-out episode of each mode through ``client.http``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from client.http import HighwayClient
+from client.models import Action, PlanSource
+from service.cli import main as cli_main
+from sim.data.highd import read_folder
+from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
+from sim.episode import Episode, EpisodeConfig
+from sim.experiment.modes import Mode
+from sim.experiment.runner import ExperimentConfig, run_experiment
+from sim.experiment.table import summarise
+
+pytestmark = [pytest.mark.slow, pytest.mark.llm, pytest.mark.redis]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def service_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    kb = tmp_path_factory.mktemp("kb")
+    assert cli_main(["kb", "build", "--out", str(kb)]) == 0
+    port = _free_port()
+    env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb), "HIGHWAYLLM_LLM_BACKEND": "local",
+           "HIGHWAYLLM_REDIS_URL": "redis://127.0.0.1:6379/0", "OMP_NUM_THREADS": "1"}
+    log = (kb / "service.log").open("wb")
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port),
+                             "--no-access-log"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120
+        with HighwayClient(url, timeout=2.0) as c:
+            while True:
+                if proc.poll() is not None:
+                    pytest.fail(f"service exited {proc.returncode}: {(kb / 'service.log').read_text()[-2000:]}")
+                try:
+                    if c.readyz().ready:
+                        break
+                except Exception:  # noqa: BLE001 - not up yet
+                    pass
+                if time.monotonic() > deadline:
+                    pytest.fail("service not ready within 120 s")
+                time.sleep(0.5)
+        yield url
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+        log.close()
+
+
+def test_every_mode_drives_an_episode_through_the_service(service_url: str) -> None:
+    recordings = read_folder(SAMPLE_DIR, list(HELDOUT_IDS))
+    config = ExperimentConfig(modes=tuple(Mode), episodes=1, seed=3,
+                              episode=EpisodeConfig(max_time_s=15.0), figures=False)
+    with HighwayClient(service_url, timeout=30.0) as client:
+        results = run_experiment(recordings, config, client)
+    assert [r.mode for r in results] == list(Mode)
+    for r in results:
+        m = r.metrics
+        assert m["decisions"] >= 5, r.mode
+        assert 20.0 < float(m["mean_speed_kmh"]) < 200.0, (r.mode, m["mean_speed_kmh"])  # type: ignore[arg-type]
+        for k, v in m.items():
+            assert not (isinstance(v, float) and math.isnan(v)), (r.mode, k)
+        if r.mode.uses_service:
+            # Every decision was answered: one /decide per decision, all with a latency.
+            decides = [c for c in r.calls if c.endpoint == "decide"]
+            assert len(decides) == m["decisions"] == len(r.decision_latency_ms)
+            assert all(c.latency_ms > 0 for c in r.calls)
+        if r.mode is Mode.RL_IDM_LLM_SAFETY:
+            assert len([c for c in r.calls if c.endpoint == "safety-check"]) == m["decisions"]
+    summaries = summarise(results)
+    assert {s.mode for s in summaries} == set(Mode)
+
+
+def test_lane_change_plan_and_safety_check_through_the_local_llm(service_url: str) -> None:
+    """The DQN may never change lanes in a short episode: ask for one explicitly."""
+    rec = read_folder(SAMPLE_DIR, [HELDOUT_IDS[0]])[0]
+    (rid, ego), = Episode.sample([rec], 1, seed=1)
+    episode = Episode(rec, ego)
+    obs = episode.observe()
+    action = next(a for a in episode.valid_actions() if a is not Action.LK)
+    with HighwayClient(service_url, timeout=30.0) as client:
+        plan = client.plan(obs, action)
+        safe = client.safety_check(obs, action)
+    assert plan.source in (PlanSource.LLM, PlanSource.FALLBACK)
+    assert plan.llm is not None and "SmolLM2" in plan.llm.model
+    assert len(plan.waypoints) == 3 and all(w.x_m > obs.ego.x_m for w in plan.waypoints)
+    assert plan.source is PlanSource.LLM or plan.validation.failed_checks, "a fallback names its failed checks"
+    assert not safe.fast_path and safe.llm is not None
+    assert safe.executed_action in (action, Action.LK)
+    assert safe.agreed == (safe.executed_action is action)

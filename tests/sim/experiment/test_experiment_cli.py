@@ -1,0 +1,50 @@
+"""The experiment command on the in-process baselines: table, raw data and report."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from service.cli import main as cli_main
+from sim.experiment.modes import Mode
+from sim.experiment.table import EGO_AT_FAULT_KINDS
+
+
+def test_experiment_cli_writes_table_csv_json_and_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "exp"
+    rc = cli_main(["experiment", "--modes", "idm,mobil", "--episodes", "2", "--max-time-s", "20",
+                   "--out", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "IDM+MOBIL" in printed and "mean velocity [km/h]" in printed
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    assert [r["mode"] for r in rows] == ["idm", "idm", "mobil", "mobil"]
+    # Both modes drive the same seeded episodes.
+    assert [(r["recording"], r["ego"]) for r in rows[:2]] == [(r["recording"], r["ego"]) for r in rows[2:]]
+    summary = json.loads((out / "summary.json").read_text())
+    assert [m["mode"] for m in summary["modes"]] == ["idm", "mobil"]
+    for m in summary["modes"]:
+        assert 30.0 < m["velocity_kmh"]["mean"] < 200.0
+        assert set(EGO_AT_FAULT_KINDS) <= set(m["collisions"])
+    report = (out / "report.md").read_text()
+    assert "## Table I" in report and "figures/modes.png" in report and "figures/episode.gif" in report
+    assert (out / "figures" / "modes.png").stat().st_size > 1000
+    assert (out / "figures" / "episode.gif").read_bytes()[:3] == b"GIF"
+
+
+def test_unknown_mode_is_a_clear_cli_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        cli_main(["experiment", "--modes", "rl-idm,warp-drive"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "unknown mode(s) ['warp-drive']" in err and Mode.RL_IDM.value in err
+
+
+def test_service_modes_need_a_reachable_service(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    rc = cli_main(["experiment", "--modes", "rl-idm", "--episodes", "1", "--service-url", "http://127.0.0.1:9",
+                   "--out", str(tmp_path)])
+    assert rc == 2
+    assert "127.0.0.1:9" in capsys.readouterr().err

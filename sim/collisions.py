@@ -85,10 +85,12 @@ class CollisionDetector:
         self._touching: set[int] = set()
         self._off_road = False
 
-    def check(self, ego: VehicleState, traffic: Traffic, time_s: float) -> list[Collision]:
-        """New collisions at this tick (empty list most of the time)."""
+    def check(self, ego: VehicleState, traffic: Traffic, time_s: float,
+              overlapping: np.ndarray | None = None) -> list[Collision]:
+        """New collisions at this tick (empty list most of the time); ``overlapping`` are the
+        indices of :func:`overlaps` when the caller has computed them already."""
         found: list[Collision] = []
-        idx = overlaps(ego, traffic)
+        idx = overlaps(ego, traffic) if overlapping is None else overlapping
         if len(idx) or self._touching:
             now = {int(traffic.ids[i]) for i in idx}
             for i in idx:

@@ -46,13 +46,14 @@ from sim.control.pid import PID, PIDGains
 from sim.control.waypoints import WaypointTracker, WaypointTrackerParams
 from sim.data.highd import Recording
 from sim.metrics import EpisodeMetrics
-from sim.sensors import lane_of, leader_index, nearest_lane, neighbour_indices, observe
+from sim.sensors import lane_of, nearest_lane, neighbour_indices, observe
 from sim.vehicle import VehicleLimits, VehicleState, step
 from sim.world import Replay, Traffic, traffic_index
 
 log = logging.getLogger(__name__)
 
 INF = float("inf")
+_NO_HITS = np.empty(0, dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -168,9 +169,12 @@ class Episode:
         self._pid = PID(config.pid)
         self._pid.reset(output=0.0)
         self._detector = CollisionDetector(self.markings_y_m[0], self.markings_y_m[-1])
+        # Per-row sums of half sizes with the ego's, for the overlap and gap tests of every tick.
+        self._half_len_all = (self.replay.column("length_m") + self.ego.length_m) / 2.0
+        self._half_wid_all = (self.replay.column("width_m") + self.ego.width_m) / 2.0
         self._traffic = self.replay.at(0)
-        self._detector.check(self.ego, self._traffic, 0.0)  # prime: contacts at the start are not reported
-        self._leader, self._gap_m = self._find_leader()
+        hits = self._scan()
+        self._detector.check(self.ego, self._traffic, 0.0, hits)  # prime: contacts at the start are not reported
 
         self._x0_m = self.ego.x_m
         self._collisions: list[Collision] = []
@@ -315,9 +319,31 @@ class Episode:
             min_ttc_s=min_ttc, min_thw_s=min_thw, lane_change_aborted=aborted, time_s=self.time_s,
             target_lane=self.target_lane)
 
-    def _find_leader(self) -> tuple[int, float]:
-        lanes = (self.lane, self.target_lane) if self.target_lane != self.lane else (self.lane,)
-        return leader_index(self.ego, self._traffic, lanes)
+    def _scan(self) -> np.ndarray:
+        """One vectorised pass over the traffic now: sets the leader (``_leader``, ``_gap_m``) and
+        returns the indices of the boxes that overlap the ego.
+
+        Same semantics as :func:`sim.collisions.overlaps` and :func:`sim.sensors.leader_index`
+        (the tests check both against each other), with the half sizes precomputed.
+        """
+        tr, ego = self._traffic, self.ego
+        lo, hi = self.replay.rows_at(self.tick)
+        if hi == lo:
+            self._leader, self._gap_m = -1, INF
+            return _NO_HITS
+        half_len = self._half_len_all[lo:hi]
+        dx = tr.x_m - ego.x_m
+        lateral = np.abs(tr.y_m - ego.y_m) < self._half_wid_all[lo:hi]
+        hits = lateral & (np.abs(dx) < half_len)
+        lane = tr.lane
+        follow = lateral | (lane == self.lane)
+        if self.target_lane != self.lane:
+            follow |= lane == self.target_lane
+        gap = np.where(follow & (dx > 0.0), dx - half_len, INF)
+        i = int(gap.argmin())
+        g = float(gap[i])
+        self._leader, self._gap_m = (i, g) if g != INF else (-1, INF)
+        return np.flatnonzero(hits) if hits.any() else _NO_HITS
 
     def _tick(self, tracker: WaypointTracker | None, tau_s: float) -> tuple[float, float]:
         """act -> step -> collisions; returns (TTC, THW) to the leader after the step."""
@@ -341,19 +367,19 @@ class Episode:
         self.tick += 1
         self.time_s = self.tick * dt
         self._traffic = tr = self.replay.at(self.tick)
-        # collisions
-        new = self._detector.check(ego, tr, self.time_s)
-        if new:
-            self._collisions.extend(new)
-        # bookkeeping
+        # bookkeeping of lanes (the leader search below needs them)
         lane = lane_of(ego.y_m, self.markings_y_m)
         if lane >= 0 and lane != self.lane:
             self._lane_changes += 1
             self.lane = lane
-        if self.lane_change_in_progress and \
+        if self.target_lane != self._origin_lane and \
                 abs(ego.y_m - self.lane_centres_y_m[self.target_lane]) < cfg.lane_change_done_m:
             self._origin_lane = self.target_lane
-        self._leader, self._gap_m = self._find_leader()
+        # collisions (and the leader for the next tick, in the same pass)
+        hits = self._scan()
+        new = self._detector.check(ego, tr, self.time_s, hits)
+        if new:
+            self._collisions.extend(new)
         ttc = thw = INF
         if self._leader >= 0:
             gap = self._gap_m
@@ -366,13 +392,18 @@ class Episode:
                 if ego.vx_mps > 0.0:
                     thw = gap / ego.vx_mps
         self._sum_vx += ego.vx_mps
-        self._min_ttc_s = min(self._min_ttc_s, ttc)
-        self._min_thw_s = min(self._min_thw_s, thw)
-        self._peak_ax = max(self._peak_ax, abs(ego.ax_mps2))
-        self._peak_ay = max(self._peak_ay, abs(ego.ay_mps2))
+        if ttc < self._min_ttc_s:
+            self._min_ttc_s = ttc
+        if thw < self._min_thw_s:
+            self._min_thw_s = thw
+        if abs(ego.ax_mps2) > self._peak_ax:
+            self._peak_ax = abs(ego.ax_mps2)
+        if abs(ego.ay_mps2) > self._peak_ay:
+            self._peak_ay = abs(ego.ay_mps2)
         if self.tick > 1:  # the first step's "previous" acceleration is the recorded one
             jerk = max(abs(ego.ax_mps2 - prev_ax), abs(ego.ay_mps2 - prev_ay)) / dt
-            self._peak_jerk = max(self._peak_jerk, jerk)
+            if jerk > self._peak_jerk:
+                self._peak_jerk = jerk
         if self._trace is not None:
             self._trace.add(self.time_s, ego, self.target_lane)
         # termination

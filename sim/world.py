@@ -112,6 +112,15 @@ class Replay:
         #: the last tick that still has recorded traffic on both sides
         self.last_tick = int(math.floor(duration_s * self.sim_rate_hz + 1e-9))
 
+    def column(self, name: str) -> np.ndarray:
+        """All rows of one column (``x_m``, ..., ``width_m``) in replay order, for per-row precomputation."""
+        return self._cols[_COLUMNS.index(name)]
+
+    def rows_at(self, tick: int) -> tuple[int, int]:
+        """The rows (``lo``, ``hi``) of :meth:`column` that :meth:`at` returns for ``tick``."""
+        k = tick if self._aligned else int(math.floor(tick * self.dt_s * self.frame_rate_hz + 1e-9))
+        return self._offsets[k], self._offsets[k + 1]
+
     def frame(self, k: int) -> Traffic:
         """The vehicles of recorded frame ``first_frame + k`` (views, no copy)."""
         lo, hi = self._offsets[k], self._offsets[k + 1]

@@ -230,3 +230,26 @@ def test_config_validation() -> None:
         EpisodeConfig(decision_period_s=0.0)
     with pytest.raises(ValueError, match="sim_rate_hz"):
         EpisodeConfig(sim_rate_hz=-1.0)
+
+
+def test_fast_scan_matches_the_reference_functions(scene: SceneFactory) -> None:
+    from sim.collisions import overlaps
+    from sim.policies import MobilPolicy
+    from sim.scenes import dense_traffic_specs
+    from sim.sensors import leader_index
+
+    rec = scene(dense_traffic_specs(40, spacing_m=25.0, seed=3), n_frames=500)
+    ep = Episode(rec, 1, EpisodeConfig(min_road_ahead_m=0.0, stop_on_collision=False))
+    checked = 0
+
+    def check(e: Episode) -> None:
+        nonlocal checked
+        lanes = (e.lane, e.target_lane) if e.target_lane != e.lane else (e.lane,)
+        assert (e._leader, e._gap_m) == leader_index(e.ego, e.traffic(), lanes)
+        np.testing.assert_array_equal(e._scan(), overlaps(e.ego, e.traffic()))
+        checked += 1
+
+    policy = MobilPolicy()
+    while not ep.done:
+        ep.apply(policy(ep.observe()), on_tick=check)
+    assert checked == ep.tick and ep.metrics().lane_changes >= 1

@@ -5,6 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 bash scripts/redis.sh
+bash scripts/ensure-docker-compose.sh  # tests validate docker-compose.yml with it
 export SDL_VIDEODRIVER=dummy HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1
 set +e
 .venv/bin/python -m pytest "$@"

@@ -88,7 +88,13 @@ def _train(args: argparse.Namespace) -> int:
     log.info("training on recordings %s of %s: %d candidate egos", ids, folder, len(env.pool))
     extra = {"reward": dataclasses_asdict(reward), "episode": _jsonable(ep_cfg),
              "train_recordings": ids, "data": str(folder)}
-    result = train_dqn(cfg, env, args.out, extra_config=extra)
+    evaluator = None
+    if cfg.eval_interval > 0:
+        from service.policy.evaluate import greedy_evaluator
+
+        # Model selection on a fixed list of TRAINING episodes (held-out ones stay unseen).
+        evaluator = greedy_evaluator(recordings, cfg.eval_episodes, cfg.seed + 1, ep_cfg)
+    result = train_dqn(cfg, env, args.out, extra_config=extra, evaluator=evaluator)
     total_s = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "history.json").write_text(json.dumps(result.history, indent=0))
@@ -99,6 +105,12 @@ def _train(args: argparse.Namespace) -> int:
     print(f"last {len(last)} episodes: return {sum(h['return'] for h in last) / n:.2f}, mean speed "
           f"{sum(h['mean_speed_mps'] for h in last) / n * 3.6:.1f} km/h, collision rate "
           f"{sum(h['collision'] for h in last) / n:.3f}")
+    if result.evaluations:
+        best = next(e for e in result.evaluations if e["step"] == result.best_step)
+        print(f"saved the network of step {result.best_step} (best of {len(result.evaluations)} greedy "
+              f"evaluations on {cfg.eval_episodes} training episodes: {best['mean_speed_kmh']:.1f} km/h, "
+              f"{best['at_fault_per_episode']:.3f} at-fault and {best['rear_ended_per_episode']:.3f} "
+              f"rear-ended collisions per episode)")
     print(f"checkpoint: {result.checkpoint}\ntraining curve: {result.plot}")
     return 0
 

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 class DQNConfig:
     """Hyper-parameters of DQN training (the field docstrings are the CLI help)."""
 
-    total_steps: int = 40_000
+    total_steps: int = 50_000
     """Environment steps (decisions) to train for."""
     seed: int = 0
     """Seed of torch, numpy, the episode pool and exploration."""
@@ -27,7 +27,7 @@ class DQNConfig:
     """Transitions per gradient step."""
     learning_starts: int = 1_000
     """Steps of pure exploration before the first gradient step."""
-    train_frequency: int = 1
+    train_frequency: int = 2
     """Environment steps between gradient steps."""
     target_update_interval: int = 500
     """Environment steps between copies of the online network into the target network."""
@@ -43,6 +43,10 @@ class DQNConfig:
     """Hidden layer widths of the Q-network."""
     max_grad_norm: float = 10.0
     """Gradient-norm clip."""
+    eval_interval: int = 5_000
+    """Steps between greedy evaluations on TRAINING-recording episodes (0: none); the best-scoring network is saved."""
+    eval_episodes: int = 100
+    """Episodes per evaluation during training (seeded, the same list every time)."""
 
     def __post_init__(self) -> None:
         positive = ("total_steps", "learning_rate", "buffer_size", "batch_size", "train_frequency",
@@ -55,6 +59,9 @@ class DQNConfig:
         for name in ("epsilon_start", "epsilon_end", "exploration_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"DQNConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.eval_interval < 0 or self.eval_episodes < 1:
+            raise ValueError(f"DQNConfig: need eval_interval >= 0 and eval_episodes >= 1, got "
+                             f"{self.eval_interval} and {self.eval_episodes}")
         if self.learning_starts < 0:
             raise ValueError(f"DQNConfig.learning_starts must be >= 0, got {self.learning_starts}")
         if not self.hidden or any(h <= 0 for h in self.hidden):

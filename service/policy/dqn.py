@@ -92,6 +92,8 @@ class TrainResult:
     checkpoint: Path | None = None
     plot: Path | None = None
     losses: list[float] = field(default_factory=list)
+    evaluations: list[dict[str, float]] = field(default_factory=list)  # step, score and figures
+    best_step: int | None = None  # step of the saved network when evaluations ran
 
 
 def _td_loss(cfg: DQNConfig, q_net: QNetwork, target_net: QNetwork,
@@ -111,12 +113,17 @@ def _td_loss(cfg: DQNConfig, q_net: QNetwork, target_net: QNetwork,
 
 def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
               extra_config: dict[str, Any] | None = None, progress: bool = True,
-              on_episode: Callable[[dict[str, float]], None] | None = None) -> TrainResult:
+              on_episode: Callable[[dict[str, float]], None] | None = None,
+              evaluator: Callable[[QNetwork], dict[str, float]] | None = None) -> TrainResult:
     """Train a Q-network on ``env``; with ``out_dir``, write ``dqn.pt`` and ``training_curve.png``.
 
     ``extra_config`` (e.g. the reward and episode settings) is stored in the checkpoint
     beside the hyper-parameters. Episode summaries come from ``info["episode"]`` at the
-    end of each episode.
+    end of each episode.  With an ``evaluator`` (greedy figures of a network, with a
+    ``score``: higher is better) and ``cfg.eval_interval`` > 0, the network is evaluated
+    every ``eval_interval`` steps and at the end, and the best-scoring one is returned
+    and saved (model selection on training recordings; DQN's greedy policy is noisy
+    from one target update to the next).
     """
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
@@ -131,6 +138,20 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
     t0 = time.perf_counter()
     obs, info = env.reset(seed=cfg.seed)
     mask = np.asarray(info["action_mask"], bool)
+    best_score, best_state = -np.inf, None
+
+    def run_evaluation(at_step: int) -> None:
+        nonlocal best_score, best_state
+        q_net.eval()
+        figures = {"step": float(at_step), **evaluator(q_net)}  # type: ignore[misc]
+        q_net.train()
+        result.evaluations.append(figures)
+        log.info("evaluation at step %d: %s", at_step, {k: round(v, 3) for k, v in figures.items()})
+        if figures["score"] > best_score:
+            best_score, result.best_step = figures["score"], at_step
+            best_state = {k: v.detach().clone() for k, v in q_net.state_dict().items()}
+
+    evaluating = evaluator is not None and cfg.eval_interval > 0
     bar = tqdm(range(cfg.total_steps), desc="dqn", unit="step", disable=not progress, mininterval=2.0)
     for step in bar:
         eps = linear_epsilon(cfg, step)
@@ -169,7 +190,13 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
                 result.losses.append(loss.item())
         if step % cfg.target_update_interval == 0:
             target_net.load_state_dict(q_net.state_dict())
+        if evaluating and step > cfg.learning_starts and (step + 1) % cfg.eval_interval == 0:
+            run_evaluation(step + 1)
     bar.close()
+    if evaluating and (not result.evaluations or result.evaluations[-1]["step"] != cfg.total_steps):
+        run_evaluation(cfg.total_steps)
+    if best_state is not None:
+        q_net.load_state_dict(best_state)
     result.wall_time_s = time.perf_counter() - t0
     q_net.eval()
 
@@ -179,10 +206,12 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
         ckpt_cfg = CheckpointConfig(
             hidden=cfg.hidden, seed=cfg.seed, hyperparameters={"dqn": hp, **(extra_config or {})},
             training={"steps": cfg.total_steps, "episodes": len(result.history),
-                      "wall_time_s": round(result.wall_time_s, 1), "torch": str(torch.__version__)})
+                      "wall_time_s": round(result.wall_time_s, 1), "torch": str(torch.__version__),
+                      "selected_step": result.best_step, "evaluations": result.evaluations})
         result.checkpoint = save_checkpoint(out_dir / "dqn.pt", q_net, ckpt_cfg)
         if result.history:
-            result.plot = plot_training_curve(result.history, out_dir / "training_curve.png")
+            result.plot = plot_training_curve(result.history, out_dir / "training_curve.png",
+                                              result.evaluations, result.best_step)
     return result
 
 
@@ -193,8 +222,10 @@ def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([head, (c[n:] - c[:-n]) / n])
 
 
-def plot_training_curve(history: list[dict[str, float]], path: Path) -> Path:
-    """PNG of episode return and mean speed [km/h] against training steps (raw + moving mean)."""
+def plot_training_curve(history: list[dict[str, float]], path: Path,
+                        evaluations: list[dict[str, float]] | None = None, best_step: int | None = None) -> Path:
+    """PNG of episode return, mean speed [km/h] and collision rate against training steps
+    (raw + moving mean), with the greedy evaluations (if any) marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -214,6 +245,15 @@ def plot_training_curve(history: list[dict[str, float]], path: Path) -> Path:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right")
+    if evaluations:
+        es = [e["step"] for e in evaluations]
+        axes[1].plot(es, [e["mean_speed_kmh"] for e in evaluations], "o-", color="C3", label="greedy evaluation")
+        axes[2].plot(es, [e["at_fault_per_episode"] for e in evaluations], "o-", color="C3",
+                     label="greedy: at-fault / episode")
+        for ax in axes[1:]:
+            if best_step is not None:
+                ax.axvline(best_step, color="C3", ls=":", lw=1)
+            ax.legend(loc="lower right")
     axes[-1].set_xlabel("training step (decisions, 1 per decision period)")
     fig.suptitle("DQN training curve")
     fig.tight_layout()

@@ -105,6 +105,39 @@ def evaluate(policy: DecisionPolicy, recordings: Mapping[int, Recording], *, n_e
     return report
 
 
+@dataclass(frozen=True)
+class SelectionScore:
+    """Model-selection score of a greedy evaluation: km/h minus weighted collisions per episode."""
+
+    at_fault_weight_kmh: float = 300.0  # one at-fault collision in 100 episodes costs 3 km/h
+    rear_ended_weight_kmh: float = 50.0
+
+    def __call__(self, mean_speed_kmh: float, at_fault_per_ep: float, rear_ended_per_ep: float) -> float:
+        return mean_speed_kmh - self.at_fault_weight_kmh * at_fault_per_ep - self.rear_ended_weight_kmh * rear_ended_per_ep
+
+
+def greedy_evaluator(recordings: Mapping[int, Recording], n_episodes: int, seed: int, config: EpisodeConfig,
+                     score: SelectionScore = SelectionScore()) -> Callable[[object], dict[str, float]]:
+    """``evaluator(q_net)`` for ``train_dqn``: the greedy policy of a torch Q-network on a fixed,
+    seeded list of episodes of ``recordings`` (give it TRAINING recordings only)."""
+    from service.policy.network import NumpyQNetwork
+    from service.policy.policy import DQNPolicy
+
+    pairs = [(int(r), int(e)) for r, e in Episode.sample(list(recordings.values()), n_episodes, seed, config)]
+
+    def run(q_net: object) -> dict[str, float]:
+        policy = DQNPolicy(NumpyQNetwork(q_net.state_dict()), version="training")  # type: ignore[attr-defined]
+        pr = run_policy("eval", lambda obs: policy.decide(obs).action, recordings, pairs, config, progress=False)
+        a = pr.aggregate
+        v = a.stats["mean_speed_kmh"].mean
+        at_fault = pr.at_fault_per_episode.mean
+        rear = a.collisions_by_kind[CollisionKind.REAR_ENDED].mean
+        return {"score": score(v, at_fault, rear), "mean_speed_kmh": v, "at_fault_per_episode": at_fault,
+                "rear_ended_per_episode": rear, "lane_changes_per_episode": a.stats["lane_changes"].mean}
+
+    return run
+
+
 def summary(report: EvaluationReport) -> dict[str, dict[str, object]]:
     """Per policy: mean (and std) of the table's figures, JSON-friendly."""
     out: dict[str, dict[str, object]] = {}

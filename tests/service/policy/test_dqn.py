@@ -62,3 +62,24 @@ def test_training_is_seeded(scene: SceneFactory) -> None:
                       progress=False).net for _ in range(2)]
     for k, v in nets[0].state_dict().items():
         torch.testing.assert_close(v, nets[1].state_dict()[k])
+
+
+@pytest.mark.slow
+def test_the_best_evaluated_network_is_kept(scene: SceneFactory) -> None:
+    rec = scene(dense_traffic_specs(12), 25 * 30)
+    env = HighwayEnv({1: rec}, n_episodes=3, seed=0,
+                     episode_config=EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0))
+    cfg = DQNConfig(total_steps=200, learning_starts=20, batch_size=16, hidden=(16,), eval_interval=50, seed=0)
+    seen: list[dict[str, torch.Tensor]] = []
+    scores = iter([1.0, 5.0, 2.0, 0.0])  # the second evaluation (step 100) is the best
+
+    def evaluator(net: QNetwork) -> dict[str, float]:
+        seen.append({k: v.clone() for k, v in net.state_dict().items()})
+        return {"score": next(scores), "mean_speed_kmh": 100.0, "at_fault_per_episode": 0.0}
+
+    result = train_dqn(cfg, env, progress=False, evaluator=evaluator)
+    assert [e["step"] for e in result.evaluations] == [50, 100, 150, 200]
+    assert result.best_step == 100
+    for k, v in result.net.state_dict().items():
+        torch.testing.assert_close(v, seen[1][k])
+    assert not torch.equal(seen[1]["net.0.weight"], seen[3]["net.0.weight"])

@@ -31,9 +31,10 @@ class LLMConfig:
     #: Positions in prompts and answers relative to the ego (x0, y0) = (0, 0);
     #: None = the backend's default (local: True, openai: False; see README).
     relative_positions: bool | None = None
-    #: Upper bounds on generated tokens (they also bound the time a call can take).
-    max_tokens_plan: int = 120
-    max_tokens_safety: int = 48
+    #: Upper bounds on generated tokens (they also bound the time a call can take); they
+    #: cover the longest answer the grammars allow (a reason can cost a token per character).
+    max_tokens_plan: int = 240
+    max_tokens_safety: int = 112
     temperature: float = 0.0  # greedy: reproducible answers
     #: llama.cpp's extra CPU buffer types (AMX tiles, weight repacking).  Off by default:
     #: on VMs that advertise AMX without enabling its tile state, llama.cpp's AMX matmul

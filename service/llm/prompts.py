@@ -12,12 +12,11 @@ position (the ego is at x = 0, y = 0); ``to_absolute`` converts an answer back.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 
 from client.models import Action, Observation, Slot
 from service.llm.base import ChatMessage
-from service.llm.schema import PLAN_PARAMETERS, SAFETY_PARAMETERS
+from service.llm.schema import PLAN_POSITION_KEYS
 from service.llm.scene import bumper_gap_m, sight_distances, target_lane
 from service.ports import Neighbour
 
@@ -41,6 +40,9 @@ SAFETY_ROLE = (
     "vehicles ahead and behind in it are large; otherwise keep the lane."
 )
 
+SAFETY_INSTRUCTIONS = ("Considering the state information, choose the safe action for the ego-vehicle and "
+                       "briefly explain your reason.")
+
 _FRAME = ("Units: metres, seconds, m/s, m/s^2. x grows in the driving direction; y grows to the right, "
           "so a change to the left lane decreases y and a change to the right lane increases y.")
 
@@ -55,56 +57,69 @@ def _f(v: float) -> str:
     return f"{v:.1f}"
 
 
+#: The constant sentences of the paper's prompt; they go to the system message (the cached prefix).
+PLAN_INSTRUCTIONS = (
+    "Considering the state information and command, predict the next x and y position for the ego-vehicle "
+    "for the next three states. You should make logical predictions to avoid collision with other vehicles, "
+    "ensure safe travel, and smooth speed transitions. You should briefly explain your reason for the "
+    "predictions made."
+)
+
+
 def plan_system_message(plan_step_s: float, relative: bool) -> str:
-    """The constant prefix of every planning prompt (role, function, schema, frame)."""
-    origin = ("All positions are relative to the ego-vehicle's current position, which is x 0, y 0. "
-              if relative else "All positions are absolute road coordinates. ")
+    """The constant prefix of every planning prompt (role, function, instructions, frame)."""
+    origin = ("All positions are relative to the ego-vehicle's current position, which is x 0, y 0."
+              if relative else "All positions are absolute road coordinates.")
+    keys = ", ".join(f'"{k}": {k[-1]}' for k in PLAN_POSITION_KEYS)
     return (
         f"{PLAN_ROLE}\n\n"
         "LLM Prediction Functions: Predict the next x,y coordinate of the ego-vehicle with respect to given "
         "Position Parameters (x, y, velocity, acceleration).\n"
-        f"Function predict_next_states, parameters (JSON schema): {json.dumps(PLAN_PARAMETERS)}\n"
-        f"Answer with the JSON arguments only. States t1, t2, t3 are {plan_step_s:g} s, "
-        f"{2 * plan_step_s:g} s and {3 * plan_step_s:g} s ahead. {_FRAME} {origin}"
+        f"{PLAN_INSTRUCTIONS}\n"
+        f"States t1, t2, t3 are {plan_step_s:g} s, {2 * plan_step_s:g} s and {3 * plan_step_s:g} s ahead. "
+        f"{_FRAME} {origin}\n"
+        f'Call predict_next_states: answer with its JSON arguments only: {{{keys}, "reason": "..."}}'
     )
 
 
 def _neighbours_text(obs: Observation, neighbours: Sequence[Neighbour], relative: bool) -> str:
+    """Each neighbour's future, aligned to the ego, written like the function's arguments.
+
+    Small models copy what they see; writing the past trajectories in the answer's own
+    format makes the nearest neighbour the easiest thing to copy.
+    """
     if not neighbours:
         return "none"
     x0, y0 = (0.0, 0.0) if relative else (obs.ego.x_m, obs.ego.y_m)
     items = []
     for i, nb in enumerate(neighbours, start=1):
-        pts = ", ".join(f"({_f(x0 + dx)}, {_f(y0 + dy)})" for dx, dy in zip(nb.future_dx_m, nb.future_dy_m))
-        items.append(f"[{i}] a driver who did {nb.maneuver.value} moved through {pts}")
+        pts = ", ".join(f'"t{k}_x": {_f(x0 + dx)}, "t{k}_y": {_f(y0 + dy)}'
+                        for k, (dx, dy) in enumerate(zip(nb.future_dx_m, nb.future_dy_m), start=1))
+        items.append(f"[{i}] {nb.maneuver.value} {{{pts}}}")
     return "; ".join(items)
 
 
 def plan_user_message(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
                       relative: bool) -> str:
-    """The paper's prompt, filled with the state, surroundings, neighbours and command."""
+    """The paper's prompt, filled with the state, surroundings, neighbours, command and road."""
     ego, lanes = obs.ego, obs.lanes
     x0, y0 = (ego.x_m, ego.y_m) if not relative else (0.0, 0.0)
     dy = 0.0 if not relative else -ego.y_m
     sight = sight_distances(obs)
     marks = ", ".join(_f(m + dy) for m in lanes.markings_y_m)
     lane_t = target_lane(obs, action)
-    target = ("the target lane does not exist, so keep the lane" if lane_t is None
-              else f"the target lane centre is at y {_f(lanes.centre_y_m(lane_t) + dy)}")
+    target = ("the target lane does not exist" if lane_t is None
+              else f"target lane centre y {_f(lanes.centre_y_m(lane_t) + dy)}")
     return (
         f"You are given the current state with x position {_f(x0)}, y position {_f(y0)}, "
-        f"x velocity {_f(ego.vx_mps)}, y velocity {ego.vy_mps:.2f}, acceleration in x {ego.ax_mps2:.2f}, "
+        f"x velocity {_f(ego.vx_mps)}, y velocity {ego.vy_mps:.2f}, acceleration in x {_f(ego.ax_mps2)}, "
         f"acceleration in y {ego.ay_mps2:.2f}, front sight distance {_f(sight.front_m)}, "
         f"back sight distance {_f(sight.back_m)}, and preceding vehicle's x velocity "
         f"{_f(sight.preceding_vx_mps)}, along with similar past trajectories: "
         f"{_neighbours_text(obs, neighbours, relative)}. "
         f"You are also given a command to {COMMANDS[action]}. "
-        f"The highway boundaries for the y-position are {_f(lanes.markings_y_m[0] + dy)} and "
-        f"{_f(lanes.markings_y_m[-1] + dy)}, the lane markings are at y {marks}, and {target}. "
-        "Considering the state information and command, predict the next x and y position for the "
-        "ego-vehicle for the next three states. You should make logical predictions to avoid collision with "
-        "other vehicles, ensure safe travel, and smooth speed transitions. You should briefly explain your "
-        "reason for the predictions made."
+        f"Highway boundaries for the y-position: {_f(lanes.markings_y_m[0] + dy)} and "
+        f"{_f(lanes.markings_y_m[-1] + dy)}; lane markings at y {marks}; {target}."
     )
 
 
@@ -116,8 +131,8 @@ def plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbo
 
 def safety_system_message() -> str:
     """The constant prefix of every safety prompt."""
-    return (f"{SAFETY_ROLE}\n\nAnswer with a JSON object of this schema only: {json.dumps(SAFETY_PARAMETERS)}\n"
-            f"{_FRAME}")
+    return (f"{SAFETY_ROLE}\n{SAFETY_INSTRUCTIONS}\n{_FRAME}\n"
+            'Answer with JSON only: {"action": "LLC" or "RLC" or "LK", "reason": "..."}')
 
 
 def _lane_text(obs: Observation, side: str, lead: Slot, along: Slot, follow: Slot, lane: int | None) -> str:
@@ -146,12 +161,10 @@ def safety_user_message(obs: Observation) -> str:
                        target_lane(obs, Action.RLC))
     return (
         f"You are given the current state with x velocity {_f(ego.vx_mps)}, y velocity {ego.vy_mps:.2f}, "
-        f"acceleration in x {ego.ax_mps2:.2f}, acceleration in y {ego.ay_mps2:.2f}, "
+        f"acceleration in x {_f(ego.ax_mps2)}, acceleration in y {ego.ay_mps2:.2f}, "
         f"lane {obs.lanes.ego_lane + 1} of {obs.lanes.n_lanes} counted from the left, "
         f"front sight distance {_f(sight.front_m)}, back sight distance {_f(sight.back_m)}, and preceding "
-        f"vehicle's x velocity {_f(sight.preceding_vx_mps)}. {left} {right} "
-        "Considering the state information, choose the safe action for the ego-vehicle and briefly explain "
-        "your reason."
+        f"vehicle's x velocity {_f(sight.preceding_vx_mps)}. {left} {right}"
     )
 
 

@@ -22,8 +22,8 @@ SAFETY_FUNCTION_NAME = "choose_action"
 N_WAYPOINTS = 3
 #: Position keys in answer order: t1_x, t1_y, t2_x, ... (the paper's Func_x / Func_y, n = 1..3).
 PLAN_POSITION_KEYS: tuple[str, ...] = tuple(f"t{k}_{a}" for k in range(1, N_WAYPOINTS + 1) for a in ("x", "y"))
-PLAN_REASON_MAX_CHARS = 160
-SAFETY_REASON_MAX_CHARS = 120
+PLAN_REASON_MAX_CHARS = 100
+SAFETY_REASON_MAX_CHARS = 80
 
 PLAN_PARAMETERS: dict[str, Any] = {
     "type": "object",

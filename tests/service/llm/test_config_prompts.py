@@ -68,14 +68,15 @@ def test_plan_prompt_follows_the_paper_and_has_a_stable_prefix():
     m2 = plan_messages(o2, Action.RLC, [], 1.0, relative=False)
     assert m1[0] == m2[0]  # the system message does not depend on the request
     assert m1[0]["content"].startswith(PLAN_ROLE) and "predict_next_states" in m1[0]["content"]
+    assert "smooth speed transitions" in m1[0]["content"]  # the paper's constant sentences are cached
     user = m1[1]["content"]
     assert user.startswith("You are given the current state with x position 120.0, y position 25.1")
     assert "front sight distance 35.5" in user  # 40 m centre distance - 4.5 m of boxes
     assert "back sight distance 200.0" in user  # nobody behind: the radar range
     assert "preceding vehicle's x velocity 25.0" in user
     assert "command to change to the left lane" in user
-    assert "(150.0, 24.5)" in user  # the neighbour's first future point, aligned to the ego
-    assert "19.2 and 30.9" in user
+    assert '[1] LLC {"t1_x": 150.0, "t1_y": 24.5,' in user  # the neighbour's first future point, aligned to the ego
+    assert "19.2 and 30.9" in user and "target lane centre y 21.2" in user
 
 
 def test_relative_prompt_and_conversion():

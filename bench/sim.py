@@ -51,14 +51,19 @@ def _cpu() -> str:
     return platform.processor() or "unknown CPU"
 
 
+#: The clock of every rate: CPU time of this (single-threaded) process, so that other
+#: work on a shared machine does not count; ``--wall`` switches to wall-clock time.
+CLOCK = time.process_time
+
+
 def run_episode(rec: Recording, ego_id: int, cfg: EpisodeConfig, with_policy: bool) -> tuple[int, float]:
     """(ticks, seconds) of one episode driven to its end."""
     policy = MobilPolicy()
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     ep = Episode(rec, ego_id, cfg)
     while not ep.done:
         ep.apply(policy(ep.observe()) if with_policy else Action.LK)
-    return ep.tick, time.perf_counter() - t0
+    return ep.tick, CLOCK() - t0
 
 
 def naive_ticks_per_s(rec: Recording, ego_id: int, cfg: EpisodeConfig, n_ticks: int) -> float:
@@ -77,7 +82,7 @@ def naive_ticks_per_s(rec: Recording, ego_id: int, cfg: EpisodeConfig, n_ticks: 
                        length_m=float(first["length_m"]), width_m=float(first["width_m"]))
     f0, dt_s, pid = int(first["frame"]), rec.dt_s, PID(cfg.pid)
     target_y = ego.y_m
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     for k in range(n_ticks):
         frame = f0 + k
         gap, v_lead = None, None
@@ -95,7 +100,7 @@ def naive_ticks_per_s(rec: Recording, ego_id: int, cfg: EpisodeConfig, n_ticks: 
             if 0 <= i < len(xs) and abs(xs[i] - ego.x_m) < (length + ego.length_m) / 2 and \
                     abs(ys[i] - ego.y_m) < (width + ego.width_m) / 2:
                 pass  # counted, like the real tick, but not acted on here
-    return n_ticks / (time.perf_counter() - t0)
+    return n_ticks / (CLOCK() - t0)
 
 
 def vehicles_per_frame(rec: Recording, direction: int) -> float:
@@ -109,7 +114,11 @@ def main() -> int:
     ap.add_argument("--sizes", default="10,30,100,300", help="vehicles on the road")
     ap.add_argument("--sample", type=Path, default=None, help="recording folder for the full-traffic figure "
                     "(default: the shipped sample, recording 5 or the first one)")
+    ap.add_argument("--wall", action="store_true", help="time with the wall clock instead of CPU time")
     args = ap.parse_args()
+    global CLOCK
+    if args.wall:
+        CLOCK = time.perf_counter
     repeats = 3 if args.quick else 5
     sizes = [int(s) for s in args.sizes.split(",")]
     try:  # one core, as the issue asks
@@ -121,7 +130,8 @@ def main() -> int:
     print(f"machine: {_cpu()}, {os.cpu_count()} cores ({pinned}), {platform.system()} {platform.release()}; "
           f"Python {platform.python_version()}, numpy {np.__version__}; OMP_NUM_THREADS="
           f"{os.environ.get('OMP_NUM_THREADS')}; dynamics at 25 Hz, decisions every 1 s; "
-          f"median of {repeats} runs")
+          f"median of {repeats} runs; clock: {'wall' if args.wall else 'process CPU time'}; "
+          f"load average {os.getloadavg()[0]:.1f}")
     cfg = EpisodeConfig(min_road_ahead_m=0.0, max_time_s=60.0)
 
     print("\n## Growth with the number of vehicles on the ego's carriageway (synthetic, all present every frame)")

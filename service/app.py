@@ -125,7 +125,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.api_key = settings.api_key.get_secret_value().encode() if settings.api_key is not None else None
     app.state.services = None
     install_error_handlers(app)
-    protected = [Depends(require_api_key)]
+    # Auth off: no dependency at all (nothing to solve per request, no scheme in the OpenAPI document).
+    protected = [Depends(require_api_key)] if settings.api_key is not None else []
     app.include_router(decide.router, dependencies=protected)
     app.include_router(plan.router, dependencies=protected)
     app.include_router(safety.router, dependencies=protected)

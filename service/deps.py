@@ -1,8 +1,11 @@
 """Dependency providers of the routes (``Annotated[..., Depends(...)]``) and the worker pool.
 
 Everything the routes use is built once by ``create_app``'s lifespan and kept in
-``app.state.services`` (:class:`Services`); each provider below hands one part to a
-route, so tests can swap any part with ``app.dependency_overrides[get_x] = ...``.
+``app.state.services`` (:class:`Services`). Routes take the one :data:`ServicesDep` (each dependency FastAPI solves costs
+microseconds per request, and the targets are a couple of milliseconds); tests swap
+parts with ``app.dependency_overrides[get_services] = lambda: dataclasses.replace(
+services, backend=...)``. The providers are ``async def`` on purpose: FastAPI runs a
+plain ``def`` dependency in a thread, and that hop costs far more than the lookup.
 """
 
 from __future__ import annotations
@@ -82,7 +85,7 @@ class Services:
             close()
 
 
-def get_services(request: Request) -> Services:
+async def get_services(request: Request) -> Services:
     services: Services | None = getattr(request.app.state, "services", None)
     if services is None:
         # Only when the app is served without running its lifespan (a wiring bug).
@@ -93,38 +96,9 @@ def get_services(request: Request) -> Services:
 ServicesDep = Annotated[Services, Depends(get_services)]
 
 
-def get_settings(request: Request) -> Settings:
-    return request.app.state.settings
-
-
-def get_metrics(request: Request) -> Metrics:
+async def get_metrics(request: Request) -> Metrics:
+    """The app's metrics (they exist before the lifespan runs: /metrics needs no loaded parts)."""
     return request.app.state.metrics
 
 
-def get_policy(services: ServicesDep) -> DecisionPolicy:
-    return services.policy
-
-
-def get_retriever(services: ServicesDep) -> Retriever:
-    return services.retriever
-
-
-def get_cache(services: ServicesDep) -> RetrievalCache:
-    return services.cache
-
-
-def get_backend(services: ServicesDep) -> LLMBackend:
-    return services.backend
-
-
-def get_pool(services: ServicesDep) -> WorkerPool:
-    return services.pool
-
-
-SettingsDep = Annotated[Settings, Depends(get_settings)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
-PolicyDep = Annotated[DecisionPolicy, Depends(get_policy)]
-RetrieverDep = Annotated[Retriever, Depends(get_retriever)]
-CacheDep = Annotated[RetrievalCache, Depends(get_cache)]
-BackendDep = Annotated[LLMBackend, Depends(get_backend)]
-PoolDep = Annotated[WorkerPool, Depends(get_pool)]

@@ -29,8 +29,8 @@ _api_key_header = APIKeyHeader(
     description="Needed only when the server is started with HIGHWAYLLM_API_KEY set.")
 
 
-def require_api_key(request: Request,
-                    supplied: Annotated[str | None, Security(_api_key_header)] = None) -> None:
+async def require_api_key(request: Request,
+                          supplied: Annotated[str | None, Security(_api_key_header)] = None) -> None:
     """Dependency of the protected routers: 401 unless the key matches (or auth is off)."""
     expected: bytes | None = request.app.state.api_key
     if expected is None:

@@ -85,6 +85,11 @@ class Settings(BaseSettings):
     # --- concurrency ------------------------------------------------------------------------
     worker_threads: int = Field(default=2, ge=1, le=64,
                                 description="Threads of the bounded pool that runs torch / FAISS / llama.cpp.")
+    policy_inline: bool = Field(
+        default=True,
+        description="Evaluate the DQN on the event loop: the shipped policy is a numpy forward of ~20 us, "
+                    "cheaper than the hop to a worker thread (50 us idle, ~1 ms on a loaded machine). "
+                    "Set false for a heavy policy.")
     torch_threads: int = Field(default=1, ge=1, le=64, description="torch intra-op threads.")
     faiss_threads: int = Field(default=1, ge=1, le=64, description="FAISS OpenMP threads.")
 

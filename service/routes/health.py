@@ -8,7 +8,8 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
-from service.deps import BackendDep, CacheDep, MetricsDep, PolicyDep, PoolDep, RetrieverDep
+from service.deps import LLMBackend, MetricsDep, ServicesDep
+from service.cache import RetrievalCache
 
 router = APIRouter(tags=["operations"])
 
@@ -32,7 +33,7 @@ async def healthz() -> HealthResponse:
     return HealthResponse()
 
 
-def _probe(cache: CacheDep, backend: BackendDep) -> tuple[PartState, PartState]:
+def _probe(cache: RetrievalCache, backend: LLMBackend) -> tuple[PartState, PartState]:
     redis_state: PartState = "disabled" if not cache.enabled else ("ok" if cache.ping() else "down")
     try:
         llm_ok = bool(backend.healthy())
@@ -48,10 +49,11 @@ def _probe(cache: CacheDep, backend: BackendDep) -> tuple[PartState, PartState]:
                         "the policy are all up, else 503 `degraded` with the parts that are down. The service still "
                         "answers while degraded (a Redis outage bypasses the cache). Probing Redis here also "
                         "reconnects it as soon as it is back.")
-async def readyz(cache: CacheDep, backend: BackendDep, policy: PolicyDep, retriever: RetrieverDep,
-                 pool: PoolDep, metrics: MetricsDep) -> JSONResponse:
-    redis_state, llm_state = await pool.run(_probe, cache, backend)
-    metrics.redis_up.set(1 if redis_state == "ok" else 0)
+async def readyz(services: ServicesDep) -> JSONResponse:
+    policy, retriever, backend = services.policy, services.retriever, services.backend
+    # Blocking probes (a Redis PING, an HTTP call of the openai backend) run in the pool.
+    redis_state, llm_state = await services.pool.run(_probe, services.cache, backend)
+    services.metrics.redis_up.set(1 if redis_state == "ok" else 0)
     # The KB and the policy are loaded at start-up (a missing artefact stops the start), so loaded = ok.
     parts: dict[str, PartState] = {"redis": redis_state, "llm": llm_state,
                                    "kb": "ok" if retriever is not None else "down",

@@ -7,7 +7,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Body
 
-from client.models import PlanSource, SafetyCheckRequest, SafetyCheckResponse, Timing
+from client.models import Action, PlanSource, SafetyCheckRequest, SafetyCheckResponse, Timing
 from service.deps import ServicesDep
 from service.routes.common import ERROR_RESPONSES, elapsed_ms, openapi_examples, timed
 
@@ -26,9 +26,14 @@ async def safety_check(
         request: Annotated[SafetyCheckRequest, Body(openapi_examples=openapi_examples(SafetyCheckRequest))],
         services: ServicesDep) -> SafetyCheckResponse:
     t0 = time.perf_counter()
-    outcome, safety_ms = await services.pool.run(
-        timed, services.safety, request.observation, request.proposed_action, services.backend,
-        services.planner_config)
+    args = (services.safety, request.observation, request.proposed_action, services.backend,
+            services.planner_config)
+    if request.proposed_action is Action.LK or services.backend.name == "none":
+        # No LLM call: the fast path or gap acceptance alone, tens of microseconds of Python,
+        # cheaper than the hop to a worker thread.
+        outcome, safety_ms = timed(*args)
+    else:
+        outcome, safety_ms = await services.pool.run(timed, *args)
     m = services.metrics
     m.actions.labels("/safety-check", outcome.executed_action.value).inc()
     m.plan_sources.labels("/safety-check", outcome.source.value).inc()

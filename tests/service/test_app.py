@@ -253,7 +253,9 @@ def test_unknown_paths_and_methods_have_the_stable_body(client: TestClient) -> N
 
 
 def test_unexpected_errors_are_a_generic_500_without_traceback(make_settings, example_body: dict) -> None:  # type: ignore[no-untyped-def, type-arg]
-    from service.deps import get_policy
+    import dataclasses
+
+    from service.deps import get_services
 
     class Broken:
         version = "broken"
@@ -262,8 +264,9 @@ def test_unexpected_errors_are_a_generic_500_without_traceback(make_settings, ex
             raise RuntimeError("secret internal detail")
 
     app = create_app(make_settings())
-    app.dependency_overrides[get_policy] = lambda: Broken()
     with TestClient(app, raise_server_exceptions=False) as c:
+        real = app.state.services
+        app.dependency_overrides[get_services] = lambda: dataclasses.replace(real, policy=Broken())
         r = c.post("/decide", json=example_body)
     assert r.status_code == 500
     assert r.json() == {"detail": "internal error", "code": "internal_error"}

@@ -109,7 +109,8 @@ class KnowledgeBase:
     """
 
     def __init__(self, config: KBConfig, normaliser: Normaliser, indexes: ManeuverIndexes,
-                 meta: dict[str, np.ndarray], version: str, manifest: dict[str, Any] | None = None) -> None:
+                 meta: dict[str, np.ndarray], version: str, manifest: dict[str, Any] | None = None,
+                 embedder: TextEmbedder | None = None) -> None:
         self.config = config
         self.normaliser = normaliser
         self.indexes = indexes
@@ -117,7 +118,9 @@ class KnowledgeBase:
         self.version = version
         self.plan_step_s = config.window.plan_step_s
         self.manifest = manifest or {}
-        self._embedder = TextEmbedder(config.text) if config.embedding == "text" else None
+        self._embedder = None
+        if config.embedding == "text":
+            self._embedder = embedder or TextEmbedder(config.text)
 
     def __len__(self) -> int:
         return len(self.meta["maneuver"])
@@ -242,8 +245,10 @@ def build_from_windows(windows: Windows, config: KBConfig = KBConfig(), progress
     if len(windows) == 0:
         raise ValueError("no windows to build a knowledge base from")
     normaliser = Normaliser.fit(windows.raw, dict(config.feature_weights))
+    embedder = None
     if config.embedding == "text":
-        vectors = TextEmbedder(config.text).embed_raw(windows.raw, progress=progress)
+        embedder = TextEmbedder(config.text)
+        vectors = embedder.embed_raw(windows.raw, progress=progress)
     else:
         vectors = normaliser(windows.raw)
     indexes = ManeuverIndexes.build(vectors, windows.maneuver, config.index, progress=progress)
@@ -253,7 +258,7 @@ def build_from_windows(windows: Windows, config: KBConfig = KBConfig(), progress
         "state": windows.raw[:, [col(k) for k in STATE_KEYS]].astype(np.float32)}
     info = dict(manifest or {}, built_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 counts={a.value: n for a, n in windows.counts().items()})
-    return KnowledgeBase(config, normaliser, indexes, meta, _digest(config, windows), info)
+    return KnowledgeBase(config, normaliser, indexes, meta, _digest(config, windows), info, embedder)
 
 
 def build_knowledge_base(recordings: Iterable[Recording], config: KBConfig = KBConfig(),

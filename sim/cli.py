@@ -34,6 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="do not stop an episode at its first collision")
     run.add_argument("--render", type=Path, default=None, metavar="DIR",
                      help="write a GIF, PNG frames and plots of the first episode into DIR")
+    run.add_argument("--render-episode", type=int, default=0, metavar="INDEX",
+                     help="which episode of the draw to render (0 = the first)")
     run.add_argument("--render-every", type=_positive_int, default=5,
                      help="keep one frame every N dynamics ticks (25 Hz recordings: 5 gives 5 fps)")
     run.add_argument("--json", type=Path, default=None, help="also write per-episode and aggregate metrics here")
@@ -100,6 +102,8 @@ def _run(args: argparse.Namespace) -> int:
                            stop_on_collision=not args.continue_after_collision)
     policy = IDMKeepLane() if args.policy == "idm" else MobilPolicy()
     pairs = Episode.sample(recordings, args.episodes, args.seed, config)
+    if args.render is not None and not 0 <= args.render_episode < len(pairs):
+        raise ValueError(f"--render-episode must be in 0..{len(pairs) - 1}, got {args.render_episode}")
 
     renderer = recorder = None
     if args.render is not None:
@@ -113,7 +117,8 @@ def _run(args: argparse.Namespace) -> int:
     for i, (rid, ego_id) in enumerate(tqdm(pairs, desc=f"sim {args.policy}", unit="ep")):
         t0 = time.perf_counter()
         ep = Episode(by_id[rid], ego_id, config)
-        hook = recorder if i == 0 else None
+        rendered = args.render is not None and i == args.render_episode
+        hook = recorder if rendered else None
         if hook is not None:
             hook(ep)  # the initial scene
         while not ep.done:
@@ -122,7 +127,7 @@ def _run(args: argparse.Namespace) -> int:
         if hook is None:
             sim_s += time.perf_counter() - t0
             ticks += ep.tick
-        if i == 0 and args.render is not None:
+        if rendered:
             _write_render(ep, recorder, args.render, args.render_every)  # type: ignore[arg-type]
     agg = aggregate(results)
     console = Console()
@@ -132,7 +137,8 @@ def _run(args: argparse.Namespace) -> int:
                       f"(episodes without rendering, incl. episode set-up, observation and policy; one process, "
                       f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')})")
     if args.render is not None:
-        console.print(f"render of episode (recording {pairs[0][0]}, ego {pairs[0][1]}) in {args.render}/")
+        rid, ego_id = pairs[args.render_episode]
+        console.print(f"render of episode {args.render_episode} (recording {rid}, ego {ego_id}) in {args.render}/")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({

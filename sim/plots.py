@@ -55,8 +55,8 @@ def plot_trajectory(episode: Episode, path: Path | str) -> Path:
     ax = fig.subplots()
     for m in episode.markings_y_m:
         ax.axhline(m, color="0.7", lw=0.8)
-    ax.plot(human["x_m"], human["y_m"], color="tab:red", lw=1, alpha=0.7, label="recorded driver")
     ax.plot(tr["x_m"], tr["y_m"], color="k", label="driven")
+    ax.plot(human["x_m"], human["y_m"], color="tab:red", lw=1.2, ls="--", label="recorded driver")
     for k, (_, plan) in enumerate(episode.plans):
         ax.plot([w.x_m for w in plan], [w.y_m for w in plan], "o-", color="tab:green", ms=3, lw=0.8,
                 label="planned waypoints" if k == 0 else None)

@@ -54,3 +54,10 @@ def test_sim_run_names_missing_recordings(folder: Path, capsys: pytest.CaptureFi
     assert "recordings [3] not in" in capsys.readouterr().err
     assert main(["sim", "run", "--recording", str(folder / "nope")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_sim_run_render_episode_must_exist(folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["sim", "run", "--recording", str(folder), "--episodes", "2", "--min-road-ahead", "100",
+            "--render", str(tmp_path / "r"), "--render-episode", "5"]
+    assert main(argv) == 2
+    assert "--render-episode must be in 0..1" in capsys.readouterr().err

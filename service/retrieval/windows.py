@@ -119,7 +119,10 @@ def feature_inputs_at_rows(rec: Recording, rows: np.ndarray) -> FeatureInputs:
     ids = t["id"].to_numpy()
     frames = t["frame"].to_numpy()
     n_frames = int(frames.max()) + 1
-    keys = _row_keys(ids, frames, n_frames)  # ascending: tracks are sorted by (id, frame)
+    keys = _row_keys(ids, frames, n_frames)
+    if len(keys) > 1 and not np.all(keys[1:] > keys[:-1]):
+        raise ValueError("recording tracks must be sorted by (id, frame) without duplicates, as "
+                         "sim.data.highd.read_recording returns them")
     x = t["x_m"].to_numpy()
     vx = t["vx_mps"].to_numpy()
     length = t["length_m"].to_numpy()

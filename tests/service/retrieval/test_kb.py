@@ -94,6 +94,17 @@ def test_index_kind_is_configurable(synth_rec) -> None:
     assert kb.indexes.kinds()["all"] == "hnsw"
 
 
+def test_concurrent_searches_agree_with_sequential_ones(kb, synth_rec) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    feats = [kb.features(observation_at(synth_rec, v, f)) for v in (1, 2, 3, 4) for f in (100, 150, 200)]
+    expected = [kb.search(f, 3, m) for f in feats for m in (None, Action.LLC)]
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda fm: kb.search(fm[0], 3, fm[1]),
+                            [(f, m) for f in feats for m in (None, Action.LLC)] * 5))
+    assert got == expected * 5
+
+
 def test_search_refuses_bad_features(kb) -> None:
     with pytest.raises(ValueError, match="shape"):
         kb.search(np.zeros(3, dtype=np.float32))

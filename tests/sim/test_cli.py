@@ -20,6 +20,7 @@ def folder(tmp_path: Path) -> Path:
     return write_scene(tmp_path / "rec", specs, n_frames=500, recording_id=7)
 
 
+@pytest.mark.slow
 def test_sim_run_prints_table_and_writes_render_and_json(folder: Path, tmp_path: Path,
                                                          capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"

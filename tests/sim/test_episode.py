@@ -253,3 +253,19 @@ def test_fast_scan_matches_the_reference_functions(scene: SceneFactory) -> None:
     while not ep.done:
         ep.apply(policy(ep.observe()), on_tick=check)
     assert checked == ep.tick and ep.metrics().lane_changes >= 1
+
+
+def test_idm_follower_settles_at_the_equilibrium_gap(scene: SceneFactory) -> None:
+    # Behind a leader at a constant 25 m/s the IDM ego converges to the equilibrium gap
+    # s_e = s*(v, 0) / sqrt(1 - (v / v0)^delta) with s*(v, 0) = s0 + v T.
+    rec = scene([TrackSpec(1, 20.0, LANE_Y[1], 30.0), TrackSpec(2, 120.0, LANE_Y[1], 25.0)], n_frames=2000)
+    ep = Episode(rec, 1, EpisodeConfig(min_road_ahead_m=0.0, max_time_s=70.0))
+    while not ep.done:
+        ep.apply(Action.LK)
+    p = ep.config.idm
+    v = 25.0
+    s_e = (p.s0_m + v * p.time_headway_s) / np.sqrt(1.0 - (v / p.v0_mps) ** p.delta)
+    gap = float(ep.traffic().x_m[0]) - ep.ego.x_m - 4.5
+    assert ep.ego.vx_mps == pytest.approx(v, abs=0.05)
+    assert gap == pytest.approx(s_e, rel=0.02)
+    assert ep.metrics().min_thw_s > 1.0 and ep.metrics().collisions == ()

@@ -15,6 +15,7 @@ T = TypeVar("T")
 
 #: Error answers every protected POST endpoint may give (for the OpenAPI document).
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorBody, "description": "The body could not be parsed (not decodable as JSON)."},
     401: {"model": ErrorBody, "description": "Missing or invalid X-API-Key (only when the server has a key)."},
     413: {"model": ErrorBody, "description": "Request body larger than the configured limit."},
     422: {"model": ErrorBody, "description": "Invalid request: `detail` lists `{field, reason, type}`."},

@@ -324,6 +324,8 @@ def main(argv: list[str] | None = None) -> int:
                                       expect_cache="miss"),
                 "/plan hit": latency(client, "POST", "/plan", [{"observation": observations[1]}], n,
                                      expect_cache="hit"),
+                "GET /readyz (pings Redis)": latency(client, "GET", "/readyz", None, max(n // 4, 10)),
+                "GET /metrics": latency(client, "GET", "/metrics", None, max(n // 4, 10)),
                 "/safety-check LK (fast path)": latency(
                     client, "POST", "/safety-check", [{"observation": o, "proposed_action": "LK"}
                                                       for o in observations], n),

@@ -9,12 +9,17 @@ which ``create_app``'s lifespan and ``highwayllm serve`` call before serving.
 
 from __future__ import annotations
 
+import difflib
+import logging
+import os
 from pathlib import Path
 from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
 from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+log = logging.getLogger(__name__)
 
 ENV_PREFIX = "HIGHWAYLLM_"
 
@@ -172,8 +177,31 @@ def describe_validation_error(exc: ValidationError) -> str:
     return "; ".join(lines)
 
 
+def unknown_env_vars(environ: dict[str, str] | None = None) -> list[str]:
+    """``HIGHWAYLLM_*`` variables that no setting reads (typos), each with the closest real name."""
+    env = os.environ if environ is None else environ
+    known = set(env_var_names())
+    out = []
+    for name in sorted(n for n in env if n.upper().startswith(ENV_PREFIX) and n.upper() not in known):
+        if name.upper() in _NOT_SETTINGS:
+            continue
+        close = difflib.get_close_matches(name.upper(), known, n=1)
+        out.append(f"{name} (did you mean {close[0]}?)" if close else name)
+    return out
+
+
+#: HIGHWAYLLM_* variables read by the project's scripts, not by the service.
+_NOT_SETTINGS = frozenset({"HIGHWAYLLM_NO_INSTALL"})
+
+
 def load_settings(**overrides: object) -> Settings:
-    """Build the settings from the environment (plus overrides), raising ValueError with a clear message."""
+    """Build the settings from the environment (plus overrides), raising ValueError with a clear message.
+
+    Unknown ``HIGHWAYLLM_*`` variables are logged as a warning (a typo would otherwise
+    leave a setting at its default without a word).
+    """
+    for name in unknown_env_vars():
+        log.warning("ignoring %s: not a setting of the service", name)
     try:
         return Settings(**overrides)  # type: ignore[arg-type]
     except ValidationError as exc:

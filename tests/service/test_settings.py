@@ -61,6 +61,18 @@ def test_bad_values_fail_fast_naming_the_variable(monkeypatch: pytest.MonkeyPatc
         load_settings()
 
 
+def test_unknown_variables_are_reported_with_the_closest_name(monkeypatch: pytest.MonkeyPatch,
+                                                              caplog: pytest.LogCaptureFixture) -> None:
+    from service.settings import unknown_env_vars
+
+    monkeypatch.setenv("HIGHWAYLLM_REDIS_ULR", "redis://x:1/0")
+    monkeypatch.setenv("HIGHWAYLLM_NO_INSTALL", "1")  # read by scripts/redis.sh, not a setting
+    assert unknown_env_vars() == ["HIGHWAYLLM_REDIS_ULR (did you mean HIGHWAYLLM_REDIS_URL?)"]
+    with caplog.at_level("WARNING", logger="service.settings"):
+        assert load_settings().redis_url == "redis://127.0.0.1:6379/0"
+    assert "HIGHWAYLLM_REDIS_ULR" in caplog.text
+
+
 def test_unknown_setting_is_rejected() -> None:
     with pytest.raises(ValueError, match="HIGHWAYLLM_NO_SUCH_SETTING"):
         load_settings(no_such_setting=1)

@@ -37,7 +37,7 @@ class PlannerConfig:
     # The fallback keeps at least min_front_gap_m + front_headway_s * vx to a leader predicted
     # at constant velocity (the IDM's s0 + v T).
     min_front_gap_m: float = 2.0  # [m]
-    front_headway_s: float = 1.0  # [s]
+    front_headway_s: float = 0.5  # [s] (half the IDM time gap: replanning every tick tightens it)
     # Safety check: deterministic gap acceptance in the target lane (see service.safety).
     min_gap_m: float = 2.0  # bumper gap to the new leader and follower [m]
     min_lead_headway_s: float = 1.0  # gap / ego speed to the new leader [s]

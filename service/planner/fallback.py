@@ -1,9 +1,10 @@
 """The deterministic planner: retrieved human futures, aligned to the ego and blended.
 
-Longitudinal: each retrieved neighbour's future x offsets, scaled by the ratio of
-the ego's speed to the neighbour's (so x progress matches the ego's speed while
-keeping the human's acceleration profile), are blended with weights inversely
-proportional to their retrieval distance; without neighbours the ego keeps its
+Longitudinal: each retrieved neighbour's future x offsets are aligned to the ego's
+speed: the ego's constant-speed progress plus the neighbour's deviation from its own
+constant speed (``vx_ego t + dx_nb - vx_nb t``: x progress matches the ego's speed,
+the human's acceleration profile is kept); they are blended with weights inversely
+proportional to their retrieval distance.  Without neighbours the ego keeps its
 current acceleration.  The plan keeps ``min_front_gap_m + front_headway_s * vx``
 to a leader predicted at constant velocity in the lane it occupies.
 
@@ -29,7 +30,6 @@ from service.llm.scene import target_lane
 from service.ports import Neighbour
 
 _DISTANCE_EPS = 1e-2  # added to squared distances before inverting (an exact match would dominate)
-_SPEED_RATIO_BOUNDS = (0.5, 2.0)  # a neighbour far slower or faster than the ego says little
 
 
 @dataclass(frozen=True)
@@ -81,10 +81,12 @@ def _longitudinal(obs: Observation, neighbours: Sequence[Neighbour], ts: np.ndar
         for nb in neighbours:
             dx = np.asarray(nb.future_dx_m[:3], dtype=float)
             v_nb = float(nb.state.get("vx_mps", 0.0)) or dx[0] / dt
-            ratio = float(np.clip(ego.vx_mps / v_nb, *_SPEED_RATIO_BOUNDS)) if v_nb > 0.5 else 1.0
-            rows.append(dx * ratio)
+            # Keep the human's deviation from its own constant speed (its acceleration
+            # profile), on top of the ego's constant speed.
+            rows.append(ego.vx_mps * ts + (dx - v_nb * ts))
         dx = neighbour_weights(neighbours) @ np.vstack(rows)
-        how = f"blended {len(neighbours)} retrieved trajectories scaled to the ego's {ego.vx_mps:.1f} m/s"
+        how = (f"blended the speed profiles of {len(neighbours)} retrieved trajectories on top of the "
+               f"ego's {ego.vx_mps:.1f} m/s")
     else:
         ax = float(np.clip(ego.ax_mps2, -cfg.max_decel_mps2, cfg.max_accel_mps2)) * cfg.limit_margin
         dx = np.maximum(ego.vx_mps * ts + 0.5 * ax * ts**2, 0.0)

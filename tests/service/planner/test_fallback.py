@@ -59,7 +59,7 @@ def test_impossible_lane_change_becomes_lane_keeping():
 
 
 def test_slows_behind_slow_leader():
-    o = obs(vx=30.0, surrounding=[car(Slot.PRECEDING, 45.0, 25.1, 22.0)])
+    o = obs(vx=30.0, surrounding=[car(Slot.PRECEDING, 40.0, 25.1, 20.0)])
     plan = fallback_plan(o, Action.LK, [neighbour(Action.LK, vx=30.0)], CFG)
     assert "slowed" in plan.reason
     assert validate_waypoints(o, Action.LK, plan.xs_m, plan.ys_m, CFG) == []

@@ -14,7 +14,9 @@ Meta-action semantics (also mid-lane-change):
 * The same direction during a lane change: nothing new (the change continues; not
   invalid, not a new start).
 * The opposite direction during a lane change: abort, the target returns to the lane
-  the change started from (``lane_change_aborted``).
+  the change started from (``lane_change_aborted``); until the ego is back within
+  ``lane_change_done_m`` of that lane's centre the lateral PID runs with the firmer
+  limits of ``abort_pid`` (a safety manoeuvre, not a comfortable one).
 * A lane change is in progress from its start until the ego's centre is within
   ``lane_change_done_m`` of the target lane's centre.
 * ``lane_changes`` in the metrics counts how often the lane of the ego's centre
@@ -66,6 +68,9 @@ class EpisodeConfig:
     min_road_ahead_m: float = 300.0  # ego candidates need this much road ahead of their front at start [m]
     idm: IDMParams = IDMParams()  # longitudinal control (paper's values, sim/control/idm.py)
     pid: PIDGains = PIDGains()  # lateral control (sim/control/pid.py)
+    # Lateral control while aborting a lane change: a safety manoeuvre, so the comfort
+    # limits give way to firmer ones (same gains; |ay| <= 3 m/s2, jerk <= 10 m/s3).
+    abort_pid: PIDGains = PIDGains(output_limit_mps2=3.0, rate_limit_mps3=10.0)
     limits: VehicleLimits = VehicleLimits()  # physical limits of the ego (sim/vehicle.py)
     waypoint_tracker: WaypointTrackerParams = WaypointTrackerParams()  # LLM-trajectory mode
     idm_guard_waypoints: bool = False  # in waypoint mode, never accelerate more than IDM allows
@@ -273,6 +278,7 @@ class Episode:
                 return False, False, False  # same direction: the change continues
             self.target_lane = self._origin_lane  # opposite: abort
             self._pid.integral_ms = 0.0
+            self._pid.gains = self.config.abort_pid  # until the ego is back on the lane centre
             return False, False, True
         new = self._origin_lane + d
         if not 0 <= new < self.n_lanes:
@@ -375,6 +381,9 @@ class Episode:
         if self.target_lane != self._origin_lane and \
                 abs(ego.y_m - self.lane_centres_y_m[self.target_lane]) < cfg.lane_change_done_m:
             self._origin_lane = self.target_lane
+        elif self._pid.gains is not cfg.pid and \
+                abs(ego.y_m - self.lane_centres_y_m[self.target_lane]) < cfg.lane_change_done_m:
+            self._pid.gains = cfg.pid  # an abort is over
         # collisions (and the leader for the next tick, in the same pass)
         hits = self._scan()
         new = self._detector.check(ego, tr, self.time_s, hits)

@@ -40,7 +40,12 @@ class MobilPolicy:
 
     While the ego is still changing lanes (more than ``settled_m`` off its lane's
     centre, or moving sideways faster than ``settled_vy_mps``) it keeps the manoeuvre
-    going (LK).  A lane with a vehicle alongside is never a target.
+    going (LK), unless the change has not crossed the marking yet and the target lane
+    has become unsafe (a vehicle alongside, or MOBIL's safety criterion fails): then it
+    aborts with the opposite action (``sim.episode`` semantics).  Kesting's MOBIL decides
+    only once per change; the abort matters in replay, where recorded vehicles appear
+    at the section entrance next to an ego that started there.  A lane with a vehicle
+    alongside is never a target.
     """
 
     mobil: MOBILParams = field(default_factory=MOBILParams)
@@ -51,15 +56,13 @@ class MobilPolicy:
 
     def __call__(self, obs: Observation) -> Action:
         e, lanes = obs.ego, obs.lanes
-        if abs(e.y_m - lanes.centre_y_m(lanes.ego_lane)) > self.settled_m or abs(e.vy_mps) > self.settled_vy_mps:
-            return Action.LK
         ego = Car(e.x_m, e.vx_mps, e.length_m)
         leader, follower = _car(obs.neighbour(Slot.PRECEDING)), _car(obs.neighbour(Slot.FOLLOWING))
+        offset = e.y_m - lanes.centre_y_m(lanes.ego_lane)
+        if abs(offset) > self.settled_m or abs(e.vy_mps) > self.settled_vy_mps:
+            return self._while_changing(obs, ego, leader, follower, offset)
         best, best_margin = Action.LK, 0.0
-        options = ((Action.LLC, lanes.ego_lane - 1, Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
-                   (Action.RLC, lanes.ego_lane + 1, Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE,
-                    Slot.RIGHT_FOLLOWING))
-        for action, lane, pre, along, fol in options:
+        for action, lane, pre, along, fol in self._options(lanes.ego_lane):
             if not 0 <= lane < lanes.n_lanes or obs.neighbour(along) is not None:
                 continue
             safe, margin = evaluate_change(ego, leader, follower, _car(obs.neighbour(pre)),
@@ -67,3 +70,25 @@ class MobilPolicy:
             if safe and margin > best_margin:
                 best, best_margin = action, margin
         return best
+
+    @staticmethod
+    def _options(ego_lane: int) -> tuple[tuple[Action, int, Slot, Slot, Slot], ...]:
+        return ((Action.LLC, ego_lane - 1, Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
+                (Action.RLC, ego_lane + 1, Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING))
+
+    def _while_changing(self, obs: Observation, ego: Car, leader: Car | None, follower: Car | None,
+                        offset_m: float) -> Action:
+        """LK to let a change finish, or the opposite action to abort one into a lane gone unsafe."""
+        vy = obs.ego.vy_mps
+        direction = (1 if vy > 0 else -1) if abs(vy) > self.settled_vy_mps else (1 if offset_m > 0 else -1)
+        if offset_m * direction <= 0:  # already across the marking (closing in on the new centre)
+            return Action.LK
+        action, lane, pre, along, fol = self._options(obs.lanes.ego_lane)[0 if direction < 0 else 1]
+        if not 0 <= lane < obs.lanes.n_lanes:
+            return Action.LK
+        unsafe = obs.neighbour(along) is not None or not evaluate_change(
+            ego, leader, follower, _car(obs.neighbour(pre)), _car(obs.neighbour(fol)), direction < 0,
+            self.idm, self.mobil)[0]
+        if unsafe:
+            return Action.RLC if action is Action.LLC else Action.LLC
+        return Action.LK

@@ -118,9 +118,11 @@ def test_lane_change_through_episode_and_invalid_actions(scene: SceneFactory) ->
     ep.apply(Action.RLC)
     out = ep.apply(Action.LLC)
     assert out.lane_change_aborted and ep.target_lane == 1
+    assert ep._pid.gains is ep.config.abort_pid  # firmer limits while aborting
     for _ in range(6):
         ep.apply(Action.LK)
     assert ep.ego.y_m == pytest.approx(LANE_Y[1], abs=0.15)
+    assert ep._pid.gains is ep.config.pid and ep.metrics().peak_abs_ay_mps2 <= 3.0 + 1e-9
     with pytest.raises(ValueError, match="Action"):
         ep.apply("LK")  # type: ignore[arg-type]
 

@@ -51,10 +51,20 @@ def test_mobil_keeps_right_on_a_free_road_and_stays_put_in_the_right_lane() -> N
     assert MobilPolicy(mobil=MOBILParams(a_bias_mps2=0.0))(_obs(0)) is Action.LK
 
 
+def _moving(obs: Observation, dy_m: float, vy_mps: float) -> Observation:
+    return obs.model_copy(update={"ego": obs.ego.model_copy(update={"y_m": obs.ego.y_m + dy_m, "vy_mps": vy_mps})})
+
+
 def test_mobil_lets_a_lane_change_finish() -> None:
     obs = _obs(1, (Slot.PRECEDING, 140.0, 20.0))
-    moving = obs.model_copy(update={"ego": obs.ego.model_copy(update={"vy_mps": -0.8})})
-    assert MobilPolicy()(moving) is Action.LK
+    assert MobilPolicy()(_moving(obs, -0.5, -0.8)) is Action.LK  # on its way left, left lane free
+    # A car has appeared alongside in the target lane before the ego crossed the marking: abort.
+    blocked = _obs(1, (Slot.PRECEDING, 140.0, 20.0), (Slot.LEFT_ALONGSIDE, 98.0, 29.0))
+    assert MobilPolicy()(_moving(blocked, -0.5, -0.8)) is Action.RLC
+    fast_behind = _obs(1, (Slot.RIGHT_FOLLOWING, 80.0, 38.0))
+    assert MobilPolicy()(_moving(fast_behind, 0.6, 0.9)) is Action.LLC
+    # Across the marking (centre closer to the new lane, whose centre it approaches): carry on.
+    assert MobilPolicy()(_moving(blocked, 0.8, -0.8)) is Action.LK
 
 
 def test_mobil_overtakes_a_slow_truck_in_an_episode(scene: SceneFactory) -> None:

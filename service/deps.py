@@ -14,37 +14,25 @@ import asyncio
 import functools
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Annotated, Any, Protocol, TypeVar
+from dataclasses import dataclass
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
 
 from client.models import Action, Observation
 from service.cache import RetrievalCache
+from service.llm.base import LLMBackend
 from service.metrics import Metrics
+from service.planner import PlannerConfig, PlanOutcome
 from service.ports import DecisionPolicy, Neighbour, Retriever
+from service.safety import SafetyOutcome
 from service.settings import Settings
-
-if TYPE_CHECKING:
-    from service.planner import PlannerConfig, PlanOutcome
-    from service.safety import SafetyOutcome
 
 T = TypeVar("T")
 
-
-class LLMBackend(Protocol):
-    """What the HTTP layer needs of an LLM backend (``service.llm.LLMBackend``)."""
-
-    name: str
-    model: str
-
-    def healthy(self) -> bool: ...
-
-    def close(self) -> None: ...
-
-
-PlanFn = Callable[[Observation, Action, Sequence[Neighbour], Any, Any], "PlanOutcome"]
-SafetyFn = Callable[[Observation, Action, Any, Any], "SafetyOutcome"]
+#: ``service.planner.plan_trajectory`` and ``service.safety.safety_check``.
+PlanFn = Callable[[Observation, Action, Sequence[Neighbour], LLMBackend, PlannerConfig], PlanOutcome]
+SafetyFn = Callable[[Observation, Action, LLMBackend, PlannerConfig], SafetyOutcome]
 
 
 class WorkerPool:
@@ -74,14 +62,13 @@ class Services:
     retriever: Retriever
     cache: RetrievalCache
     backend: LLMBackend
-    planner_config: Any  # service.planner.PlannerConfig
-    plan: PlanFn  # service.planner.plan_trajectory
-    safety: SafetyFn  # service.safety.safety_check
+    planner_config: PlannerConfig
+    plan: PlanFn
+    safety: SafetyFn
     pool: WorkerPool
-    closers: list[Callable[[], None]] = field(default_factory=list)
 
     def close(self) -> None:
-        for close in (self.pool.close, self.cache.close, self.backend.close, *self.closers):
+        for close in (self.pool.close, self.cache.close, self.backend.close):
             close()
 
 

@@ -8,8 +8,9 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
-from service.deps import LLMBackend, MetricsDep, ServicesDep
 from service.cache import RetrievalCache
+from service.deps import MetricsDep, ServicesDep
+from service.llm.base import LLMBackend
 
 router = APIRouter(tags=["operations"])
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Body
 
@@ -18,7 +18,8 @@ from client.models import (
     RetrievedNeighbour,
     Timing,
 )
-from service.deps import ServicesDep, Services
+from service.deps import Services, ServicesDep
+from service.planner import PlanOutcome
 from service.ports import Neighbour
 from service.routes.common import ERROR_RESPONSES, check_feasible, elapsed_ms, openapi_examples
 
@@ -30,7 +31,7 @@ class _PlanResult:
     action: Action
     neighbours: list[Neighbour]
     cache: CacheStatus
-    outcome: Any  # service.planner.PlanOutcome
+    outcome: PlanOutcome
     stages_ms: dict[str, float]
 
 

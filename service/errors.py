@@ -95,6 +95,12 @@ def validation_items(errors: Sequence[Any]) -> list[dict[str, Any]]:
         else:
             where = "body"
         reason = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
+        if err.get("type") == "json_invalid":
+            # FastAPI puts the character offset in loc: name the body and say where and why instead.
+            at = f" at character {loc[0]}" if loc else ""
+            why = (err.get("ctx") or {}).get("error")
+            reason = f"the body is not valid JSON{at}" + (f": {why}" if why else "")
+            loc = []
         items.append({"field": ".".join(loc) or where, "reason": reason, "type": str(err.get("type", "value_error"))})
     return items
 

@@ -1,0 +1,88 @@
+"""Property-based tests of the whole API from its own OpenAPI document (schemathesis).
+
+Every operation of ``/openapi.json`` gets generated cases, valid and invalid; each
+response must not be a server error, must have a documented status code and content
+type, and must match the documented schema.  The app runs in-process (ASGI) with the
+``none`` LLM backend, the session knowledge base and Redis on 6379 (a key prefix of its
+own); the number of cases generated is printed in the run's summary.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+from schemathesis import GenerationMode, checks
+
+from tests.reliability.counts import count
+from tests.reliability.conftest import REDIS_6379_URL
+
+pytestmark = pytest.mark.slow
+
+#: Examples per operation: enough to hit every field with NaN / bools / strings / ranges,
+#: small enough for a few minutes on 2 shared cores.
+MAX_EXAMPLES = 60
+
+#: Not positive_data_acceptance: cross-field rules of the contract (lane widths 2-6 m, the ego's
+#: lane exists, one vehicle per slot) are model validators the JSON schema cannot express, so a
+#: schema-valid body may rightly be a 422.
+CHECKS = [checks.not_a_server_error, checks.status_code_conformance, checks.content_type_conformance,
+          checks.response_schema_conformance, checks.response_headers_conformance,
+          checks.negative_data_rejection]
+
+
+@pytest.fixture(scope="module")
+def api_schema(kb_dir: Path) -> Iterator[schemathesis.BaseSchema]:
+    from service.app import build_services, create_app
+    from service.settings import Settings
+
+    settings_ = Settings(kb_dir=kb_dir, llm_backend="none", redis_url=REDIS_6379_URL,
+                         cache_prefix=f"schemathesis-{uuid.uuid4().hex[:8]}")
+    app = create_app(settings_)
+    # What the lifespan does, done once here: schemathesis' ASGI transport does not run lifespans.
+    services = build_services(settings_, app.state.metrics)
+    app.state.services = services
+    try:
+        yield schemathesis.openapi.from_asgi("/openapi.json", app)
+    finally:
+        services.close()
+
+
+#: Every operation of the document (a test below fails when one is added and not listed).
+OPERATIONS: tuple[str, ...] = ("POST /decide", "POST /plan", "POST /safety-check", "GET /healthz", "GET /readyz",
+                               "GET /metrics")
+#: Operations with a request body also get invalid (negative) cases.
+WITH_BODY: tuple[str, ...] = OPERATIONS[:3]
+
+CASES = [pytest.param(op, GenerationMode.POSITIVE, id=f"{op}-positive") for op in OPERATIONS] + [
+    pytest.param(op, GenerationMode.NEGATIVE, id=f"{op}-negative") for op in WITH_BODY]
+
+
+def test_every_operation_is_exercised(api_schema: schemathesis.BaseSchema) -> None:
+    labels = {result.ok().label for result in api_schema.get_all_operations()}
+    assert labels == set(OPERATIONS), f"update OPERATIONS: the document has {sorted(labels)}"
+
+
+@pytest.mark.parametrize(("label", "mode"), CASES)
+def test_api_conforms_to_its_openapi_document(api_schema: schemathesis.BaseSchema, label: str,
+                                              mode: GenerationMode) -> None:
+    # schemathesis' own pytest plugin (from_fixture) does not run on pytest 9: drive hypothesis directly.
+    operation = api_schema.find_operation_by_label(label)
+    assert operation is not None, label
+    generated: list[int] = []
+
+    @given(case=operation.as_strategy(generation_mode=mode))
+    @settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
+              suppress_health_check=list(HealthCheck))
+    def run(case: schemathesis.Case) -> None:
+        generated.append(1)
+        response = case.call_and_validate(checks=CHECKS)
+        count(f"schemathesis responses {response.status_code // 100}xx")
+
+    run()
+    count("schemathesis cases generated", len(generated))
+    assert generated, f"no case generated for {label} ({mode.value})"

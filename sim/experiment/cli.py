@@ -25,6 +25,10 @@ def _ids(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"--ids takes comma-separated integers, got {text!r}") from None
 
 
+class ExperimentError(ValueError):
+    """A user error of the experiment command (the CLI prints it as one line)."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run the closed-loop experiment (Table I) against the service",
                        description="Runs every mode on the same seeded held-out episodes through the "
@@ -55,7 +59,6 @@ def _run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from client.http import HighwayClient, HighwayError
-    from service.cli import CLIError
     from sim.data.highd import read_folder
     from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
     from sim.episode import EpisodeConfig
@@ -65,7 +68,7 @@ def _run(args: argparse.Namespace) -> int:
     from sim.experiment.table import summarise, table_rows, write_results
 
     if args.episodes < 1:
-        raise CLIError("--episodes must be at least 1")
+        raise ExperimentError("--episodes must be at least 1")
     folder = args.recordings or SAMPLE_DIR
     ids = args.ids if args.ids is not None else (list(HELDOUT_IDS) if args.recordings is None else None)
     recordings = read_folder(folder, ids)
@@ -81,7 +84,7 @@ def _run(args: argparse.Namespace) -> int:
             console.print(f"service {args.service_url}: {'ready' if ready.ready else 'DEGRADED'} {ready.body}")
         results = run_experiment(recordings, config, client)
     except HighwayError as exc:
-        raise CLIError(f"planning service at {args.service_url}: {exc} (start it with `highwayllm serve` "
+        raise ExperimentError(f"planning service at {args.service_url}: {exc} (start it with `highwayllm serve` "
                        "or pass --service-url)") from exc
     finally:
         if client is not None:

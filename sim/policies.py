@@ -80,9 +80,13 @@ class MobilPolicy:
                         offset_m: float) -> Action:
         """LK to let a change finish, or the opposite action to abort one into a lane gone unsafe."""
         vy = obs.ego.vy_mps
-        direction = (1 if vy > 0 else -1) if abs(vy) > self.settled_vy_mps else (1 if offset_m > 0 else -1)
-        if offset_m * direction <= 0:  # already across the marking (closing in on the new centre)
+        # An abort only makes sense for a change this policy started: after the first
+        # decision, moving fast away from the centre of the lane the ego is still in (not
+        # yet across the marking).  A recorded ego that starts mid-manoeuvre is brought
+        # back to its lane centre by the episode's PID; it needs no abort.
+        if obs.time_s <= 0.0 or abs(vy) <= self.settled_vy_mps or vy * offset_m <= 0.0:
             return Action.LK
+        direction = 1 if vy > 0 else -1
         action, lane, pre, along, fol = self._options(obs.lanes.ego_lane)[0 if direction < 0 else 1]
         if not 0 <= lane < obs.lanes.n_lanes:
             return Action.LK

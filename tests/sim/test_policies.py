@@ -51,8 +51,9 @@ def test_mobil_keeps_right_on_a_free_road_and_stays_put_in_the_right_lane() -> N
     assert MobilPolicy(mobil=MOBILParams(a_bias_mps2=0.0))(_obs(0)) is Action.LK
 
 
-def _moving(obs: Observation, dy_m: float, vy_mps: float) -> Observation:
-    return obs.model_copy(update={"ego": obs.ego.model_copy(update={"y_m": obs.ego.y_m + dy_m, "vy_mps": vy_mps})})
+def _moving(obs: Observation, dy_m: float, vy_mps: float, time_s: float = 3.0) -> Observation:
+    return obs.model_copy(update={"ego": obs.ego.model_copy(update={"y_m": obs.ego.y_m + dy_m, "vy_mps": vy_mps}),
+                                  "time_s": time_s})
 
 
 def test_mobil_lets_a_lane_change_finish() -> None:
@@ -65,6 +66,9 @@ def test_mobil_lets_a_lane_change_finish() -> None:
     assert MobilPolicy()(_moving(fast_behind, 0.6, 0.9)) is Action.LLC
     # Across the marking (centre closer to the new lane, whose centre it approaches): carry on.
     assert MobilPolicy()(_moving(blocked, 0.8, -0.8)) is Action.LK
+    # A recorded ego that starts mid-manoeuvre, or one drifting back slowly, is not aborted.
+    assert MobilPolicy()(_moving(blocked, -0.5, -0.8, time_s=0.0)) is Action.LK
+    assert MobilPolicy()(_moving(blocked, -0.5, -0.1)) is Action.LK
 
 
 def test_mobil_overtakes_a_slow_truck_in_an_episode(scene: SceneFactory) -> None:

@@ -19,7 +19,7 @@ HW=.venv/bin/highwayllm
 export OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 SDL_VIDEODRIVER=dummy
 
 step "2/5 knowledge base"
-if [ -f "$KB/config.json" ]; then echo "using $KB"; else $HW kb build --out "$KB"; fi
+if [ -f "$KB/manifest.json" ]; then echo "using $KB"; else $HW kb build --out "$KB"; fi
 
 step "3/5 Redis"
 STARTED_REDIS=0

@@ -36,3 +36,43 @@ def sample_recordings(split: Split = "all", folder: Path | str | None = None) ->
     if missing:
         raise FileNotFoundError(f"sample recordings {missing} ({split}) not in {base}")
     return [found[i] for i in wanted[split]]
+
+
+def pooled_statistics(files: list[RecordingFiles]) -> dict[str, float]:
+    """:func:`sim.data.derive.recording_statistics` over several recordings pooled together."""
+    import pandas as pd
+
+    from sim.data.derive import recording_statistics
+    from sim.data.highd import read_recording
+
+    if not files:
+        raise ValueError("no recordings given")
+    tracks, metas, rate, length = [], [], None, None
+    for f in files:
+        rec = read_recording(f)
+        if rate is not None and rec.frame_rate_hz != rate:
+            raise ValueError(f"recording {rec.recording_id} has frame rate {rec.frame_rate_hz}, others {rate}")
+        rate = rec.frame_rate_hz
+        length = rec.carriageways[2].x_extent_m
+        # Vehicle ids repeat across recordings: make them unique before pooling.
+        offset = rec.recording_id * 1_000_000
+        t = rec.tracks[["id", "frame", "thw", "laneId", "yVelocity"]].copy()
+        t["id"] += offset
+        m = rec.vehicles.reset_index(drop=True)[["id", "class", "meanXVelocity", "traveledDistance"]].copy()
+        m["id"] += offset
+        tracks.append(t)
+        metas.append(m)
+    stats = recording_statistics(pd.concat(tracks, ignore_index=True), pd.concat(metas, ignore_index=True),
+                                 float(rate), float(length))
+    stats["recordings"] = float(len(files))
+    return stats
+
+
+if __name__ == "__main__":  # python -m sim.data.sample [FOLDER]: pooled statistics as JSON
+    import json
+    import sys
+
+    from sim.data.highd import find_recordings
+
+    target = Path(sys.argv[1]) if len(sys.argv) > 1 else SAMPLE_DIR
+    print(json.dumps({k: round(v, 3) for k, v in pooled_statistics(find_recordings(target)).items()}, indent=1))

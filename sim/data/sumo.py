@@ -75,12 +75,15 @@ class ScenarioConfig:
     truck_speed_factor_mean: float = 0.68  # trucks' desired speed / lane speed (88 km/h)
     truck_speed_factor_std: float = 0.03
     truck_max_speed_mps: float = 25.0  # [m/s] trucks' limiter (90 km/h; EU trucks: 89 km/h)
-    car_tau_range_s: tuple[float, float] = (0.8, 1.5)  # IDM time headway, uniform per car type
-    truck_tau_range_s: tuple[float, float] = (1.2, 1.8)
-    car_lc_speed_gain: float = 0.4  # SUMO lcSpeedGain (default 1): eagerness to overtake
+    car_tau_range_s: tuple[float, float] = (0.6, 1.4)  # IDM time headway, uniform per car type
+    truck_tau_range_s: tuple[float, float] = (1.0, 1.6)
+    car_lc_speed_gain: float = 0.3  # SUMO lcSpeedGain (default 1): eagerness to overtake
     truck_lc_speed_gain: float = 0.05
-    car_max_speed_lat_mps: float = 1.0  # [m/s] lateral speed of a lane change
-    truck_max_speed_lat_mps: float = 0.7
+    lc_keep_right: float = 1.0  # SUMO lcKeepRight (default 1): eagerness to return right
+    # Peak lateral speed of a lane change, uniform per type: a 3.75 m change then takes
+    # ~3.5-7 s, the spread highD shows, instead of one fixed duration.
+    car_max_speed_lat_range_mps: tuple[float, float] = (0.6, 1.3)
+    truck_max_speed_lat_range_mps: tuple[float, float] = (0.45, 0.8)
     lateral_resolution_m: float = 0.8  # sublane width of SUMO's SL2015 model
     expected_speed_mps: float = 31.0  # used only to turn density into an inflow
     n_car_types: int = 8  # car sizes are drawn per type (SUMO draws types per vehicle)
@@ -184,6 +187,7 @@ class VehicleType:
     width_m: float
     probability: float
     tau_s: float  # IDM desired time headway [s]
+    max_speed_lat_mps: float  # peak lateral speed of a lane change [m/s]
 
 
 def draw_vehicle_types(cfg: ScenarioConfig, rng: np.random.Generator) -> list[VehicleType]:
@@ -193,14 +197,18 @@ def draw_vehicle_types(cfg: ScenarioConfig, rng: np.random.Generator) -> list[Ve
     car_w = np.clip(rng.normal(1.85, 0.08, cfg.n_car_types), 1.6, 2.1)
     # Drivers differ in how closely they follow: one IDM time headway per type.
     car_tau = rng.uniform(*cfg.car_tau_range_s, cfg.n_car_types)
-    for i, (ln, w, tau) in enumerate(zip(car_len, car_w, car_tau)):
+    car_lat = rng.uniform(*cfg.car_max_speed_lat_range_mps, cfg.n_car_types)
+    for i, (ln, w, tau, lat) in enumerate(zip(car_len, car_w, car_tau, car_lat)):
         types.append(VehicleType(f"car{i}", "Car", round(float(ln), 2), round(float(w), 2),
-                                 (1.0 - cfg.truck_share) / cfg.n_car_types, round(float(tau), 2)))
+                                 (1.0 - cfg.truck_share) / cfg.n_car_types, round(float(tau), 2),
+                                 round(float(lat), 2)))
     truck_len = rng.uniform(10.0, 18.75, cfg.n_truck_types)
     truck_tau = rng.uniform(*cfg.truck_tau_range_s, cfg.n_truck_types)
-    for i, (ln, tau) in enumerate(zip(truck_len, truck_tau)):
+    truck_lat = rng.uniform(*cfg.truck_max_speed_lat_range_mps, cfg.n_truck_types)
+    for i, (ln, tau, lat) in enumerate(zip(truck_len, truck_tau, truck_lat)):
         types.append(VehicleType(f"truck{i}", "Truck", round(float(ln), 2), 2.55,
-                                 cfg.truck_share / cfg.n_truck_types, round(float(tau), 2)))
+                                 cfg.truck_share / cfg.n_truck_types, round(float(tau), 2),
+                                 round(float(lat), 2)))
     return [t for t in types if t.probability > 0]
 
 
@@ -252,10 +260,10 @@ def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
                       carFollowModel="IDM", accel="0.8" if truck else "1.6", decel="2.0" if truck else "2.5",
                       tau=f"{t.tau_s:.2f}", delta="4",
                       latAlignment="center",
-                      maxSpeedLat=f"{cfg.truck_max_speed_lat_mps if truck else cfg.car_max_speed_lat_mps:.2f}",
+                      maxSpeedLat=f"{t.max_speed_lat_mps:.2f}",
                       # Less eager overtaking than SUMO's default: highD has ~0.12 lane
                       # changes per vehicle-km.
-                      lcKeepRight="1.0", lcSpeedGain=f"{cfg.truck_lc_speed_gain if truck else cfg.car_lc_speed_gain:.2f}")
+                      lcKeepRight=f"{cfg.lc_keep_right:.2f}", lcSpeedGain=f"{cfg.truck_lc_speed_gain if truck else cfg.car_lc_speed_gain:.2f}")
     for cls, dist in (("Car", "cars"), ("Truck", "trucks")):
         members = [t for t in types if t.vehicle_class == cls]
         if members:

@@ -169,6 +169,9 @@ class FakeLLMServer:
 
             def do_POST(self) -> None:  # noqa: N802
                 raw = self.rfile.read(int(self.headers.get("Content-Length") or 0))
+                if server._stop.is_set():  # stopped: kept-alive connections die too, as with a crash
+                    self.close_connection = True
+                    return
                 body = json.loads(raw or b"{}")
                 with server._lock:
                     server.chat_requests += 1

@@ -41,8 +41,9 @@ def test_train_then_evaluate_commands(tmp_path: Path, capsys: pytest.CaptureFixt
     out = tmp_path / "run"
     args = _parser().parse_args(["train", "dqn", "--data", str(data), "--train-ids", "1", "--out", str(out),
                                  "--total-steps", "120", "--learning-starts", "60", "--hidden", "16",
-                                 "--max-time-s", "8"])
+                                 "--max-time-s", "8", "--eval-episodes", "2"])
     assert args.handler(args) == 0
+    assert "saved the network of step 120" in capsys.readouterr().out
     assert (out / "dqn.pt").is_file() and (out / "training_curve.png").is_file()
     assert json.loads((out / "history.json").read_text())
     args = _parser().parse_args(["train", "evaluate", "--episodes", "2", "--checkpoint", str(out / "dqn.pt"),

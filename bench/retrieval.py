@@ -267,22 +267,36 @@ def window_pool(recordings: list[Recording], need: int, plan_step_s: float, kb: 
     return np.concatenate([vec, base + noise]), how
 
 
-def timed_queries(index: faiss.Index, queries: np.ndarray, k: int = 3) -> tuple[np.ndarray, np.ndarray]:
+def timed_queries(index: faiss.Index, queries: np.ndarray,
+                  k: int = 3) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Per-query latency [ms] (one query per call, one thread) and the (distances, ids) found."""
     faiss.omp_set_num_threads(1)
     ts = np.empty(len(queries))
-    out = np.empty((len(queries), k), dtype=np.int64)
+    ids = np.empty((len(queries), k), dtype=np.int64)
+    dist = np.empty((len(queries), k), dtype=np.float32)
     for i in range(len(queries)):
         q = queries[i:i + 1]
         t0 = time.perf_counter()
-        _, idx = index.search(q, k)
+        d, idx = index.search(q, k)
         ts[i] = time.perf_counter() - t0
-        out[i] = idx[0]
-    return ts * 1e3, out
+        ids[i], dist[i] = idx[0], d[0]
+    return ts * 1e3, (dist, ids)
 
 
-def recall_at(found: np.ndarray, exact: np.ndarray) -> float:
-    k = exact.shape[1]
-    return float(np.mean([len(set(f) & set(e)) / k for f, e in zip(found, exact)]))
+def recalls(found: tuple[np.ndarray, np.ndarray], exact: tuple[np.ndarray, np.ndarray]) -> tuple[float, float]:
+    """(recall@k by id, tie-aware recall@k).
+
+    By id: |found ids & exact ids| / k.  Tie-aware: a found window counts when its
+    distance is within the exact k-th distance (windows of one vehicle in consecutive
+    frames can be exact duplicates, so which of several tied ids is "the" neighbour is
+    arbitrary).  Flat and IVFFlat / HNSWFlat return exact distances for what they find.
+    """
+    (fd, fi), (ed, ei) = found, exact
+    k = ei.shape[1]
+    by_id = float(np.mean([len(set(f) & set(e)) / k for f, e in zip(fi, ei)]))
+    kth = ed[:, -1:]
+    tie = float(np.mean(np.sum((fi >= 0) & (fd <= kth + 1e-5 * np.maximum(kth, 1e-3)), axis=1) / k))
+    return by_id, tie
 
 
 def part_speed(args: argparse.Namespace, recordings: list[Recording], kb: KnowledgeBase,
@@ -290,23 +304,25 @@ def part_speed(args: argparse.Namespace, recordings: list[Recording], kb: Knowle
     sizes = [int(s) for s in args.sizes.split(",")]
     print(f"\n== Part 2: query latency and recall@3 by knowledge-base size ==")
     print(f"one query at a time, faiss.omp_set_num_threads(1) for queries ({args.build_threads} threads to "
-          f"build); {len(queries)} held-out windows as queries; dim {queries.shape[1]}; recall@3 = |top-3 "
-          f"found & exact top-3| / 3 against IndexFlatL2")
+          f"build); {len(queries)} held-out windows as queries; dim {queries.shape[1]}; against IndexFlatL2: "
+          f"rec@3 id = |top-3 ids found & exact top-3 ids| / 3; rec@3 tie = share of the 3 found whose "
+          f"distance is within the exact 3rd distance (ties among duplicate windows count)")
     pool, how = window_pool(recordings, max(sizes), args.plan_step_s, kb, rng)
     print(f"windows: {how}")
-    print(f"  {'size':>8s}  {'index':<34s}{'build s':>9s}{'p50 ms':>9s}{'p99 ms':>9s}{'recall@3':>10s}"
-          f"{'p50 vs flat':>12s}")
+    print(f"  {'size':>8s}  {'index':<34s}{'build s':>9s}{'p50 ms':>9s}{'p99 ms':>9s}{'rec@3 id':>10s}"
+          f"{'rec@3 tie':>10s}{'p50 vs flat':>12s}")
     for size in sizes:
         x = np.ascontiguousarray(pool[rng.choice(len(pool), size, replace=False)] if size < len(pool) else pool)
         faiss.omp_set_num_threads(args.build_threads)
         t0 = time.perf_counter()
         flat = build_index(x, IndexConfig(kind="flat"))
         b_flat = time.perf_counter() - t0
-        _, exact = flat.search(queries, 3)  # ground truth, batched
+        exact = flat.search(queries, 3)  # ground truth, batched
         ts, _ = timed_queries(flat, queries)
         flat_p50 = pct(ts, 50)
+        dup = float(np.mean(np.isclose(exact[0][:, 0], exact[0][:, 2])))
         print(f"  {size:8d}  {'Flat (exact)':<34s}{b_flat:9.1f}{flat_p50:9.3f}{pct(ts, 99):9.3f}{1.0:10.3f}"
-              f"{1.0:12.2f}")
+              f"{1.0:10.3f}{1.0:12.2f}   (queries whose 1st and 3rd exact distances tie: {dup:.0%})")
         faiss.omp_set_num_threads(args.build_threads)
         cfg = IndexConfig(kind="ivf")
         t0 = time.perf_counter()
@@ -316,8 +332,9 @@ def part_speed(args: argparse.Namespace, recordings: list[Recording], kb: Knowle
         for nprobe in (1, 4, 8, 16, 32):
             ivf.nprobe = min(nprobe, nlist)
             ts, found = timed_queries(ivf, queries)
+            r_id, r_tie = recalls(found, exact)
             print(f"  {size:8d}  {f'IVFFlat nlist={nlist} nprobe={nprobe}':<34s}{b_ivf:9.1f}{pct(ts, 50):9.3f}"
-                  f"{pct(ts, 99):9.3f}{recall_at(found, exact):10.3f}{pct(ts, 50) / flat_p50:12.2f}")
+                  f"{pct(ts, 99):9.3f}{r_id:10.3f}{r_tie:10.3f}{pct(ts, 50) / flat_p50:12.2f}")
         if size > args.hnsw_max:
             print(f"  {size:8d}  HNSW skipped (size > --hnsw-max {args.hnsw_max})")
             continue
@@ -329,9 +346,10 @@ def part_speed(args: argparse.Namespace, recordings: list[Recording], kb: Knowle
         for ef in (16, 32, 64, 128):
             hnsw.hnsw.efSearch = ef
             ts, found = timed_queries(hnsw, queries)
+            r_id, r_tie = recalls(found, exact)
             name = f"HNSW M={args.hnsw_m} efC={args.ef_construction} efS={ef}"
             print(f"  {size:8d}  {name:<34s}{b_h:9.1f}{pct(ts, 50):9.3f}{pct(ts, 99):9.3f}"
-                  f"{recall_at(found, exact):10.3f}{pct(ts, 50) / flat_p50:12.2f}")
+                  f"{r_id:10.3f}{r_tie:10.3f}{pct(ts, 50) / flat_p50:12.2f}")
         sys.stdout.flush()
 
 

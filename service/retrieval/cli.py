@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--plan-step-s", type=float, default=1.0, help="spacing of the future positions [s]")
     b.add_argument("--horizon-steps", type=int, default=3, help="number of future positions")
     b.add_argument("--index", choices=_INDEX_KINDS, default="auto",
-                   help="FAISS index: exact flat, IVF, HNSW, or auto (flat when small, HNSW when large)")
+                   help="FAISS index: exact flat, IVF, HNSW, or auto (flat up to 50k windows, IVF above)")
     b.add_argument("--embedding", choices=("numeric", "text"), default="numeric",
                    help="numeric features, or all-MiniLM-L6-v2 embeddings of a text description")
     b.set_defaults(handler=_build)

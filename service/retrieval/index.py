@@ -1,10 +1,16 @@
 """FAISS L2 indexes of the knowledge base, chosen for the size, one per maneuver.
 
 * ``flat``: ``IndexFlatL2``, exact; the default up to ``IndexConfig.flat_max``.
-* ``hnsw``: ``IndexHNSWFlat`` (graph, M links per node); the default above it.
-  Searches with ``ef_search`` candidates.
 * ``ivf``: ``IndexIVFFlat`` (inverted lists over ``nlist`` k-means cells, ``nprobe``
-  visited per query).
+  visited per query); the default above it.
+* ``hnsw``: ``IndexHNSWFlat`` (graph, M links per node), searched with ``ef_search``
+  candidates; on request.
+
+Why IVF for large: on this project's windows (``bench/retrieval.py``, 2 shared cores)
+IVF with nprobe 8-16 reached recall@3 0.98-0.99 at 1M windows in 0.1-0.2 ms per query
+and builds in seconds, while HNSW (M=32, efConstruction=40) took minutes to build and
+stayed at lower recall: consecutive windows of one vehicle are near-duplicates, which
+HNSW graphs handle poorly.
 
 ``ManeuverIndexes`` keeps the all-windows index plus one sub-index per maneuver, so
 that a maneuver-restricted search is an ordinary search in a smaller index (no
@@ -34,13 +40,13 @@ class IndexConfig:
     """Which FAISS index to build and how to search it."""
 
     kind: str = "auto"  # auto | flat | ivf | hnsw
-    flat_max: int = 50_000  # auto: exact search up to this many vectors, HNSW above
+    flat_max: int = 50_000  # auto: exact search up to this many vectors, IVF above
     hnsw_m: int = 32  # HNSW links per node
     hnsw_ef_construction: int = 64  # HNSW candidates while building
     hnsw_ef_search: int = 64  # HNSW candidates per query (recall vs latency)
     ivf_nlist: int = 0  # IVF cells; 0 = about 4 * sqrt(n)
     ivf_nprobe: int = 16  # IVF cells visited per query
-    ivf_train_max: int = 100_000  # k-means training sample size
+    ivf_train_max: int = 160_000  # k-means training sample size (39 points per cell at 1M windows)
     seed: int = 0  # k-means seed
 
     def __post_init__(self) -> None:
@@ -57,12 +63,12 @@ class IndexConfig:
         """The concrete index kind for ``n`` vectors (``auto`` picks by size)."""
         if self.kind != "auto":
             return self.kind
-        return "flat" if n <= self.flat_max else "hnsw"
+        return "flat" if n <= self.flat_max else "ivf"
 
     def nlist_for(self, n: int) -> int:
         nlist = self.ivf_nlist or int(round(4 * np.sqrt(n)))
-        # k-means needs some points per cell; FAISS warns below 39.
-        return int(max(1, min(nlist, n // 39)))
+        # k-means needs some training points per cell; FAISS warns below 39.
+        return int(max(1, min(nlist, min(n, self.ivf_train_max) // 39)))
 
 
 def build_index(vectors: np.ndarray, config: IndexConfig = IndexConfig()) -> faiss.Index:

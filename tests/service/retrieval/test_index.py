@@ -10,14 +10,15 @@ from client.models import ACTION_ORDER, Action
 from service.retrieval.index import IndexConfig, ManeuverIndexes, build_index, index_kind
 
 
-def test_auto_picks_exact_when_small_and_hnsw_when_large() -> None:
+def test_auto_picks_exact_when_small_and_ivf_when_large() -> None:
     cfg = IndexConfig(flat_max=1000)
     assert cfg.resolve(1000) == "flat"
-    assert cfg.resolve(1001) == "hnsw"
-    assert IndexConfig(kind="ivf").resolve(10) == "ivf"
+    assert cfg.resolve(1001) == "ivf"
+    assert IndexConfig(kind="hnsw").resolve(10) == "hnsw"
     x = np.random.default_rng(0).normal(size=(1500, 8)).astype(np.float32)
     assert index_kind(build_index(x[:500], cfg)) == "flat"
-    assert index_kind(build_index(x, cfg)) == "hnsw"
+    assert index_kind(build_index(x, cfg)) == "ivf"
+    assert index_kind(build_index(x, IndexConfig(kind="hnsw"))) == "hnsw"
 
 
 def test_bad_config_is_refused() -> None:

@@ -54,24 +54,25 @@ def _generate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sim.data.highd import read_recording
-    from sim.data.sumo import ScenarioConfig, generate_recording, sumo_available
+    from sim.data.sumo import GenerationReport, ScenarioConfig, generate_recordings, sumo_available
 
-    if not sumo_available():
-        raise ValueError("Eclipse SUMO is not installed: pip install 'highwayllm[sumo]' (eclipse-sumo)")
-    if args.recordings < 1:
-        raise ValueError(f"--recordings must be >= 1, got {args.recordings}")
-    if args.first_id < 1:
-        raise ValueError(f"--first-id must be >= 1, got {args.first_id}")
     cfg = ScenarioConfig(n_lanes=args.lanes, length_m=args.length_m, duration_s=args.duration_s,
                          density_veh_per_km_lane=args.density_veh_per_km_lane, truck_share=args.truck_share)
+    if args.recordings < 1:
+        raise ValueError(f"--recordings must be >= 1, got {args.recordings}")
+    if not sumo_available():
+        raise ValueError("Eclipse SUMO is not installed: pip install 'highwayllm[sumo]' (eclipse-sumo)")
     with tqdm(total=args.recordings, unit="rec", desc="generating") as bar:
-        for k in range(args.recordings):
-            rid, seed = args.first_id + k, args.seed + k
-            rep = generate_recording(cfg, rid, seed, args.out, compress=not args.no_compress)
+
+        def done(rep: GenerationReport) -> None:
             rec = read_recording(rep.files)  # validate what was written
             bar.set_postfix(vehicles=len(rec.vehicles), lane_changes=rep.n_lane_changes,
-                            s_per_min=f"{rep.total_s / (cfg.duration_s / 60):.1f}")
+                            s_per_rec_min=f"{rep.total_s / (cfg.duration_s / 60):.1f}")
             bar.update()
-            tqdm.write(f"recording {rid:02d} (seed {seed}): {rep.n_vehicles} vehicles, {rep.n_lane_changes} lane "
-                       f"changes, SUMO {rep.sumo_s:.1f} s, total {rep.total_s:.1f} s -> {rep.files.tracks}")
+            tqdm.write(f"recording {rep.files.recording_id:02d} (seed {rep.seed}): {rep.n_vehicles} vehicles, "
+                       f"{rep.n_lane_changes} lane changes, SUMO {rep.sumo_s:.1f} s, total {rep.total_s:.1f} s "
+                       f"-> {rep.files.tracks}")
+
+        generate_recordings(cfg, args.recordings, args.seed, args.out, first_id=args.first_id,
+                            compress=not args.no_compress, progress=done)
     return 0

@@ -32,7 +32,7 @@ import tempfile
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -460,10 +460,12 @@ def generate_recordings(cfg: ScenarioConfig, n_recordings: int, seed: int, out: 
     """Generate ``n_recordings`` recordings ``first_id, first_id+1, ...``.
 
     Recording ``k`` uses the seed ``seed + (k - first_id)``.  ``progress`` is called
-    after each recording (the CLI hooks tqdm here).
+    after each recording (the CLI hooks tqdm and a read-back check here).
     """
     if n_recordings < 1:
         raise ValueError(f"--recordings must be >= 1, got {n_recordings}")
+    if first_id < 1:
+        raise ValueError(f"--first-id must be >= 1, got {first_id}")
     reports = []
     for k in range(n_recordings):
         rep = generate_recording(cfg, first_id + k, seed + k, out, compress=compress)
@@ -473,15 +475,7 @@ def generate_recordings(cfg: ScenarioConfig, n_recordings: int, seed: int, out: 
     return reports
 
 
-def config_summary(cfg: ScenarioConfig) -> dict[str, object]:
-    """The config as plain values (for logs and the sample README)."""
-    d = asdict(cfg)
-    d["inflow_veh_per_h_lane"] = round(cfg.inflow_veh_per_s_lane * 3600.0, 1)
-    d["warmup_time_s"] = round(cfg.warmup_time_s, 2)
-    return d
-
-
 __all__ = ["FRAME_RATE_HZ", "GenerationReport", "Scenario", "ScenarioConfig", "VehicleType", "build_recording",
-           "config_summary", "draw_vehicle_types", "fcd_to_raw_tracks", "generate_recording",
+           "draw_vehicle_types", "fcd_to_raw_tracks", "generate_recording",
            "generate_recordings", "lane_centre_sumo_y", "run_sumo", "sumo_available", "sumo_binary",
            "sumo_home", "write_scenario"]

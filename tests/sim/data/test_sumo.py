@@ -101,6 +101,8 @@ def test_generate_rejects_bad_settings(tmp_path: Path, capsys: pytest.CaptureFix
     assert "--recordings" in capsys.readouterr().err
     assert main(["data", "generate", "--out", str(tmp_path), "--truck-share", "1.5"]) == 2
     assert "truck_share" in capsys.readouterr().err
+    assert main(["data", "generate", "--out", str(tmp_path), "--first-id", "0"]) == 2
+    assert "--first-id" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
 
 

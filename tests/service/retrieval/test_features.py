@@ -103,3 +103,16 @@ def test_normaliser_refuses_bad_input() -> None:
 
 def test_feature_names_are_unique() -> None:
     assert len(set(FEATURE_NAMES)) == FEATURE_DIM == 30
+
+
+def test_same_vector_on_a_shipped_sample_recording() -> None:
+    """Real SUMO traffic (trucks, neighbours near the radar's edge, lane changes)."""
+    from sim.data.highd import read_recording
+    from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
+
+    rec = read_recording(SAMPLE_DIR, HELDOUT_IDS[0])
+    w = build_windows(rec, WindowConfig(stride_frames=10))
+    rng = np.random.default_rng(0)
+    for i in rng.choice(len(w), 60, replace=False):
+        obs = observation_at(rec, int(w.vehicle_id[i]), int(w.frame[i]))
+        np.testing.assert_allclose(from_observation(obs), w.raw[i], rtol=0, atol=1e-4, err_msg=w.source(i))

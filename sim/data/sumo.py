@@ -18,6 +18,11 @@ Layout (SUMO network coordinates, metres; the recorded section is x in [0, L]):
   box upper-left corners, upper carriageway (direction 1) above the lower one, lanes
   ``lane_width_m`` wide with a ``median_m`` gap between the carriageways.
 
+SUMO runs as its own executable with FCD output rather than stepped through
+TraCI/libsumo: the C++ side writes every vehicle-step itself, so no Python runs per
+step (the eclipse-sumo wheel ships the binaries and TraCI, but no libsumo Python
+module).
+
 Only the frames in which a vehicle's whole box lies inside the section are recorded
 (vehicles at the start or end of a recording appear partially, as in highD); the
 derived columns come from :mod:`sim.data.derive`.

@@ -149,6 +149,11 @@ class Server:
             time.sleep(0.1)
         raise RuntimeError("server not ready in time")
 
+    def cpu_s(self) -> float:
+        """CPU time the server process (all its threads) has used so far [s], from /proc."""
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
     def stop(self) -> None:
         self.proc.terminate()
         try:
@@ -339,10 +344,14 @@ def main(argv: list[str] | None = None) -> int:
                 ("/plan hit", "POST", "/plan", {"observation": observations[1]})]
         tput = {"raw": {}, "httpx": {}}
         for name, method, path, body in runs:
-            tput["raw"][name] = asyncio.run(raw_throughput(server.port, method, path, body, args.connections,
-                                                           duration))
-            tput["httpx"][name] = asyncio.run(throughput(server.url, method, path, body, args.connections,
-                                                         duration))
+            for kind in ("raw", "httpx"):
+                cpu0 = server.cpu_s()
+                if kind == "raw":
+                    r = asyncio.run(raw_throughput(server.port, method, path, body, args.connections, duration))
+                else:
+                    r = asyncio.run(throughput(server.url, method, path, body, args.connections, duration))
+                r["server_cpu_us"] = (server.cpu_s() - cpu0) / max(r["done"] + r["errors"], 1) * 1e6
+                tput[kind][name] = r
     finally:
         server.stop()
     base = in_process_baselines(kb_dir, observations, min(n, 500))
@@ -375,15 +384,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"## Throughput, {args.connections} concurrent keep-alive connections, {duration:g} s each, one worker")
     print("client 'raw' = minimal asyncio HTTP/1.1 client (wrk-like, ~no client CPU); 'httpx' = httpx.AsyncClient "
           "(its own CPU cost is part of the figure: client and server share the 2 cores)")
+    print("'server CPU/req' = CPU time of the server process (all threads, /proc) per request; "
+          "'1-core req/s' = 1 / that: what the one worker sustains when it has a core to itself")
     print(f"{'endpoint':42s} {'client':>6s} {'req/s':>8s} {'requests':>9s} {'errors':>7s} {'p50 ms':>7s} "
-          f"{'p99 ms':>7s} {'vs healthz':>10s} {'target':>10s}")
+          f"{'p99 ms':>7s} {'vs healthz':>10s} {'CPU/req us':>10s} {'1-core req/s':>12s} {'target':>10s}")
     for kind, table in tput.items():
         hz = table["GET /healthz (baseline)"]["rps"]
         for name, r in table.items():
             target = TARGET_RPS.get(name)
             verdict = "" if target is None else f">= {target:g} {'ok' if r['rps'] >= target else 'MISSED'}"
             print(f"{name:42s} {kind:>6s} {r['rps']:8.0f} {r['done']:9d} {r['errors']:7d} {r['p50']:7.2f} "
-                  f"{r['p99']:7.2f} {r['rps'] / hz:10.2f} {verdict:>10s}")
+                  f"{r['p99']:7.2f} {r['rps'] / hz:10.2f} {r['server_cpu_us']:10.0f} "
+                  f"{1e6 / max(r['server_cpu_us'], 1e-9):12.0f} {verdict:>10s}")
     print()
     print("## In-process baselines (same work, no HTTP), median [ms]")
     for name in ("validate request", "policy.decide", "plan pipeline (miss)"):

@@ -1,7 +1,7 @@
 """Reader and writer for recordings in the highD format (Krajewski et al., ITSC 2018).
 
 A recording ``NN`` is three CSV files (``NN_recordingMeta.csv``, ``NN_tracksMeta.csv``,
-``NN_tracks.csv``; ``.csv.gz`` is accepted too).  See ``shared/reference/highd-format.md``.
+``NN_tracks.csv``; compressed ``.csv.gz``, ``.csv.xz`` and ``.csv.bz2`` are accepted too).  See ``shared/reference/highd-format.md``.
 
 The reader validates every file and converts all vehicles into the project's road
 frame (DESIGN.md):
@@ -137,7 +137,7 @@ class Recording:
 # Discovery
 # ---------------------------------------------------------------------------------
 
-_NAME = re.compile(r"^(\d+)_(recordingMeta|tracksMeta|tracks)\.csv(\.gz)?$")
+_NAME = re.compile(r"^(\d+)_(recordingMeta|tracksMeta|tracks)\.csv(\.gz|\.xz|\.bz2)?$")
 
 
 def find_recordings(folder: Path | str) -> list[RecordingFiles]:

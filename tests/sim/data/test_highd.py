@@ -100,3 +100,13 @@ def test_missing_file_and_empty_folder(highd_copy: Path, tmp_path: Path) -> None
     empty.mkdir()
     with pytest.raises(FileNotFoundError, match="no highD recordings"):
         find_recordings(empty)
+
+
+@pytest.mark.parametrize("suffix", [".gz", ".xz", ".bz2"])
+def test_compressed_recordings_are_found_and_read(tmp_path: Path, highd_min_dir: Path, suffix: str) -> None:
+    rec = read_recording(highd_min_dir, recording_id=1)
+    for src in highd_min_dir.iterdir():
+        df = pd.read_csv(src)
+        df.to_csv(tmp_path / (src.name + suffix), index=False)  # pandas infers the codec from the suffix
+    again = read_recording(find_recordings(tmp_path)[0])
+    np.testing.assert_allclose(again.tracks["x_m"], rec.tracks["x_m"])

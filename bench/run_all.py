@@ -30,6 +30,7 @@ BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
     "policy": ("policy.py", [], []),
     "retrieval": ("retrieval.py", ["--quick"], []),
     "service": ("service.py", ["--quick"], []),
+    "load": ("load.py", ["--quick"], []),
     "llm": ("llm.py", ["--quick"], []),
 }
 

@@ -28,7 +28,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.reliability.counts import COUNTS, ORDER
+from tests.reliability.counts import COUNTS, FIGURES, ORDER
 from tests.service.conftest import (  # noqa: F401 - fixtures re-exported for this folder
     REDIS_6379_URL,
     RedisServer,
@@ -235,9 +235,11 @@ def fake_llm() -> Iterator[FakeLLMServer]:
 
 
 def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
-    if not COUNTS:
+    if not COUNTS and not FIGURES:
         return
     terminalreporter.section("reliability counts")
     keys = [k for k in ORDER if k in COUNTS] + sorted(k for k in COUNTS if k not in ORDER)
     for key in keys:
         terminalreporter.write_line(f"{key}: {COUNTS[key]}")
+    for key, text in FIGURES.items():
+        terminalreporter.write_line(f"{key}: {text}")

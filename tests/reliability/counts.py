@@ -14,8 +14,15 @@ ORDER: tuple[str, ...] = ("schemathesis cases generated", "bad inputs sent", "se
                           "load requests failed")
 
 COUNTS: Counter[str] = Counter()
+#: Measured figures as text (e.g. load latencies), printed after the counts.
+FIGURES: dict[str, str] = {}
 
 
 def count(key: str, n: int = 1) -> None:
     """Add ``n`` to the counter ``key``."""
     COUNTS[key] += n
+
+
+def note(key: str, text: str) -> None:
+    """Record a measured figure ``key``: ``text`` for the summary."""
+    FIGURES[key] = text

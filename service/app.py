@@ -98,7 +98,7 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
              kb.version, kb.plan_step_s, backend.name, backend.model, settings.worker_threads)
     return Services(settings=settings, metrics=metrics, policy=policy, retriever=kb, cache=cache, backend=backend,
                     planner_config=planner_config, plan=plan_trajectory, safety=safety_check,
-                    pool=WorkerPool(settings.worker_threads))
+                    pool=WorkerPool(settings.worker_threads, settings.max_queued))
 
 
 @asynccontextmanager

@@ -21,6 +21,7 @@ from fastapi import Depends, Request
 
 from client.models import Action, Observation
 from service.cache import RetrievalCache
+from service.errors import Unavailable
 from service.llm.base import LLMBackend
 from service.metrics import Metrics
 from service.planner import PlannerConfig, PlanOutcome
@@ -36,17 +37,34 @@ SafetyFn = Callable[[Observation, Action, LLMBackend, PlannerConfig], SafetyOutc
 
 
 class WorkerPool:
-    """A bounded thread pool for CPU-bound work (torch, FAISS, llama.cpp), off the event loop."""
+    """A bounded thread pool for CPU-bound work (torch, FAISS, llama.cpp), off the event loop.
 
-    def __init__(self, threads: int) -> None:
+    At most ``threads`` jobs run and ``max_queued`` wait; past that, :meth:`run` refuses
+    at once with 503 ``overloaded`` (and ``Retry-After``) instead of letting the backlog,
+    and every queued request's latency, grow without bound when LLM calls take seconds.
+    Only the event loop calls ``run``, so the counter needs no lock.
+    """
+
+    def __init__(self, threads: int, max_queued: int = 64) -> None:
         if threads < 1:
             raise ValueError(f"worker threads must be >= 1, got {threads}")
+        if max_queued < 0:
+            raise ValueError(f"max_queued must be >= 0, got {max_queued}")
         self.threads = threads
+        self.max_queued = max_queued
+        self.pending = 0  # submitted and not finished (running + queued)
         self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="highwayllm-worker")
 
     async def run(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        call = functools.partial(fn, *args, **kwargs)
-        return await asyncio.get_running_loop().run_in_executor(self._executor, call)
+        if self.pending >= self.threads + self.max_queued:
+            raise Unavailable(f"overloaded: {self.pending} jobs in the worker pool; retry shortly",
+                              code="overloaded", headers={"Retry-After": "1"})
+        self.pending += 1
+        try:
+            call = functools.partial(fn, *args, **kwargs)
+            return await asyncio.get_running_loop().run_in_executor(self._executor, call)
+        finally:
+            self.pending -= 1
 
     def close(self) -> None:
         self._executor.shutdown(wait=True, cancel_futures=True)

@@ -90,6 +90,8 @@ class Settings(BaseSettings):
     # --- concurrency ------------------------------------------------------------------------
     worker_threads: int = Field(default=2, ge=1, le=64,
                                 description="Threads of the bounded pool that runs torch / FAISS / llama.cpp.")
+    max_queued: int = Field(default=64, ge=0, le=100000,
+                            description="Jobs that may wait for a worker thread; past that, 503 overloaded.")
     policy_inline: bool = Field(
         default=True,
         description="Evaluate the DQN on the event loop: the shipped policy is a numpy forward of ~20 us, "

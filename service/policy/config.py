@@ -39,6 +39,8 @@ class DQNConfig:
     """Fraction of total_steps over which epsilon decays linearly."""
     double_dqn: bool = True
     """Use the Double-DQN target (online argmax, target value)."""
+    n_step: int = 1
+    """Steps of reward summed before bootstrapping (1: the paper's one-step target)."""
     hidden: tuple[int, ...] = (128, 128)
     """Hidden layer widths of the Q-network."""
     max_grad_norm: float = 10.0
@@ -50,7 +52,7 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         positive = ("total_steps", "learning_rate", "buffer_size", "batch_size", "train_frequency",
-                    "target_update_interval", "max_grad_norm")
+                    "target_update_interval", "max_grad_norm", "n_step")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"DQNConfig.{name} must be positive, got {getattr(self, name)}")

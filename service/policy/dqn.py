@@ -7,6 +7,10 @@ Double-DQN target (van Hasselt et al. 2016: the online network picks a', the tar
 network values it), which curbs the max-operator's over-estimation. The paper's target
 is ``r + gamma * max_a' Q(s', a'; theta^-)``; ``--no-double-dqn`` trains exactly that.
 
+With ``n_step`` > 1 the target sums n discounted rewards before bootstrapping (Sutton
+1988; one of Rainbow's parts), which carries a collision's penalty back to the lane
+change that caused it a few decisions earlier; the default is the paper's one step.
+
 Invalid actions (a lane change towards a lane that does not exist) are never sampled
 nor bootstrapped from: exploration draws among the valid actions, the greedy choice and
 the target's max/argmax run over the valid actions of s' only (same mask as serving).
@@ -17,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,14 +62,16 @@ class ReplayBuffer:
         self.rewards = np.zeros(capacity, np.float32)
         self.terminated = np.zeros(capacity, np.float32)
         self.next_mask = np.ones((capacity, n_actions), bool)
+        self.discount = np.zeros(capacity, np.float32)  # gamma ** (steps summed into the reward)
         self.pos = 0
         self.size = 0
 
     def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray,
-            terminated: bool, next_mask: np.ndarray) -> None:
+            terminated: bool, next_mask: np.ndarray, discount: float) -> None:
         i = self.pos
         self.obs[i], self.actions[i], self.rewards[i] = obs, action, reward
         self.next_obs[i], self.terminated[i], self.next_mask[i] = next_obs, float(terminated), next_mask
+        self.discount[i] = discount
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -72,7 +79,34 @@ class ReplayBuffer:
         idx = self.rng.integers(0, self.size, n)
         return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
                 torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
-                torch.from_numpy(self.terminated[idx]), torch.from_numpy(self.next_mask[idx]))
+                torch.from_numpy(self.terminated[idx]), torch.from_numpy(self.next_mask[idx]),
+                torch.from_numpy(self.discount[idx]))
+
+
+class NStepReturns:
+    """Turns (s, a, r) per step into n-step transitions (s, a, sum_k gamma^k r_k, gamma^m).
+
+    ``push`` returns the transitions whose n-step return is complete; they all bootstrap
+    from the state reached after this step.  At the end of an episode every pending step
+    is emitted with its shorter sum (m < n rewards, discount gamma^m).
+    """
+
+    def __init__(self, n: int, gamma: float) -> None:
+        if n < 1:
+            raise ValueError(f"n_step must be >= 1, got {n}")
+        self.n, self.gamma = n, gamma
+        self.pending: deque[tuple[np.ndarray, int, float]] = deque()
+
+    def push(self, obs: np.ndarray, action: int, reward: float, episode_over: bool
+             ) -> list[tuple[np.ndarray, int, float, float]]:
+        self.pending.append((obs, action, reward))
+        out = []
+        while self.pending and (len(self.pending) == self.n or episode_over):
+            o, a, _ = self.pending[0]
+            ret = sum(self.gamma ** k * r for k, (_, _, r) in enumerate(self.pending))
+            out.append((o, a, float(ret), self.gamma ** len(self.pending)))
+            self.pending.popleft()
+        return out
 
 
 def linear_epsilon(cfg: DQNConfig, step: int) -> float:
@@ -98,7 +132,7 @@ class TrainResult:
 
 def _td_loss(cfg: DQNConfig, q_net: QNetwork, target_net: QNetwork,
              batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
-    obs, actions, rewards, next_obs, terminated, next_mask = batch
+    obs, actions, rewards, next_obs, terminated, next_mask, discount = batch
     with torch.no_grad():
         q_next_target = target_net(next_obs).masked_fill(~next_mask, -torch.inf)
         if cfg.double_dqn:
@@ -106,7 +140,7 @@ def _td_loss(cfg: DQNConfig, q_net: QNetwork, target_net: QNetwork,
             v_next = q_next_target.gather(1, a_next).squeeze(1)
         else:
             v_next = q_next_target.max(dim=1).values
-        target = rewards + cfg.gamma * (1.0 - terminated) * v_next
+        target = rewards + discount * (1.0 - terminated) * v_next
     q = q_net(obs).gather(1, actions[:, None]).squeeze(1)
     return F.smooth_l1_loss(q, target)
 
@@ -135,6 +169,7 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
     buffer = ReplayBuffer(cfg.buffer_size, env.obs_dim, env.n_actions, rng)
     result = TrainResult(net=q_net)
 
+    nstep = NStepReturns(cfg.n_step, cfg.gamma)
     t0 = time.perf_counter()
     obs, info = env.reset(seed=cfg.seed)
     mask = np.asarray(info["action_mask"], bool)
@@ -165,7 +200,8 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
         next_obs, reward, terminated, truncated, info = env.step(action)
         next_mask = np.asarray(info["action_mask"], bool)
         # Truncation (time limit, end of the road) is not a terminal state: bootstrap it.
-        buffer.add(obs, action, reward, next_obs, terminated, next_mask)
+        for o, a, ret, discount in nstep.push(obs, action, reward, episode_over=terminated or truncated):
+            buffer.add(o, a, ret, next_obs, terminated, next_mask, discount)
         obs, mask = next_obs, next_mask
         if terminated or truncated:
             ep = {"step": float(step + 1), "epsilon": eps, **info.get("episode", {})}
@@ -180,7 +216,7 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
             obs, info = env.reset()
             mask = np.asarray(info["action_mask"], bool)
 
-        if step >= cfg.learning_starts and step % cfg.train_frequency == 0:
+        if step >= cfg.learning_starts and step % cfg.train_frequency == 0 and buffer.size > 0:
             loss = _td_loss(cfg, q_net, target_net, buffer.sample(cfg.batch_size))
             optimiser.zero_grad()
             loss.backward()

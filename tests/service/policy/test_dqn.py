@@ -83,3 +83,18 @@ def test_the_best_evaluated_network_is_kept(scene: SceneFactory) -> None:
     for k, v in result.net.state_dict().items():
         torch.testing.assert_close(v, seen[1][k])
     assert not torch.equal(seen[1]["net.0.weight"], seen[3]["net.0.weight"])
+
+
+def test_n_step_returns() -> None:
+    from service.policy.dqn import NStepReturns
+
+    acc = NStepReturns(3, 0.5)
+    o = [np.full(2, i, np.float32) for i in range(4)]
+    assert acc.push(o[0], 0, 1.0, False) == [] and acc.push(o[1], 1, 2.0, False) == []
+    (t,) = acc.push(o[2], 2, 4.0, False)  # 1 + 0.5*2 + 0.25*4
+    assert t[1:] == (0, 3.0, 0.125)
+    out = acc.push(o[3], 0, 8.0, True)  # episode over: flush 2 + 0.5*4 + 0.25*8, 4 + 0.5*8, 8
+    assert [x[1:] for x in out] == [(1, 6.0, 0.125), (2, 8.0, 0.25), (0, 8.0, 0.5)]
+    assert not acc.pending
+    one = NStepReturns(1, 0.9)
+    assert [x[1:] for x in one.push(o[0], 2, 1.5, False)] == [(2, 1.5, 0.9)]

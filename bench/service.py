@@ -189,7 +189,8 @@ def latency(client: httpx.Client, method: str, path: str, bodies: list[Any] | No
             "server_p50": float(np.median(server_ms)) if server_ms else float("nan")}
 
 
-async def throughput(url: str, method: str, path: str, body: Any, connections: int, duration_s: float) -> dict[str, Any]:
+async def throughput(url: str, method: str, path: str, body: Any, connections: int,
+                     duration_s: float) -> dict[str, Any]:
     """Requests/s with ``connections`` keep-alive connections, each sending one request at a time."""
     limits = httpx.Limits(max_connections=connections, max_keepalive_connections=connections)
     done = 0

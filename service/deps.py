@@ -1,8 +1,9 @@
 """Dependency providers of the routes (``Annotated[..., Depends(...)]``) and the worker pool.
 
 Everything the routes use is built once by ``create_app``'s lifespan and kept in
-``app.state.services`` (:class:`Services`). Routes take the one :data:`ServicesDep` (each dependency FastAPI solves costs
-microseconds per request, and the targets are a couple of milliseconds); tests swap
+``app.state.services`` (:class:`Services`). Routes take the one :data:`ServicesDep`
+(each dependency FastAPI solves costs microseconds per request, and the targets are
+a couple of milliseconds); tests swap
 parts with ``app.dependency_overrides[get_services] = lambda: dataclasses.replace(
 services, backend=...)``. The providers are ``async def`` on purpose: FastAPI runs a
 plain ``def`` dependency in a thread, and that hop costs far more than the lookup.

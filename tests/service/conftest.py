@@ -13,11 +13,21 @@ import subprocess
 import tempfile
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import pytest
 import redis
+
+if TYPE_CHECKING:
+    from service.settings import Settings
+    from sim.data.highd import Recording
+
+#: A JSON request body.
+Body = dict[str, Any]
+#: ``make_settings(**overrides)``: settings of a test app.
+MakeSettings = Callable[..., "Settings"]
 
 REDIS_6379_URL = "redis://127.0.0.1:6379/0"
 
@@ -117,7 +127,7 @@ def closed_port_url() -> str:
 
 
 @pytest.fixture(scope="session")
-def kb_recording():  # type: ignore[no-untyped-def]
+def kb_recording() -> Recording:
     """The recording the test KB is built from: the shipped sample's first recording, else a synthetic one."""
     from sim.data.highd import read_recording
 
@@ -133,7 +143,7 @@ def kb_recording():  # type: ignore[no-untyped-def]
 
 
 @pytest.fixture(scope="session")
-def kb_dir(kb_recording, tmp_path_factory: pytest.TempPathFactory) -> Path:  # type: ignore[no-untyped-def]
+def kb_dir(kb_recording: Recording, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real knowledge base (FAISS indexes + metadata) saved in a session folder."""
     from service.retrieval.kb import KBConfig, build_knowledge_base
     from service.retrieval.windows import WindowConfig
@@ -143,22 +153,23 @@ def kb_dir(kb_recording, tmp_path_factory: pytest.TempPathFactory) -> Path:  # t
 
 
 @pytest.fixture
-def make_settings(kb_dir: Path, cache_prefix: str):  # type: ignore[no-untyped-def]
+def make_settings(kb_dir: Path, cache_prefix: str) -> MakeSettings:
     """Settings for a test app: the session KB, backend none, Redis on 6379, a per-test key prefix."""
     from service.settings import Settings
 
     def make(**overrides: object) -> Settings:
-        values: dict[str, object] = {"kb_dir": kb_dir, "llm_backend": "none", "cache_prefix": cache_prefix,
-                                     "redis_url": REDIS_6379_URL}
+        values: dict[str, Any] = {"kb_dir": kb_dir, "llm_backend": "none", "cache_prefix": cache_prefix,
+                                  "redis_url": REDIS_6379_URL}
         values.update(overrides)
-        return Settings(**values)  # type: ignore[arg-type]
+        return Settings(**values)
 
     return make
 
 
 @pytest.fixture
-def example_body() -> dict:  # type: ignore[type-arg]
+def example_body() -> Body:
     """A valid request body: the contract's own example observation (lane 1 of 3)."""
     from client.models import DecideRequest
 
-    return copy.deepcopy(DecideRequest.model_config["json_schema_extra"]["examples"][0])  # type: ignore[index]
+    extra: Any = DecideRequest.model_config["json_schema_extra"]
+    return copy.deepcopy(extra["examples"][0])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import json
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -19,10 +20,11 @@ from client.models import ACTION_ORDER, Action, CacheStatus, Observation, PlanSo
 from service.app import create_app
 from service.policy import DEFAULT_CHECKPOINT, load_policy
 from service.retrieval.kb import KnowledgeBase
+from tests.service.conftest import Body, MakeSettings
 
 
 @pytest.fixture
-def client(make_settings) -> Iterator[TestClient]:  # type: ignore[no-untyped-def]
+def client(make_settings: MakeSettings) -> Iterator[TestClient]:
     with TestClient(create_app(make_settings())) as c:
         yield c
 
@@ -41,7 +43,7 @@ def with_lane(body: dict[str, Any], lane: int) -> dict[str, Any]:
 # --- happy paths -------------------------------------------------------------------------------
 
 
-def test_decide_matches_the_loaded_policy(client: TestClient, example_body: dict) -> None:  # type: ignore[type-arg]
+def test_decide_matches_the_loaded_policy(client: TestClient, example_body: Body) -> None:
     r = client.post("/decide", json=example_body)
     assert r.status_code == 200, r.text
     body = r.json()
@@ -53,7 +55,7 @@ def test_decide_matches_the_loaded_policy(client: TestClient, example_body: dict
     assert body["timing"]["total_ms"] >= body["timing"]["stages_ms"]["policy"] > 0
 
 
-def test_decide_masks_lanes_that_do_not_exist(client: TestClient, example_body: dict) -> None:  # type: ignore[type-arg]
+def test_decide_masks_lanes_that_do_not_exist(client: TestClient, example_body: Body) -> None:
     left = client.post("/decide", json=with_lane(example_body, 0)).json()
     right = client.post("/decide", json=with_lane(example_body, 2)).json()
     assert "LLC" in left["masked"] and left["action"] != "LLC"
@@ -61,8 +63,9 @@ def test_decide_masks_lanes_that_do_not_exist(client: TestClient, example_body: 
 
 
 @pytest.mark.parametrize("action", [Action.LLC, Action.RLC, Action.LK])
-def test_plan_returns_three_timed_waypoints_from_neighbours_of_that_maneuver(
-        client: TestClient, example_body: dict, kb_dir, action: Action) -> None:  # type: ignore[no-untyped-def, type-arg]
+def test_plan_returns_three_timed_waypoints_from_neighbours_of_that_maneuver(client: TestClient,
+                                                                             example_body: Body, kb_dir: Path,
+                                                                             action: Action) -> None:
     kb = KnowledgeBase.load(kb_dir)
     r = client.post("/plan", json={**example_body, "action": action.value})
     assert r.status_code == 200, r.text
@@ -91,14 +94,14 @@ def test_plan_returns_three_timed_waypoints_from_neighbours_of_that_maneuver(
     assert {"features", "cache", "planner"} <= set(stages)
 
 
-def test_plan_without_action_uses_the_policy(client: TestClient, example_body: dict) -> None:  # type: ignore[type-arg]
+def test_plan_without_action_uses_the_policy(client: TestClient, example_body: Body) -> None:
     decided = client.post("/decide", json=example_body).json()["action"]
     body = client.post("/plan", json=example_body).json()
     assert body["action"] == decided
     assert "policy" in body["timing"]["stages_ms"]
 
 
-def test_safety_check_fast_path_and_gap_acceptance(client: TestClient, example_body: dict) -> None:  # type: ignore[type-arg]
+def test_safety_check_fast_path_and_gap_acceptance(client: TestClient, example_body: Body) -> None:
     lk = client.post("/safety-check", json={**example_body, "proposed_action": "LK"}).json()
     assert lk["fast_path"] is True and lk["executed_action"] == "LK" and lk["llm_action"] is None
     # Free right lane: gap acceptance passes and, with no LLM, the proposal runs.
@@ -183,8 +186,9 @@ BAD_FIELDS = [
 
 
 @pytest.mark.parametrize("path", ["/decide", "/plan", "/safety-check"])
-@pytest.mark.parametrize(("field", "value", "reported"), BAD_FIELDS, ids=[f"{f}={v!r}"[:60] for f, v, _ in BAD_FIELDS])
-def test_bad_fields_are_422_naming_field_and_reason(client: TestClient, example_body: dict, path: str,  # type: ignore[type-arg]
+@pytest.mark.parametrize(("field", "value", "reported"), BAD_FIELDS,
+                         ids=[f"{f}={v!r}"[:60] for f, v, _ in BAD_FIELDS])
+def test_bad_fields_are_422_naming_field_and_reason(client: TestClient, example_body: Body, path: str,
                                                     field: str, value: Any, reported: str) -> None:
     body = {**example_body, "proposed_action": "LLC"} if path == "/safety-check" else example_body
     r = client.post(path, json=_set(body, field, value))
@@ -199,12 +203,12 @@ def test_bad_fields_are_422_naming_field_and_reason(client: TestClient, example_
 @pytest.mark.parametrize(("path", "field", "value"), [
     ("/plan", "action", "JUMP"), ("/plan", "action", 1), ("/safety-check", "proposed_action", "lk"),
     ("/safety-check", "proposed_action", None)])
-def test_bad_actions_are_422(client: TestClient, example_body: dict, path: str, field: str, value: Any) -> None:  # type: ignore[type-arg]
+def test_bad_actions_are_422(client: TestClient, example_body: Body, path: str, field: str, value: Any) -> None:
     r = client.post(path, json={**example_body, field: value})
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == field
 
 
-def test_impossible_lane_change_is_422_on_action(client: TestClient, example_body: dict) -> None:  # type: ignore[type-arg]
+def test_impossible_lane_change_is_422_on_action(client: TestClient, example_body: Body) -> None:
     r = client.post("/plan", json={**with_lane(example_body, 0), "action": "LLC"})
     assert r.status_code == 422
     assert r.json() == {"code": "validation_error", "detail": [
@@ -236,7 +240,7 @@ def test_undecodable_body_is_a_400_with_the_stable_body(client: TestClient) -> N
 
 
 @pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity"])
-def test_non_finite_numbers_are_rejected(client: TestClient, example_body: dict, token: str) -> None:  # type: ignore[type-arg]
+def test_non_finite_numbers_are_rejected(client: TestClient, example_body: Body, token: str) -> None:
     # Python's json module reads these tokens, so they reach validation, which must refuse them.
     text = json.dumps(example_body).replace('"vx_mps": 30.0', f'"vx_mps": {token}', 1)
     assert token in text
@@ -252,7 +256,7 @@ def test_unknown_paths_and_methods_have_the_stable_body(client: TestClient) -> N
     assert "POST" in r.headers["allow"]
 
 
-def test_unexpected_errors_are_a_generic_500_without_traceback(make_settings, example_body: dict) -> None:  # type: ignore[no-untyped-def, type-arg]
+def test_unexpected_errors_are_a_generic_500_without_traceback(make_settings: MakeSettings, example_body: Body) -> None:
     import dataclasses
 
     from service.deps import get_services

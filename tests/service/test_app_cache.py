@@ -9,6 +9,7 @@ from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 
 from service.app import create_app
+from tests.service.conftest import Body, MakeSettings, RedisServer
 
 
 def cache_counts(client: TestClient) -> dict[str, float]:
@@ -28,7 +29,7 @@ def strip_timing(body: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in body.items() if k not in ("timing", "cache")}
 
 
-def test_second_identical_request_hits(make_settings, example_body, redis_6379) -> None:  # type: ignore[no-untyped-def]
+def test_second_identical_request_hits(make_settings: MakeSettings, example_body: Body, redis_6379: str) -> None:
     with TestClient(create_app(make_settings(redis_url=redis_6379))) as c:
         assert cache_counts(c) == {"hit": 0.0, "miss": 0.0, "bypass": 0.0}
         first, second = plan(c, example_body), plan(c, example_body)
@@ -40,7 +41,7 @@ def test_second_identical_request_hits(make_settings, example_body, redis_6379) 
         assert cache_counts(c) == {"hit": 1.0, "miss": 2.0, "bypass": 0.0}
 
 
-def test_a_translated_state_is_the_same_retrieval(make_settings, example_body) -> None:  # type: ignore[no-untyped-def]
+def test_a_translated_state_is_the_same_retrieval(make_settings: MakeSettings, example_body: Body) -> None:
     """Absolute x is not a feature: the whole scene 380 m further on has the same key, so it hits."""
     import copy
 
@@ -54,15 +55,15 @@ def test_a_translated_state_is_the_same_retrieval(make_settings, example_body) -
         assert answer["waypoints"][0]["x_m"] > 380.0 + example_body["observation"]["ego"]["x_m"]
 
 
-def test_disabled_cache_bypasses_and_readiness_says_disabled(make_settings, example_body) -> None:  # type: ignore[no-untyped-def]
+def test_disabled_cache_bypasses_and_readiness_says_disabled(make_settings: MakeSettings, example_body: Body) -> None:
     with TestClient(create_app(make_settings(cache_enabled=False))) as c:
         assert plan(c, example_body)["cache"] == plan(c, example_body)["cache"] == "bypass"
         r = c.get("/readyz")
         assert r.status_code == 200 and r.json()["parts"]["redis"] == "disabled"
 
 
-def test_redis_down_at_start_answers_correctly_and_is_degraded(make_settings, example_body,  # type: ignore[no-untyped-def]
-                                                               closed_port_url) -> None:
+def test_redis_down_at_start_answers_correctly_and_is_degraded(make_settings: MakeSettings, example_body: Body,
+                                                               closed_port_url: str) -> None:
     with TestClient(create_app(make_settings())) as good:
         reference = plan(good, example_body)
     with TestClient(create_app(make_settings(redis_url=closed_port_url))) as c:
@@ -77,7 +78,8 @@ def test_redis_down_at_start_answers_correctly_and_is_degraded(make_settings, ex
         assert cache_counts(c)["bypass"] == 1.0
 
 
-def test_outage_mid_run_then_ready_again(make_settings, example_body, redis_server) -> None:  # type: ignore[no-untyped-def]
+def test_outage_mid_run_then_ready_again(make_settings: MakeSettings, example_body: Body,
+                                         redis_server: RedisServer) -> None:
     """Our own redis-server is killed mid-test and restarted: degraded, then ready, then hits again."""
     settings = make_settings(redis_url=redis_server.url, redis_retry_s=0.2)
     with TestClient(create_app(settings)) as c:

@@ -14,17 +14,18 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.app import create_app
+from tests.service.conftest import Body, MakeSettings
 
 pytestmark = [pytest.mark.llm, pytest.mark.slow]
 
 
 @pytest.fixture
-def llm_client(make_settings) -> Iterator[TestClient]:  # type: ignore[no-untyped-def]
+def llm_client(make_settings: MakeSettings) -> Iterator[TestClient]:
     with TestClient(create_app(make_settings(llm_backend="local", llm_timeout_s=20.0))) as c:
         yield c
 
 
-def test_plan_and_safety_with_the_local_llm(llm_client: TestClient, example_body: dict) -> None:  # type: ignore[type-arg]
+def test_plan_and_safety_with_the_local_llm(llm_client: TestClient, example_body: Body) -> None:
     ready = llm_client.get("/readyz").json()
     assert ready["status"] == "ready" and ready["versions"]["llm_backend"] == "local"
     assert "smollm2" in ready["versions"]["llm_model"].lower()

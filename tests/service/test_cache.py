@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import redis
 from client.models import Action, CacheStatus
 from service.cache import CacheConfig, RetrievalCache, decode_neighbours, encode_neighbours
 from service.ports import Neighbour
+from tests.service.conftest import RedisServer
 
 NEIGHBOURS = [
     Neighbour(distance=0.125, maneuver=Action.LLC, future_dx_m=(30.1, 60.3, 90.2), future_dy_m=(-0.4, -1.9, -3.6),
@@ -30,8 +32,8 @@ class CountingSearch:
         return self.result
 
 
-def make_cache(url: str, prefix: str, **kw: object) -> RetrievalCache:
-    return RetrievalCache(CacheConfig(url=url, prefix=prefix, **kw))  # type: ignore[arg-type]
+def make_cache(url: str, prefix: str, **kw: Any) -> RetrievalCache:
+    return RetrievalCache(CacheConfig(url=url, prefix=prefix, **kw))
 
 
 def test_value_roundtrip_is_exact_and_compact() -> None:
@@ -108,7 +110,7 @@ def test_unreachable_redis_bypasses_fast_and_waits_before_retrying(closed_port_u
     assert search.calls == 2  # every answer is still computed
 
 
-def test_outage_then_recovery(redis_server, cache_prefix: str) -> None:  # type: ignore[no-untyped-def]
+def test_outage_then_recovery(redis_server: RedisServer, cache_prefix: str) -> None:
     """Stop our own redis-server mid-test: bypass; restart it: the cache hits again after the retry window."""
     cache = make_cache(redis_server.url, cache_prefix, retry_s=0.2, timeout_s=0.05)
     search = CountingSearch(NEIGHBOURS)
@@ -125,7 +127,7 @@ def test_outage_then_recovery(redis_server, cache_prefix: str) -> None:  # type:
     assert cache.lookup(f, "v", 2, None, search)[1] is CacheStatus.HIT
 
 
-def test_stalled_redis_times_out_into_bypass(redis_server, cache_prefix: str) -> None:  # type: ignore[no-untyped-def]
+def test_stalled_redis_times_out_into_bypass(redis_server: RedisServer, cache_prefix: str) -> None:
     """A Redis that stops answering costs one short timeout per retry window, not the stall."""
     cache = make_cache(redis_server.url, cache_prefix, timeout_s=0.05, retry_s=60.0)
     search = CountingSearch(NEIGHBOURS)
@@ -143,4 +145,4 @@ def test_stalled_redis_times_out_into_bypass(redis_server, cache_prefix: str) ->
         redis_server.resume()
     assert status is CacheStatus.BYPASS and result == NEIGHBOURS
     assert first_s < 0.5  # one 50 ms timeout plus scheduling slack on a shared machine
-    assert status2 is CacheStatus.BYPASS and second_s < 0.04  # under one timeout: inside the retry window: Redis not touched
+    assert status2 is CacheStatus.BYPASS and second_s < 0.04  # inside the retry window: Redis not touched

@@ -11,6 +11,7 @@ import copy
 import json
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -22,7 +23,8 @@ from client.models import DecideRequest
 from service.app import create_app
 from service.settings import Settings
 
-BASE = DecideRequest.model_config["json_schema_extra"]["examples"][0]  # type: ignore[index]
+_EXTRA: Any = DecideRequest.model_config["json_schema_extra"]
+BASE = _EXTRA["examples"][0]
 ENDPOINTS = {"/decide": {}, "/plan": {"action": "LLC"}, "/safety-check": {"proposed_action": "RLC"}}
 
 json_values = st.recursive(
@@ -64,7 +66,7 @@ def mutated_bodies(draw: st.DrawFn) -> tuple[str, Any]:
 
 
 @pytest.fixture(scope="module")
-def fuzz_client(kb_dir) -> Iterator[TestClient]:  # type: ignore[no-untyped-def]
+def fuzz_client(kb_dir: Path) -> Iterator[TestClient]:
     app = create_app(Settings(kb_dir=kb_dir, llm_backend="none", cache_prefix=f"fuzz-{uuid.uuid4().hex[:8]}"))
     with TestClient(app) as client:
         yield client
@@ -80,14 +82,16 @@ def _check(response: Any) -> None:
 
 
 @pytest.mark.slow
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=300, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(case=mutated_bodies())
 def test_mutated_bodies_never_crash(fuzz_client: TestClient, case: tuple[str, Any]) -> None:
     path, body = case
     _check(fuzz_client.post(path, content=json.dumps(body), headers={"Content-Type": "application/json"}))
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(path=st.sampled_from(sorted(ENDPOINTS)), body=json_values | st.binary(max_size=64))
 def test_arbitrary_bodies_never_crash(fuzz_client: TestClient, path: str, body: Any) -> None:
     content = body if isinstance(body, bytes) else json.dumps(body).encode()

@@ -10,6 +10,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from client.models import Action, Observation
 from service.app import create_app
+from tests.service.conftest import Body, MakeSettings
 from service.deps import Services, get_services
 from service.llm.base import LLMTimeoutError, LLMTask
 
@@ -24,11 +25,11 @@ def samples(client: TestClient) -> dict[tuple[str, tuple[tuple[str, str], ...]],
     return out
 
 
-def value(s: dict, name: str, **labels: str) -> float:  # type: ignore[type-arg]
+def value(s: dict, name: str, **labels: str) -> float:
     return s.get((name, tuple(sorted(labels.items()))), 0.0)
 
 
-def test_request_counts_and_latency_histograms_per_endpoint(make_settings, example_body) -> None:  # type: ignore[no-untyped-def]
+def test_request_counts_and_latency_histograms_per_endpoint(make_settings: MakeSettings, example_body: Body) -> None:
     with TestClient(create_app(make_settings())) as c:
         for _ in range(3):
             c.post("/decide", json=example_body)
@@ -53,7 +54,7 @@ def test_request_counts_and_latency_histograms_per_endpoint(make_settings, examp
     assert value(s, "highwayllm_llm_calls_total", endpoint="/plan", backend="none") == 0
 
 
-def test_each_app_has_its_own_registry(make_settings, example_body) -> None:  # type: ignore[no-untyped-def]
+def test_each_app_has_its_own_registry(make_settings: MakeSettings, example_body: Body) -> None:
     with TestClient(create_app(make_settings())) as a, TestClient(create_app(make_settings())) as b:
         a.post("/decide", json=example_body)
         assert value(samples(a), "highwayllm_http_requests_total", endpoint="/decide", method="POST",
@@ -79,7 +80,7 @@ class TimingOutBackend:
         pass
 
 
-def test_llm_calls_fallbacks_and_failed_checks_are_counted(make_settings, example_body) -> None:  # type: ignore[no-untyped-def]
+def test_llm_calls_fallbacks_and_failed_checks_are_counted(make_settings: MakeSettings, example_body: Body) -> None:
     app = create_app(make_settings())
     with TestClient(app) as c:
         real: Services = app.state.services

@@ -10,6 +10,7 @@ import httpx
 import pytest
 
 from service.app import create_app
+from tests.service.conftest import Body, MakeSettings
 from service.deps import WorkerPool, get_services
 from service.errors import Unavailable
 
@@ -53,13 +54,13 @@ def test_bad_sizes_are_refused() -> None:
         WorkerPool(1, max_queued=-1)
 
 
-async def test_overloaded_app_answers_503_with_retry_after(make_settings, example_body) -> None:  # type: ignore[no-untyped-def]
+async def test_overloaded_app_answers_503_with_retry_after(make_settings: MakeSettings, example_body: Body) -> None:
     app = create_app(make_settings())
     gate = threading.Event()
     async with app.router.lifespan_context(app):
         real = app.state.services
 
-        def slow_plan(*args):  # type: ignore[no-untyped-def]
+        def slow_plan(*args):
             gate.wait(10)  # an LLM that takes its time
             return real.plan(*args)
 

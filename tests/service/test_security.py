@@ -9,12 +9,13 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.app import create_app
+from tests.service.conftest import Body, MakeSettings
 
 KEY = "k3y-with-some-length-0123456789"
 
 
 @pytest.fixture
-def secured(make_settings) -> Iterator[TestClient]:  # type: ignore[no-untyped-def]
+def secured(make_settings: MakeSettings) -> Iterator[TestClient]:
     with TestClient(create_app(make_settings(api_key=KEY))) as c:
         yield c
 
@@ -23,7 +24,7 @@ PROTECTED = [("/decide", {}), ("/plan", {"action": "LK"}), ("/safety-check", {"p
 
 
 @pytest.mark.parametrize(("path", "extra"), PROTECTED)
-def test_protected_endpoints_need_the_key(secured: TestClient, example_body: dict, path: str, extra: dict) -> None:  # type: ignore[type-arg]
+def test_protected_endpoints_need_the_key(secured: TestClient, example_body: Body, path: str, extra: dict) -> None:
     body = {**example_body, **extra}
     missing = secured.post(path, json=body)
     wrong = secured.post(path, json=body, headers={"X-API-Key": KEY[:-1] + "X"})
@@ -55,13 +56,13 @@ def test_openapi_declares_the_key_header(secured: TestClient) -> None:
     assert spec["paths"]["/plan"]["post"]["security"] == [{"APIKey": []}]
 
 
-def test_auth_off_by_default(make_settings, example_body) -> None:  # type: ignore[no-untyped-def]
+def test_auth_off_by_default(make_settings: MakeSettings, example_body: Body) -> None:
     with TestClient(create_app(make_settings())) as c:
         assert c.post("/decide", json=example_body).status_code == 200
         assert c.post("/decide", json=example_body, headers={"X-API-Key": "anything"}).status_code == 200
 
 
-def test_body_over_the_limit_is_413(make_settings, example_body) -> None:  # type: ignore[no-untyped-def]
+def test_body_over_the_limit_is_413(make_settings: MakeSettings, example_body: Body) -> None:
     with TestClient(create_app(make_settings(max_body_bytes=2048))) as c:
         assert c.post("/decide", json=example_body).status_code == 200
         padded = json.dumps(example_body) + " " * 4096  # valid JSON, too long
@@ -82,7 +83,7 @@ def test_body_over_the_limit_is_413(make_settings, example_body) -> None:  # typ
         assert r.status_code == 200, r.text
 
 
-def test_cors_off_by_default(make_settings) -> None:  # type: ignore[no-untyped-def]
+def test_cors_off_by_default(make_settings: MakeSettings) -> None:
     with TestClient(create_app(make_settings())) as c:
         r = c.options("/plan", headers={"Origin": "http://app.example", "Access-Control-Request-Method": "POST"})
         assert "access-control-allow-origin" not in r.headers
@@ -90,7 +91,7 @@ def test_cors_off_by_default(make_settings) -> None:  # type: ignore[no-untyped-
         assert "access-control-allow-origin" not in r.headers
 
 
-def test_cors_on_for_configured_origins(make_settings) -> None:  # type: ignore[no-untyped-def]
+def test_cors_on_for_configured_origins(make_settings: MakeSettings) -> None:
     with TestClient(create_app(make_settings(cors_origins=["http://app.example"]))) as c:
         r = c.options("/plan", headers={"Origin": "http://app.example", "Access-Control-Request-Method": "POST",
                                         "Access-Control-Request-Headers": "X-API-Key"})

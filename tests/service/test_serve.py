@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from service.cli import build_parser, main
-from tests.service.conftest import free_port
+from tests.service.conftest import Body, free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -29,7 +29,8 @@ def test_serve_is_a_subcommand() -> None:
     assert (args.host, args.port, args.no_access_log) == ("0.0.0.0", 9000, True)
 
 
-def test_missing_kb_is_one_line_naming_path_and_command(clean_env, monkeypatch, tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_missing_kb_is_one_line_naming_path_and_command(clean_env: None, monkeypatch: pytest.MonkeyPatch,
+                                                        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setenv("HIGHWAYLLM_KB_DIR", str(tmp_path / "missing"))
     assert main(["serve"]) == 2
     err = capsys.readouterr().err.strip()
@@ -37,21 +38,24 @@ def test_missing_kb_is_one_line_naming_path_and_command(clean_env, monkeypatch, 
     assert str(tmp_path / "missing") in err and "highwayllm kb build" in err
 
 
-def test_bad_setting_is_one_line_naming_the_variable(clean_env, monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_bad_setting_is_one_line_naming_the_variable(clean_env: None, monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setenv("HIGHWAYLLM_REDIS_URL", "http://localhost:6379")
     assert main(["serve"]) == 2
     err = capsys.readouterr().err
     assert "HIGHWAYLLM_REDIS_URL" in err and "redis://" in err
 
 
-def test_bad_port_is_a_user_error(clean_env, kb_dir, monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_bad_port_is_a_user_error(clean_env: None, kb_dir: Path, monkeypatch: pytest.MonkeyPatch,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setenv("HIGHWAYLLM_KB_DIR", str(kb_dir))
     assert main(["serve", "--port", "70000"]) == 2
     assert "--port" in capsys.readouterr().err
 
 
 @pytest.mark.slow
-def test_serves_over_http_until_terminated(kb_dir, cache_prefix, example_body, redis_6379) -> None:  # type: ignore[no-untyped-def]
+def test_serves_over_http_until_terminated(kb_dir: Path, cache_prefix: str, example_body: Body,
+                                           redis_6379: str) -> None:
     port = free_port()
     env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none",
            "HIGHWAYLLM_CACHE_PREFIX": cache_prefix, "HIGHWAYLLM_API_KEY": "serve-test-key",

@@ -98,3 +98,13 @@ def test_shipped_checkpoint_loads() -> None:
     policy = load_policy(DEFAULT_CHECKPOINT)
     assert policy.decide(_obs()).action in ACTION_ORDER
     assert DEFAULT_CHECKPOINT.stat().st_size < 1_000_000
+
+
+def test_serving_path_does_not_import_the_simulator() -> None:
+    import subprocess
+    import sys
+
+    code = ("import sys; from service.policy import load_policy; load_policy(); "
+            "print(sorted(m for m in sys.modules if m == 'sim' or m.startswith('sim.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

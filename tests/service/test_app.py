@@ -275,3 +275,25 @@ def test_unexpected_errors_are_a_generic_500_without_traceback(make_settings: Ma
     assert r.status_code == 500
     assert r.json() == {"detail": "internal error", "code": "internal_error"}
     assert "secret" not in r.text and "Traceback" not in r.text
+
+
+def test_plan_without_any_neighbour_still_answers(make_settings: MakeSettings, example_body: Body) -> None:
+    """A knowledge base with no window of the maneuver (a small KB may have no RLC): the planner copes."""
+    import dataclasses
+
+    from service.deps import get_services
+
+    class EmptyKB:
+        def __init__(self, kb: KnowledgeBase) -> None:
+            self.version, self.plan_step_s, self.features = kb.version + "-empty", kb.plan_step_s, kb.features
+
+        def search(self, features: Any, k: int = 3, maneuver: Action | None = None) -> list[Any]:
+            return []
+
+    app = create_app(make_settings())
+    with TestClient(app) as c:
+        real = app.state.services
+        app.dependency_overrides[get_services] = lambda: dataclasses.replace(real, retriever=EmptyKB(real.retriever))
+        r = c.post("/plan", json={**example_body, "action": "RLC"})
+    assert r.status_code == 200, r.text
+    assert r.json()["neighbours"] == [] and len(r.json()["waypoints"]) == 3

@@ -61,6 +61,11 @@ def set_thread_counts(settings: Settings) -> None:
 
     torch.set_num_threads(settings.torch_threads)
     faiss.omp_set_num_threads(settings.faiss_threads)
+    try:  # BLAS pools loaded before OMP_NUM_THREADS was set (numpy's OpenBLAS, by the CLI's imports)
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: only the env variables then
+        return
+    threadpool_limits(limits=settings.torch_threads, user_api="blas")
 
 
 def build_services(settings: Settings, metrics: Metrics) -> Services:

@@ -31,6 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 def run(args: argparse.Namespace) -> int:
     for name in _THREAD_ENV:
         os.environ.setdefault(name, "1")
+    # No *_created series: they double the /metrics text and nobody graphs them (read at import).
+    os.environ.setdefault("PROMETHEUS_DISABLE_CREATED_SERIES", "True")
     import uvicorn
 
     from service.app import create_app

@@ -1,6 +1,7 @@
 """Property-based tests of the whole API from its own OpenAPI document (schemathesis).
 
-Every operation of ``/openapi.json`` gets generated cases, valid and invalid; each
+Every operation of ``/openapi.json`` gets generated cases, valid and invalid (and, for the
+POST endpoints, valid ones repaired to meet the cross-field rules the schema cannot state); each
 response must not be a server error, must have a documented status code and content
 type, and must match the documented schema.  The app runs in-process (ASGI) with the
 ``none`` LLM backend, the session knowledge base and Redis on 6379 (a key prefix of its
@@ -58,8 +59,36 @@ OPERATIONS: tuple[str, ...] = ("POST /decide", "POST /plan", "POST /safety-check
 #: Operations with a request body also get invalid (negative) cases.
 WITH_BODY: tuple[str, ...] = OPERATIONS[:3]
 
-CASES = [pytest.param(op, GenerationMode.POSITIVE, id=f"{op}-positive") for op in OPERATIONS] + [
-    pytest.param(op, GenerationMode.NEGATIVE, id=f"{op}-negative") for op in WITH_BODY]
+CASES = [pytest.param(op, GenerationMode.POSITIVE, False, id=f"{op}-positive") for op in OPERATIONS] + [
+    pytest.param(op, GenerationMode.NEGATIVE, False, id=f"{op}-negative") for op in WITH_BODY] + [
+    pytest.param(op, GenerationMode.POSITIVE, True, id=f"{op}-positive-repaired") for op in WITH_BODY]
+
+
+def repair(case: schemathesis.Case) -> schemathesis.Case:
+    """Make a generated body satisfy the cross-field rules the schema cannot say (see CHECKS).
+
+    Lane markings become evenly spaced 3.75 m lanes (as many as generated), the ego lane one
+    of them, one vehicle per slot; so most cases reach the planner and its 200 answers are
+    checked against the response schema too.
+    """
+    obs = case.body.get("observation") if isinstance(case.body, dict) else None
+    if isinstance(obs, dict):
+        lanes = obs.get("lanes")
+        if isinstance(lanes, dict) and isinstance(lanes.get("markings_y_m"), list):
+            n = min(max(len(lanes["markings_y_m"]), 2), 9)
+            lanes["markings_y_m"] = [15.0 + 3.75 * i for i in range(n)]
+            if isinstance(lanes.get("ego_lane"), int):
+                lanes["ego_lane"] = min(lanes["ego_lane"], n - 2)
+        if isinstance(obs.get("surrounding"), list):
+            seen: set[str] = set()
+            kept = []
+            for v in obs["surrounding"]:
+                slot = v.get("slot") if isinstance(v, dict) else None
+                if slot not in seen:
+                    seen.add(str(slot))
+                    kept.append(v)
+            obs["surrounding"] = kept
+    return case
 
 
 def test_every_operation_is_exercised(api_schema: schemathesis.BaseSchema) -> None:
@@ -67,22 +96,29 @@ def test_every_operation_is_exercised(api_schema: schemathesis.BaseSchema) -> No
     assert labels == set(OPERATIONS), f"update OPERATIONS: the document has {sorted(labels)}"
 
 
-@pytest.mark.parametrize(("label", "mode"), CASES)
+@pytest.mark.parametrize(("label", "mode", "repaired"), CASES)
 def test_api_conforms_to_its_openapi_document(api_schema: schemathesis.BaseSchema, label: str,
-                                              mode: GenerationMode) -> None:
+                                              mode: GenerationMode, repaired: bool) -> None:
     # schemathesis' own pytest plugin (from_fixture) does not run on pytest 9: drive hypothesis directly.
     operation = api_schema.find_operation_by_label(label)
     assert operation is not None, label
     generated: list[int] = []
+    ok: list[int] = []
 
-    @given(case=operation.as_strategy(generation_mode=mode))
+    strategy = operation.as_strategy(generation_mode=mode)
+
+    @given(case=strategy.map(repair) if repaired else strategy)
     @settings(max_examples=MAX_EXAMPLES, deadline=None, derandomize=True, database=None,
               suppress_health_check=list(HealthCheck))
     def run(case: schemathesis.Case) -> None:
         generated.append(1)
         response = case.call_and_validate(checks=CHECKS)
         count(f"schemathesis responses {response.status_code // 100}xx")
+        if response.status_code == 200:
+            ok.append(1)
 
     run()
     count("schemathesis cases generated", len(generated))
     assert generated, f"no case generated for {label} ({mode.value})"
+    if repaired:
+        assert ok, f"no repaired case of {label} was answered 200: the repair no longer makes valid bodies"

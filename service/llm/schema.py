@@ -3,7 +3,7 @@
 Each schema exists twice, kept in step by construction here: as a JSON schema (the
 OpenAI ``tools`` parameters, or ``response_format``) and as a GBNF grammar for
 llama.cpp.  The grammar is stricter than the JSON schema: fixed key order, numbers
-with at most 5 integer digits and 2 decimals, a bounded reason; that keeps a small
+with at most 5 integer digits and 2 decimals, a bounded reason in plain prose; that keeps a small
 model's answer short (fewer generated tokens = lower latency) and always parseable.
 """
 
@@ -69,7 +69,9 @@ num ::= "-"? [0-9] [0-9]? [0-9]? [0-9]? [0-9]? ("." [0-9] [0-9]?)?
 
 
 def _gbnf_string(max_chars: int) -> str:
-    return f'str ::= "\\"" [^"\\\\\\x00-\\x1f]{{1,{max_chars}}} "\\""'
+    # Plain prose: a letter first, then letters, digits, spaces and light punctuation.  Without
+    # braces and quotes a small model cannot wander into pseudo-JSON ("}; }; }") in its reason.
+    return f'str ::= "\\"" [A-Za-z] [A-Za-z0-9 ,.:;!?()%/+=\'-]{{0,{max_chars - 1}}} "\\""'
 
 
 def plan_gbnf() -> str:

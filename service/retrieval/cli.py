@@ -34,6 +34,16 @@ def _ids(text: str) -> list[int]:
     return ids
 
 
+def _weight(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep:
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--weight must look like FEATURE=NUMBER, got {text!r}") from None
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("kb", help="retrieval knowledge base: build, query")
     ksub = p.add_subparsers(dest="kb_command", metavar="ACTION", required=True)
@@ -52,6 +62,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="FAISS index: exact flat, IVF, HNSW, or auto (flat up to 50k windows, IVF above)")
     b.add_argument("--embedding", choices=("numeric", "text"), default="numeric",
                    help="numeric features, or all-MiniLM-L6-v2 embeddings of a text description")
+    b.add_argument("--weight", action="append", type=_weight, default=[], metavar="FEATURE=W",
+                   help="multiply a normalised feature by W (repeatable), e.g. --weight vy_mps=2")
     b.set_defaults(handler=_build)
 
     q = ksub.add_parser("query", help="print the nearest windows of a recorded state")
@@ -91,7 +103,8 @@ def _build(args: argparse.Namespace) -> int:
         ids = args.ids
     config = KBConfig(window=WindowConfig(plan_step_s=args.plan_step_s, horizon_steps=args.horizon_steps,
                                           stride_frames=args.stride),
-                      index=IndexConfig(kind=args.index), embedding=args.embedding)
+                      index=IndexConfig(kind=args.index), embedding=args.embedding,
+                      feature_weights=tuple(args.weight))
     recordings = read_folder(args.recordings, ids)
     kb = build_knowledge_base(recordings, config, progress=True)
     kb.save(args.out)

@@ -75,7 +75,10 @@ class KBConfig:
         if self.embedding not in EMBEDDINGS:
             raise ValueError(f"embedding {self.embedding!r}: choose one of {', '.join(EMBEDDINGS)}")
         for name, _ in self.feature_weights:
-            col(name)
+            try:
+                col(name)
+            except KeyError as exc:  # a user error: the CLI reports ValueErrors in one line
+                raise ValueError(exc.args[0]) from None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

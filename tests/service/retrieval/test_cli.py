@@ -57,6 +57,20 @@ def test_user_errors_get_one_line_and_exit_2(built: Path, synth_dir: Path, tmp_p
     assert main(["kb", "build", "--recordings", str(synth_dir), "--ids", "1", "--out", str(tmp_path / "y"),
                  "--plan-step-s", "0.33"]) == 2
     assert "whole number of frames" in capsys.readouterr().err
+    assert main(["kb", "build", "--recordings", str(synth_dir), "--ids", "1", "--out", str(tmp_path / "z"),
+                 "--weight", "speed=2"]) == 2
+    assert "unknown feature 'speed'" in capsys.readouterr().err
+
+
+def test_feature_weights_reach_the_normalisation(synth_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "kbw"
+    assert main(["kb", "build", "--recordings", str(synth_dir), "--ids", "1", "--out", str(out),
+                 "--weight", "vy_mps=3", "--weight", "length_m=0"]) == 0
+    kb = KnowledgeBase.load(out)
+    from service.retrieval.features import col
+
+    assert kb.normaliser.weights[col("vy_mps")] == 3.0 and kb.normaliser.weights[col("length_m")] == 0.0
+    assert dict(kb.config.feature_weights) == {"vy_mps": 3.0, "length_m": 0.0}
 
 
 def test_real_subprocess(built: Path, synth_dir: Path) -> None:

@@ -108,7 +108,8 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    services = build_services(app.state.settings, app.state.metrics)
+    services = app.state.prebuilt or build_services(app.state.settings, app.state.metrics)
+    app.state.prebuilt = None  # used once: they are closed at shutdown
     app.state.services = services
     try:
         yield
@@ -117,10 +118,17 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         services.close()
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The app, configured by ``settings`` (default: from the ``HIGHWAYLLM_*`` environment)."""
+def create_app(settings: Settings | None = None, *, services: Services | None = None) -> FastAPI:
+    """The app, configured by ``settings`` (default: from the ``HIGHWAYLLM_*`` environment).
+
+    ``services``: parts already loaded by :func:`build_services` (``highwayllm serve``
+    loads them before uvicorn starts, so that a start-up error is one line, not a
+    traceback); by default the lifespan loads them.
+    """
     settings = settings if settings is not None else load_settings()
-    metrics = Metrics()
+    if services is not None and services.settings is not settings:
+        raise ValueError("create_app: services were built with other settings")
+    metrics = services.metrics if services is not None else Metrics()
     app = FastAPI(
         title="HighwayLLM planning service", version=_version(), description=DESCRIPTION, lifespan=lifespan,
         openapi_tags=[{"name": "planning", "description": "Decisions, trajectories and safety checks."},
@@ -129,6 +137,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = metrics
     app.state.api_key = settings.api_key.get_secret_value().encode() if settings.api_key is not None else None
     app.state.services = None
+    app.state.prebuilt = services
     install_error_handlers(app)
     # Auth off: no dependency at all (nothing to solve per request, no scheme in the OpenAPI document).
     protected = [Depends(require_api_key)] if settings.api_key is not None else []

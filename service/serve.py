@@ -33,9 +33,14 @@ def run(args: argparse.Namespace) -> int:
         os.environ.setdefault(name, "1")
     # No *_created series: they double the /metrics text and nobody graphs them (read at import).
     os.environ.setdefault("PROMETHEUS_DISABLE_CREATED_SERIES", "True")
+    import logging
+
     import uvicorn
 
-    from service.app import create_app
+    logging.getLogger("faiss.loader").setLevel(logging.WARNING)  # its CPU-feature probing is noise here
+
+    from service.app import build_services, create_app
+    from service.metrics import Metrics
     from service.settings import load_settings
 
     overrides: dict[str, object] = {}
@@ -47,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
         overrides["port"] = args.port
     settings = load_settings(**overrides)  # ValueError naming the variable
     settings.check_artifacts()  # FileNotFoundError naming the path and the build command
-    app = create_app(settings)
+    # Load the parts here, not in uvicorn's lifespan, so that a bad artefact is one line (ValueError).
+    services = build_services(settings, Metrics())
+    app = create_app(settings, services=services)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
                 access_log=not args.no_access_log, workers=1, lifespan="on")
     return 0

@@ -297,3 +297,19 @@ def test_plan_without_any_neighbour_still_answers(make_settings: MakeSettings, e
         r = c.post("/plan", json={**example_body, "action": "RLC"})
     assert r.status_code == 200, r.text
     assert r.json()["neighbours"] == [] and len(r.json()["waypoints"]) == 3
+
+
+def test_prebuilt_services_are_used_once_and_must_match_the_settings(make_settings: MakeSettings,
+                                                                     example_body: Body) -> None:
+    from service.app import build_services
+    from service.metrics import Metrics
+
+    settings = make_settings()
+    services = build_services(settings, Metrics())
+    with pytest.raises(ValueError, match="other settings"):
+        create_app(make_settings(), services=services)
+    app = create_app(settings, services=services)
+    with TestClient(app) as c:
+        assert app.state.services is services
+        assert c.post("/decide", json=example_body).status_code == 200
+        assert "highwayllm_http_requests_total" in services.metrics.render()[0].decode()

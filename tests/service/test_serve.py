@@ -53,6 +53,16 @@ def test_bad_port_is_a_user_error(clean_env: None, kb_dir: Path, monkeypatch: py
     assert "--port" in capsys.readouterr().err
 
 
+def test_unreadable_kb_is_one_line_not_a_traceback(clean_env: None, monkeypatch: pytest.MonkeyPatch,
+                                                   tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "manifest.json").write_text("{}")
+    monkeypatch.setenv("HIGHWAYLLM_KB_DIR", str(tmp_path))
+    monkeypatch.setenv("HIGHWAYLLM_LLM_BACKEND", "none")
+    assert main(["serve"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "highwayllm kb build" in err
+
+
 @pytest.mark.slow
 def test_serves_over_http_until_terminated(kb_dir: Path, cache_prefix: str, example_body: Body,
                                            redis_6379: str) -> None:

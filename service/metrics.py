@@ -15,7 +15,7 @@ from typing import Any
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from client.models import CacheStatus, PlanSource
+from client.models import CacheStatus, LLMUsage, PlanSource
 
 # Request latency buckets [s]: the targets are a few ms, the LLM path a few s.
 _LATENCY_BUCKETS_S = (0.0005, 0.001, 0.002, 0.003, 0.005, 0.0075, 0.01, 0.025, 0.05, 0.1, 0.25,
@@ -48,6 +48,8 @@ class Metrics:
                                     ["endpoint", "source"], registry=r)
         self.llm_calls = Counter("highwayllm_llm_calls", "Requests that consulted the LLM backend.",
                                  ["endpoint", "backend"], registry=r)
+        self.llm_tokens = Counter("highwayllm_llm_tokens", "Tokens of LLM calls, by endpoint and kind (prompt, "
+                                  "completion).", ["endpoint", "kind"], registry=r)
         self.fallbacks = Counter("highwayllm_fallbacks",
                                  "Answers replaced by the deterministic planner because the LLM failed or was late.",
                                  ["endpoint"], registry=r)
@@ -60,6 +62,13 @@ class Metrics:
             self.fallbacks.labels(endpoint)
             for source in PlanSource:
                 self.plan_sources.labels(endpoint, source.value)
+
+    def observe_llm(self, endpoint: str, backend: str, usage: LLMUsage | None) -> None:
+        """One call of the LLM backend and its tokens (``usage`` None: no answer arrived)."""
+        self.llm_calls.labels(endpoint, backend).inc()
+        if usage is not None:
+            self.llm_tokens.labels(endpoint, "prompt").inc(usage.prompt_tokens)
+            self.llm_tokens.labels(endpoint, "completion").inc(usage.completion_tokens)
 
     def observe_stages(self, endpoint: str, stages_ms: dict[str, float]) -> None:
         for stage, ms in stages_ms.items():

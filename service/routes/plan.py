@@ -92,7 +92,7 @@ async def plan(request: Annotated[PlanRequest, Body(openapi_examples=openapi_exa
     m.actions.labels("/plan", result.action.value).inc()
     m.plan_sources.labels("/plan", outcome.source.value).inc()
     if services.backend.name != "none":
-        m.llm_calls.labels("/plan", services.backend.name).inc()
+        m.observe_llm("/plan", services.backend.name, outcome.llm)
     if outcome.source is PlanSource.FALLBACK:
         m.fallbacks.labels("/plan").inc()
     for check in outcome.validation.failed_checks:

@@ -38,7 +38,7 @@ async def safety_check(
     m.actions.labels("/safety-check", outcome.executed_action.value).inc()
     m.plan_sources.labels("/safety-check", outcome.source.value).inc()
     if not outcome.fast_path and services.backend.name != "none":
-        m.llm_calls.labels("/safety-check", services.backend.name).inc()
+        m.observe_llm("/safety-check", services.backend.name, outcome.llm)
     if outcome.source is PlanSource.FALLBACK:
         m.fallbacks.labels("/safety-check").inc()
     for check in outcome.failed_checks:

@@ -33,10 +33,12 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from urllib.parse import urlsplit
 
 import numpy as np
 import redis
@@ -68,6 +70,15 @@ class CacheConfig:
             raise ValueError(f"cache ttl_s must be >= 1 s, got {self.ttl_s}")
         if not self.timeout_s > 0.0:
             raise ValueError(f"cache timeout_s must be > 0, got {self.timeout_s}")
+
+
+def redact_url(url: str) -> str:
+    """``url`` with its password (``redis://user:PW@host`` or ``?password=PW``) replaced by ``***``, for logs."""
+    parts = urlsplit(url)
+    if parts.password is not None:
+        host = parts.netloc.rsplit("@", 1)[1]
+        url = url.replace(parts.netloc, f"{parts.username or ''}:***@{host}", 1)
+    return re.sub(r"([?&]password=)[^&#]*", r"\1***", url)
 
 
 def encode_neighbours(neighbours: list[Neighbour]) -> bytes:
@@ -121,14 +132,14 @@ class RetrievalCache:
             was_up, self._up = self._up, False
         if was_up is not False:
             log.warning("redis cache unreachable at %s (%s): bypassing for %.1f s between retries",
-                        self.cfg.url, exc, self.cfg.retry_s)
+                        redact_url(self.cfg.url), exc, self.cfg.retry_s)
 
     def _succeeded(self) -> None:
         with self._lock:
             was_up, self._up = self._up, True
             self._down_until = 0.0
         if was_up is False:
-            log.info("redis cache at %s is back", self.cfg.url)
+            log.info("redis cache at %s is back", redact_url(self.cfg.url))
 
     def ping(self) -> bool:
         """Probe Redis now (ignores the retry window); updates and returns the up state."""

@@ -107,6 +107,36 @@ class ServiceProcess:
         self.proc = None
 
 
+class PasswordRedis(RedisServer):
+    """A redis-server of our own that needs a password (``requirepass``)."""
+
+    def __init__(self, workdir: Path, password: str) -> None:
+        super().__init__(workdir)
+        self.password = password
+
+    @property
+    def url(self) -> str:
+        return f"redis://:{self.password}@127.0.0.1:{self.port}/0"
+
+    def start(self) -> None:
+        import redis
+
+        self.proc = subprocess.Popen(
+            [self.binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
+             "--requirepass", self.password, "--dir", str(self.workdir),
+             "--logfile", str(self.workdir / "redis.log")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        client = redis.Redis(port=self.port, password=self.password, socket_timeout=0.2, socket_connect_timeout=0.2)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            try:
+                if client.ping():
+                    client.close()
+                    return
+            except redis.RedisError:
+                time.sleep(0.02)
+        raise RuntimeError(f"redis-server on port {self.port} did not start; see {self.workdir / 'redis.log'}")
+
+
 # --- a fake OpenAI-compatible LLM server -------------------------------------------------------
 
 FAKE_MODES: tuple[str, ...] = ("ok", "slow", "garbage", "wrong_schema", "nan", "http_500")

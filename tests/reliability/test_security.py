@@ -25,7 +25,14 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.reliability.conftest import REDIS_6379_URL, ROOT, FakeLLMServer, ServiceProcess, assert_no_leak
+from tests.reliability.conftest import (
+    REDIS_6379_URL,
+    ROOT,
+    FakeLLMServer,
+    PasswordRedis,
+    ServiceProcess,
+    assert_no_leak,
+)
 from tests.reliability.counts import count
 from tests.reliability.test_bad_inputs import CATALOGUE, MAX_BODY_BYTES, send
 
@@ -207,3 +214,31 @@ def test_logs_hold_no_secret_and_no_prompt(authed: httpx.Client, anon: httpx.Cli
             piece = text[start:start + 60]
             assert piece not in log, f"prompt text in the log: {piece!r}"
     assert "Traceback" not in log, log[-3000:]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known bug: service/app.py's start-up line logs settings.redis_url with its password; fix: log "
+    "service.cache.redact_url(settings.redis_url) (cache.py's own lines are redacted); then drop this marker"))
+def test_redis_password_stays_out_of_the_log(kb_dir: Path, tmp_path: Path, example_body: Body) -> None:
+    """A Redis URL with a password (``redis://:PW@host``) must not be logged as such, up or down."""
+    password = f"redis-pw-{uuid.uuid4().hex}"
+    server = PasswordRedis(tmp_path, password)
+    server.start()
+    proc = ServiceProcess(tmp_path, {"HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none",
+                                     "HIGHWAYLLM_REDIS_URL": server.url, "HIGHWAYLLM_REDIS_RETRY_S": "0.2",
+                                     "HIGHWAYLLM_CACHE_PREFIX": "security-pw"}, log_level="info")
+    try:
+        proc.start()
+        with httpx.Client(base_url=proc.url, timeout=10.0) as c:
+            count("security requests sent", 3)
+            assert c.get("/readyz").json()["parts"]["redis"] == "ok"  # the password works
+            server.stop()  # the outage and the recovery are logged with the URL
+            assert c.post("/plan", json=example_body).json()["cache"] == "bypass"
+            server.start()
+            assert c.get("/readyz").status_code == 200
+    finally:
+        proc.stop()
+        server.stop()
+    log = proc.log_text()
+    assert "redis cache" in log and "unreachable" in log, log[-2000:]
+    assert password not in log, "the Redis password appears in the service log"

@@ -19,6 +19,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sim.cli",  # sim run
     "service.retrieval.cli",  # kb build / kb query
     "service.policy.cli",  # train dqn / train evaluate
+    "service.llm.finetune.cli",  # train llm / finetune export (after service.policy.cli: joins `train`)
     "service.serve",  # serve
     "sim.experiment.cli",  # experiment
 )

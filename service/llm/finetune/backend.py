@@ -1,0 +1,73 @@
+"""The local backend with the fine-tuned LoRA adapter applied by llama.cpp, and its prompt style.
+
+``TunedLocalBackend(cfg, lora_path, prompt_style)`` is ``service.llm.local.LocalBackend``
+(same model loading, grammars, deadline, locking) plus:
+
+* the GGUF LoRA adapter attached to each of its llama.cpp contexts
+  (``llama_adapter_lora_init`` + ``llama_set_adapters_lora``, exactly what
+  ``llama_cpp.Llama(lora_path=...)`` does), at scale ``lora_scale``;
+* ``plan_messages`` / ``safety_messages``: the prompt builders of the style the
+  adapter was trained with (``service.llm.finetune.prompts``), for callers that
+  choose prompts per backend.
+
+``default_adapter_path()`` is the adapter shipped in ``service/llm/adapters``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+from pathlib import Path
+
+from service.llm.config import LLMConfig
+from service.llm.finetune.prompts import prompt_style as _prompt_style
+from service.llm.local import LocalBackend
+
+log = logging.getLogger(__name__)
+
+ADAPTER_DIR = Path(__file__).resolve().parent.parent / "adapters"
+DEFAULT_ADAPTER_NAME = "smollm2-135m-highway-lora.gguf"
+
+
+def default_adapter_path() -> Path:
+    """The shipped adapter; ValueError when it is missing."""
+    path = ADAPTER_DIR / DEFAULT_ADAPTER_NAME
+    if not path.is_file():
+        raise ValueError(f"no shipped LoRA adapter at {path}; train one with `highwayllm train llm`")
+    return path
+
+
+def attach_lora(llm: object, lora_path: Path, scale: float = 1.0) -> object:
+    """Attach a GGUF LoRA adapter to a loaded ``llama_cpp.Llama``; returns the adapter handle.
+
+    ValueError when llama.cpp refuses the file (wrong architecture, shapes, not an adapter).
+    """
+    import llama_cpp
+
+    adapter = llama_cpp.llama_adapter_lora_init(llm._model.model, str(lora_path).encode("utf-8"))  # type: ignore[attr-defined]
+    if adapter is None:
+        raise ValueError(f"llama.cpp could not load the LoRA adapter {str(lora_path)!r}")
+    llm._stack.callback(lambda: llama_cpp.llama_adapter_lora_free(adapter))  # type: ignore[attr-defined]
+    adapters = (llama_cpp.llama_adapter_lora_p_ctypes * 1)(adapter)
+    scales = (ctypes.c_float * 1)(scale)
+    if llama_cpp.llama_set_adapters_lora(llm._ctx.ctx, adapters, 1, scales):  # type: ignore[attr-defined]
+        raise ValueError(f"llama.cpp could not apply the LoRA adapter {str(lora_path)!r}")
+    return adapter
+
+
+class TunedLocalBackend(LocalBackend):
+    """``LocalBackend`` + a LoRA adapter + the adapter's prompt style (module docstring)."""
+
+    def __init__(self, cfg: LLMConfig, lora_path: Path | None = None, prompt_style: str = "compact",
+                 lora_scale: float = 1.0) -> None:
+        self.lora_path = Path(lora_path) if lora_path is not None else default_adapter_path()
+        if not self.lora_path.is_file():
+            raise ValueError(f"LoRA adapter {str(self.lora_path)!r}: no such file")
+        self.plan_messages, self.safety_messages = _prompt_style(prompt_style)
+        self.prompt_style = prompt_style
+        super().__init__(cfg)
+        for llm in self._llms.values():
+            attach_lora(llm, self.lora_path, lora_scale)
+        self.model = f"{self.model}+{self.lora_path.name.removesuffix('.gguf')}"
+        log.info("LoRA adapter %s applied (scale %g, prompt style %s)", self.lora_path.name, lora_scale,
+                 prompt_style)

@@ -1,0 +1,311 @@
+"""Training examples for the local LLM: the prompt the service sends + the target function call.
+
+For each selected knowledge-base window (``service.retrieval.windows``) of a training
+recording:
+
+* **/plan** example: the prompt of the chosen style (``PROMPT_STYLES``) for the
+  window's ``Observation`` (``observation_at``), the command = the maneuver the human
+  actually took, and the 3 neighbours the service would retrieve (same maneuver) from
+  a knowledge base built from the *other* training recordings (leave one recording
+  out: the window, its vehicle and its recording can never be their own neighbour).
+  Target: the positions the human actually drove at t = k * plan_step_s (relative or
+  absolute, as the prompt says), 1 decimal, and a reason (``plan_reason``).
+* **/safety-check** example: the safety prompt for the same kind of window; target:
+  the maneuver the human took and a reason (``safety_reason``).
+
+Selection rules (documented, seeded):
+
+* balance: the same number of windows per maneuver (LLC, RLC, LK) for each task;
+  lane changes are ~2% of windows, so LK is subsampled.  When a maneuver has fewer
+  usable windows than asked for, all are used (and the shortfall is logged);
+* a /plan window is used only when the human's own future passes the service's
+  validation (``validate_waypoints``) for that command, so the model is never
+  taught an answer the service would reject;
+* the answer is written exactly as the grammar of ``service.llm.schema`` accepts it.
+
+Reason rules: ``<cmd>: `` then, for a lane change, the gaps [m] and relative speeds
+[m/s] (other minus ego) to the new leader and follower in the target lane; for lane
+keeping, the gap and relative speed to the leader; finally the lateral motion
+``y <dy> m by t3`` (plan) or the state of the other lanes (safety).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from tqdm import tqdm
+
+from client.models import ACTION_ORDER, Action, Observation, Slot
+from service.llm.base import ChatMessage, LLMTask
+from service.llm.finetune.prompts import PROMPT_STYLE_NAMES, prompt_style
+from service.llm.scene import bumper_gap_m, target_lane
+from service.llm.schema import PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS
+from service.planner.config import PlannerConfig
+from service.planner.validation import validate_waypoints
+from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows, build_windows_many, observation_at
+
+if TYPE_CHECKING:
+    from service.retrieval.kb import KnowledgeBase
+    from sim.data.highd import Recording
+
+log = logging.getLogger(__name__)
+
+_TARGET_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {  # leader, alongside, follower
+    Action.LLC: (Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
+    Action.RLC: (Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING),
+}
+_SIDE = {Action.LLC: "left", Action.RLC: "right"}
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How training examples are selected (the field docstrings are the CLI help)."""
+
+    plan_per_maneuver: int = 80
+    """/plan examples per maneuver (LLC, RLC, LK)."""
+    safety_per_maneuver: int = 40
+    """/safety-check examples per maneuver (LLC, RLC, LK)."""
+    data_seed: int = 0
+    """Seed of the window selection."""
+    prompt_style: str = "compact"
+    """Prompt style the examples use: paper or compact."""
+    relative: bool = True
+    """Positions relative to the ego in prompts and answers (the local backend's default)."""
+    neighbours: int = 3
+    """Retrieved neighbours per /plan prompt."""
+
+    def __post_init__(self) -> None:
+        for name in ("plan_per_maneuver", "safety_per_maneuver"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"DataConfig.{name} must be an integer >= 0, got {v!r}")
+        if self.prompt_style not in PROMPT_STYLE_NAMES:
+            raise ValueError(f"DataConfig.prompt_style {self.prompt_style!r}: choose one of "
+                             f"{', '.join(PROMPT_STYLE_NAMES)}")
+        if isinstance(self.neighbours, bool) or not isinstance(self.neighbours, int) or self.neighbours < 0:
+            raise ValueError(f"DataConfig.neighbours must be an integer >= 0, got {self.neighbours!r}")
+
+
+@dataclass(frozen=True)
+class Example:
+    """One supervised example: chat messages and the answer text the model should produce."""
+
+    task: LLMTask
+    messages: list[ChatMessage]
+    answer: str  # the JSON object, exactly as the grammar accepts it
+    maneuver: Action  # what the human did (the command for /plan, the target for /safety-check)
+    source: str  # "recording/vehicle/frame" of the window
+    neighbour_sources: tuple[str, ...] = ()  # sources of the retrieved neighbours (/plan)
+    future_dx_m: tuple[float, ...] = ()  # the human's future offsets [m] (for evaluation)
+    future_dy_m: tuple[float, ...] = ()
+
+    @property
+    def recording_id(self) -> int:
+        return int(self.source.split("/")[0])
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["task"], d["maneuver"] = self.task.value, self.maneuver.value
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Example:
+        return cls(task=LLMTask(d["task"]), messages=list(d["messages"]), answer=str(d["answer"]),
+                   maneuver=Action(d["maneuver"]), source=str(d["source"]),
+                   neighbour_sources=tuple(d.get("neighbour_sources", ())),
+                   future_dx_m=tuple(d.get("future_dx_m", ())), future_dy_m=tuple(d.get("future_dy_m", ())))
+
+
+def _num(v: float) -> float:
+    r = round(float(v), 1)
+    return 0.0 if r == 0 else r  # never "-0.0"
+
+
+def _clean(text: str, max_chars: int) -> str:
+    """A reason the grammar accepts: no quotes, backslashes or control characters, bounded."""
+    text = "".join(c for c in text if c not in '"\\' and ord(c) >= 0x20)
+    return text[:max_chars].rstrip()
+
+
+def _gap_text(obs: Observation, slot: Slot, where: str) -> str:
+    v = obs.neighbour(slot)
+    if v is None:
+        return f"no vehicle {where}"
+    return f"{where} {max(0.0, bumper_gap_m(obs.ego, v)):.0f} m ({v.vx_mps - obs.ego.vx_mps:+.1f} m/s)"
+
+
+def _target_lane_text(obs: Observation, action: Action) -> str:
+    lead, along, follow = _TARGET_SLOTS[action]
+    if target_lane(obs, action) is None:
+        return f"no {_SIDE[action]} lane"
+    alongside = ", vehicle alongside" if obs.neighbour(along) is not None else ""
+    return (f"{_SIDE[action]} lane {_gap_text(obs, lead, 'ahead')}, "
+            f"{_gap_text(obs, follow, 'behind')}{alongside}")
+
+
+def plan_reason(obs: Observation, action: Action, dy3_m: float) -> str:
+    """The /plan target reason (module docstring rules); ``dy3_m`` = lateral motion by t3 [m]."""
+    if action is Action.LK:
+        facts = f"keep lane at {obs.ego.vx_mps:.0f} m/s, {_gap_text(obs, Slot.PRECEDING, 'leader')}"
+    else:
+        facts = _target_lane_text(obs, action)
+    return _clean(f"{action.value}: {facts}; y {dy3_m:+.1f} m by t3", PLAN_REASON_MAX_CHARS)
+
+
+def safety_reason(obs: Observation, action: Action) -> str:
+    """The /safety-check target reason (module docstring rules)."""
+    if action is Action.LK:
+        sides = []
+        for a in (Action.LLC, Action.RLC):
+            lead, along, follow = _TARGET_SLOTS[a]
+            if target_lane(obs, a) is None:
+                sides.append(f"no {_SIDE[a]} lane")
+            elif obs.neighbour(along) is not None:
+                sides.append(f"{_SIDE[a]} occupied")
+        facts = f"{_gap_text(obs, Slot.PRECEDING, 'leader')}" + (f"; {', '.join(sides)}" if sides else "")
+    else:
+        facts = _target_lane_text(obs, action)
+    return _clean(f"{action.value}: {facts}", SAFETY_REASON_MAX_CHARS)
+
+
+def plan_answer(obs: Observation, action: Action, dx_m: Sequence[float], dy_m: Sequence[float],
+                relative: bool) -> str:
+    """The target ``predict_next_states`` arguments as JSON text (keys in the grammar's order)."""
+    x0, y0 = (0.0, 0.0) if relative else (obs.ego.x_m, obs.ego.y_m)
+    values = [v for a, b in zip(dx_m, dy_m) for v in (_num(x0 + a), _num(y0 + b))]
+    obj: dict[str, Any] = dict(zip(PLAN_POSITION_KEYS, values))
+    obj["reason"] = plan_reason(obs, action, float(dy_m[-1]))
+    return json.dumps(obj)
+
+
+def safety_answer(obs: Observation, action: Action) -> str:
+    return json.dumps({"action": action.value, "reason": safety_reason(obs, action)})
+
+
+@dataclass
+class _Fold:
+    """One training recording and the knowledge base built from the others."""
+
+    recording: Recording
+    kb: KnowledgeBase | None
+
+
+@dataclass
+class BuildReport:
+    """What the builder did: counts per task and maneuver, windows rejected by validation."""
+
+    counts: dict[str, dict[str, int]] = field(default_factory=dict)
+    rejected_by_validation: dict[str, int] = field(default_factory=dict)
+    recording_ids: tuple[int, ...] = ()
+
+
+def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig(),
+                   forbidden_ids: Iterable[int] = (), planner: PlannerConfig = PlannerConfig(),
+                   progress: bool = True) -> tuple[list[Example], BuildReport]:
+    """Balanced /plan and /safety-check examples from ``recordings`` (module docstring).
+
+    ``forbidden_ids``: recording ids that must never be used (the held-out ones); a
+    recording with such an id is refused with ValueError.  Needs at least two
+    recordings (each window's neighbours come from the others).
+    """
+    from service.retrieval.kb import KBConfig, build_knowledge_base
+
+    recordings = list(recordings)
+    forbidden = set(int(i) for i in forbidden_ids)
+    ids = [r.recording_id for r in recordings]
+    if bad := sorted(set(ids) & forbidden):
+        raise ValueError(f"recordings {bad} are held out: training data must not come from them")
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"recording ids must be unique, got {ids}")
+    if cfg.neighbours > 0 and len(recordings) < 2:
+        raise ValueError("training data needs at least two recordings: each window's neighbours are "
+                         "retrieved from a knowledge base of the other recordings")
+    window_cfg = WindowConfig(plan_step_s=planner.plan_step_s)
+    kb_cfg = KBConfig(window=window_cfg)
+    folds: dict[int, _Fold] = {}
+    for rec in recordings:
+        others = [r for r in recordings if r.recording_id != rec.recording_id]
+        kb = build_knowledge_base(others, kb_cfg, progress=False) if cfg.neighbours > 0 else None
+        folds[rec.recording_id] = _Fold(rec, kb)
+    windows = build_windows_many(recordings, window_cfg, progress=False)
+    plan_fn, safety_fn = prompt_style(cfg.prompt_style)
+    rng = np.random.default_rng(cfg.data_seed)
+    report = BuildReport(recording_ids=tuple(ids))
+    examples: list[Example] = []
+    # Plan and safety examples use disjoint windows: draw one permutation per maneuver.
+    for action in ACTION_ORDER:
+        candidates = rng.permutation(np.flatnonzero(windows.maneuver == MANEUVER_CODES[action]))
+        plan, safety, rejected = [], [], 0
+        bar = tqdm(total=cfg.plan_per_maneuver + cfg.safety_per_maneuver, desc=f"examples {action.value}",
+                   unit="ex", disable=not progress)
+        for i in candidates:
+            if len(plan) >= cfg.plan_per_maneuver and len(safety) >= cfg.safety_per_maneuver:
+                break
+            fold = folds[int(windows.recording_id[i])]
+            obs = observation_at(fold.recording, int(windows.vehicle_id[i]), int(windows.frame[i]))
+            if len(plan) < cfg.plan_per_maneuver:
+                ex = _plan_example(obs, action, windows, int(i), fold, cfg, plan_fn, planner)
+                if ex is None:
+                    rejected += 1
+                    continue
+                plan.append(ex)
+            else:
+                safety.append(Example(task=LLMTask.SAFETY, messages=safety_fn(obs),
+                                      answer=safety_answer(obs, action), maneuver=action,
+                                      source=windows.source(int(i))))
+            bar.update(1)
+        bar.close()
+        if len(plan) < cfg.plan_per_maneuver or len(safety) < cfg.safety_per_maneuver:
+            log.warning("%s: only %d/%d plan and %d/%d safety examples available", action.value, len(plan),
+                        cfg.plan_per_maneuver, len(safety), cfg.safety_per_maneuver)
+        report.counts[action.value] = {"plan": len(plan), "safety": len(safety)}
+        report.rejected_by_validation[action.value] = rejected
+        examples += plan + safety
+    order = rng.permutation(len(examples))
+    return [examples[int(k)] for k in order], report
+
+
+def _plan_example(obs: Observation, action: Action, windows: Windows, i: int, fold: _Fold, cfg: DataConfig,
+                  plan_fn: Any, planner: PlannerConfig) -> Example | None:
+    dx = [float(v) for v in windows.future_dx_m[i]]
+    dy = [float(v) for v in windows.future_dy_m[i]]
+    xs = [obs.ego.x_m + _num(v) for v in dx]
+    ys = [obs.ego.y_m + _num(v) for v in dy]
+    if validate_waypoints(obs, action, xs, ys, planner):
+        return None  # the service would reject the human's own future for this command
+    neighbours = []
+    if fold.kb is not None:
+        neighbours = fold.kb.search(fold.kb.features(obs), k=cfg.neighbours, maneuver=action)
+    return Example(task=LLMTask.PLAN, messages=plan_fn(obs, action, neighbours, planner.plan_step_s, cfg.relative),
+                   answer=plan_answer(obs, action, dx, dy, cfg.relative), maneuver=action,
+                   source=windows.source(i), neighbour_sources=tuple(nb.source for nb in neighbours),
+                   future_dx_m=tuple(dx), future_dy_m=tuple(dy))
+
+
+def save_examples(examples: Sequence[Example], path: Path | str) -> Path:
+    """Write examples as JSON lines."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as f:
+        for ex in examples:
+            f.write(json.dumps(ex.to_dict()) + "\n")
+    return path
+
+
+def load_examples(path: Path | str) -> list[Example]:
+    """Read examples written by ``save_examples``; ValueError naming the bad line."""
+    out = []
+    for n, line in enumerate(Path(path).read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            out.append(Example.from_dict(json.loads(line)))
+        except (json.JSONDecodeError, KeyError, ValueError) as exc:
+            raise ValueError(f"{path}:{n}: not a training example ({exc})") from exc
+    return out

@@ -1,0 +1,117 @@
+"""The training-data builder: balance, no held-out leakage, answers the service accepts."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from client.models import ACTION_ORDER, Action
+from service.llm.base import LLMTask
+from service.llm.finetune.data import DataConfig, build_examples, load_examples, save_examples
+from service.llm.finetune.prompts import prompt_style
+from service.llm.prompts import to_absolute
+from service.llm.schema import GBNF, parse_plan_answer, parse_safety_answer
+from service.planner.config import PlannerConfig
+from service.planner.validation import validate_waypoints
+from service.retrieval.windows import observation_at
+
+
+@pytest.fixture(scope="module")
+def train_recordings():
+    from sim.data.highd import read_recording
+    from sim.data.sample import sample_recordings
+
+    return [read_recording(f) for f in sample_recordings("train")]
+
+
+@pytest.fixture(scope="module")
+def built(train_recordings):
+    from sim.data.sample import HELDOUT_IDS
+
+    cfg = DataConfig(plan_per_maneuver=4, safety_per_maneuver=3, data_seed=1)
+    return build_examples(train_recordings, cfg, forbidden_ids=HELDOUT_IDS, progress=False)
+
+
+def test_balanced_across_maneuvers(built) -> None:
+    examples, report = built
+    for task, n in ((LLMTask.PLAN, 4), (LLMTask.SAFETY, 3)):
+        counts = {a: sum(1 for e in examples if e.task is task and e.maneuver is a) for a in ACTION_ORDER}
+        assert counts == {a: n for a in ACTION_ORDER}
+    assert report.counts == {a.value: {"plan": 4, "safety": 3} for a in ACTION_ORDER}
+
+
+def test_no_heldout_leakage(built) -> None:
+    from sim.data.sample import HELDOUT_IDS, TRAIN_IDS
+
+    examples, _ = built
+    for e in examples:
+        assert e.recording_id in TRAIN_IDS and e.recording_id not in HELDOUT_IDS
+        for src in e.neighbour_sources:
+            rec = int(src.split("/")[0])
+            # neighbours come from the OTHER training recordings (never the window's own)
+            assert rec in TRAIN_IDS and rec != e.recording_id
+    assert sum(len(e.neighbour_sources) == 3 for e in examples if e.task is LLMTask.PLAN) == 12
+
+
+def test_refuses_heldout_recordings(train_recordings) -> None:
+    from sim.data.highd import read_recording
+    from sim.data.sample import HELDOUT_IDS, sample_recordings
+
+    held = [read_recording(f) for f in sample_recordings("heldout")]
+    with pytest.raises(ValueError, match="held out"):
+        build_examples(train_recordings[:1] + held[:1], DataConfig(plan_per_maneuver=1), forbidden_ids=HELDOUT_IDS,
+                       progress=False)
+    with pytest.raises(ValueError, match="at least two recordings"):
+        build_examples(train_recordings[:1], DataConfig(plan_per_maneuver=1), progress=False)
+
+
+def test_answers_are_what_the_human_did_and_pass_validation(built, train_recordings) -> None:
+    examples, _ = built
+    recs = {r.recording_id: r for r in train_recordings}
+    cfg = PlannerConfig()
+    plan_fn, safety_fn = prompt_style("compact")
+    for e in examples:
+        rec_id, vid, frame = (int(v) for v in e.source.split("/"))
+        obs = observation_at(recs[rec_id], vid, frame)
+        if e.task is LLMTask.PLAN:
+            ans = parse_plan_answer(e.answer)
+            assert ans.xs_m == pytest.approx(e.future_dx_m, abs=0.051)  # relative, 1 decimal
+            assert ans.ys_m == pytest.approx(e.future_dy_m, abs=0.051)
+            xs, ys = to_absolute(obs, ans.xs_m, ans.ys_m, True)
+            assert validate_waypoints(obs, e.maneuver, xs, ys, cfg) == []
+            assert ans.reason.startswith(f"{e.maneuver.value}:") and "by t3" in ans.reason
+            assert e.messages[1]["content"].startswith(f"cmd {e.maneuver.value}.")
+            assert e.messages[0] == plan_fn(obs, e.maneuver, [], cfg.plan_step_s, True)[0]
+        else:
+            ans = parse_safety_answer(e.answer)
+            assert ans.action is e.maneuver
+            assert e.messages == safety_fn(obs)
+        assert '"' not in ans.reason and "\\" not in ans.reason
+
+
+def test_answers_match_the_grammar(built) -> None:
+    from llama_cpp import LlamaGrammar
+
+    examples, _ = built
+    # The grammar accepts the JSON separators the examples use; check the fixed parts.
+    e = next(x for x in examples if x.task is LLMTask.PLAN)
+    assert e.answer.startswith('{"t1_x": ') and ', "reason": "' in e.answer and e.answer.endswith('"}')
+    LlamaGrammar.from_string(GBNF[LLMTask.PLAN], verbose=False)  # the grammar the backend uses parses
+
+
+def test_round_trip_jsonl(built, tmp_path) -> None:
+    examples, _ = built
+    path = save_examples(examples, tmp_path / "ex.jsonl")
+    assert load_examples(path) == examples
+    (tmp_path / "bad.jsonl").write_text(json.dumps({"task": "plan"}) + "\n")
+    with pytest.raises(ValueError, match="bad.jsonl:1"):
+        load_examples(tmp_path / "bad.jsonl")
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="prompt_style"):
+        DataConfig(prompt_style="verbose")
+    with pytest.raises(ValueError, match="plan_per_maneuver"):
+        DataConfig(plan_per_maneuver=-1)
+    assert Action.LK in ACTION_ORDER

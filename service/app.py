@@ -103,7 +103,10 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
              kb.version, kb.plan_step_s, backend.name, backend.model, settings.worker_threads)
     return Services(settings=settings, metrics=metrics, policy=policy, retriever=kb, cache=cache, backend=backend,
                     planner_config=planner_config, plan=plan_trajectory, safety=safety_check,
-                    pool=WorkerPool(settings.worker_threads, settings.max_queued))
+                    pool=WorkerPool(settings.worker_threads, settings.max_queued),
+                    # A short LLM queue: a call that waits longer than the deadline is wasted work.
+                    llm_pool=WorkerPool(settings.llm_workers, max_queued=2 * settings.llm_workers,
+                                        name="highwayllm-llm"))
 
 
 @asynccontextmanager

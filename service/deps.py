@@ -12,7 +12,9 @@ plain ``def`` dependency in a thread, and that hop costs far more than the looku
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import functools
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -43,29 +45,38 @@ class WorkerPool:
     At most ``threads`` jobs run and ``max_queued`` wait; past that, :meth:`run` refuses
     at once with 503 ``overloaded`` (and ``Retry-After``) instead of letting the backlog,
     and every queued request's latency, grow without bound when LLM calls take seconds.
-    Only the event loop calls ``run``, so the counter needs no lock.
+    ``pending`` counts jobs until they really finish: a caller that stops waiting (a
+    deadline) cancels a queued job, but a running one holds its thread until it ends.
     """
 
-    def __init__(self, threads: int, max_queued: int = 64) -> None:
+    def __init__(self, threads: int, max_queued: int = 64, name: str = "highwayllm-worker") -> None:
         if threads < 1:
             raise ValueError(f"worker threads must be >= 1, got {threads}")
         if max_queued < 0:
             raise ValueError(f"max_queued must be >= 0, got {max_queued}")
         self.threads = threads
         self.max_queued = max_queued
-        self.pending = 0  # submitted and not finished (running + queued)
-        self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="highwayllm-worker")
+        self._pending = 0  # submitted and not finished (running + queued)
+        self._lock = threading.Lock()
+        self._executor = ThreadPoolExecutor(max_workers=threads, thread_name_prefix=name)
+
+    @property
+    def pending(self) -> int:
+        return self._pending
+
+    def _finished(self, _: concurrent.futures.Future[Any]) -> None:
+        with self._lock:
+            self._pending -= 1
 
     async def run(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        if self.pending >= self.threads + self.max_queued:
-            raise Unavailable(f"overloaded: {self.pending} jobs in the worker pool; retry shortly",
-                              code="overloaded", headers={"Retry-After": "1"})
-        self.pending += 1
-        try:
-            call = functools.partial(fn, *args, **kwargs)
-            return await asyncio.get_running_loop().run_in_executor(self._executor, call)
-        finally:
-            self.pending -= 1
+        with self._lock:
+            if self._pending >= self.threads + self.max_queued:
+                raise Unavailable(f"overloaded: {self._pending} jobs in the worker pool; retry shortly",
+                                  code="overloaded", headers={"Retry-After": "1"})
+            self._pending += 1
+        future = self._executor.submit(functools.partial(fn, *args, **kwargs))
+        future.add_done_callback(self._finished)  # also runs when a queued job is cancelled
+        return await asyncio.wrap_future(future)
 
     def close(self) -> None:
         self._executor.shutdown(wait=True, cancel_futures=True)
@@ -84,10 +95,11 @@ class Services:
     planner_config: PlannerConfig
     plan: PlanFn
     safety: SafetyFn
-    pool: WorkerPool
+    pool: WorkerPool  # FAISS, Redis, features: sub-millisecond jobs
+    llm_pool: WorkerPool  # LLM calls (seconds): kept apart so that they never starve retrieval
 
     def close(self) -> None:
-        for close in (self.pool.close, self.cache.close, self.backend.close):
+        for close in (self.pool.close, self.llm_pool.close, self.cache.close, self.backend.close):
             close()
 
 

@@ -90,6 +90,13 @@ class Settings(BaseSettings):
     # --- concurrency ------------------------------------------------------------------------
     worker_threads: int = Field(default=2, ge=1, le=64,
                                 description="Threads of the bounded pool that runs torch / FAISS / llama.cpp.")
+    llm_workers: int = Field(default=1, ge=1, le=64,
+                             description="Threads for LLM calls, apart from the retrieval pool (the local backend "
+                                         "generates one answer at a time anyway).")
+    llm_deadline_margin_s: float = Field(
+        default=0.5, ge=0.0, le=60.0,
+        description="The service waits llm_timeout_s plus this for LLM work, then answers with the fallback "
+                    "(failed check llm_deadline) [s].")
     max_queued: int = Field(default=64, ge=0, le=100000,
                             description="Jobs that may wait for a worker thread; past that, 503 overloaded.")
     policy_inline: bool = Field(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -19,24 +20,27 @@ from client.models import (
     Timing,
 )
 from service.deps import Services, ServicesDep
+from service.llm.base import LLMBackend
 from service.planner import PlanOutcome
 from service.ports import Neighbour
 from service.routes.common import ERROR_RESPONSES, check_feasible, elapsed_ms, openapi_examples
+from service.routes.deadline import with_llm_deadline
 
 router = APIRouter(tags=["planning"])
 
 
 @dataclass(frozen=True)
 class _PlanResult:
+    """What retrieval found (the action planned for, its neighbours, the cache status) and its timings."""
+
     action: Action
     neighbours: list[Neighbour]
     cache: CacheStatus
-    outcome: PlanOutcome
     stages_ms: dict[str, float]
 
 
-def _plan_pipeline(services: Services, obs: Observation, action: Action | None) -> _PlanResult:
-    """The whole CPU-bound pipeline, run in one worker-pool hop."""
+def _retrieve(services: Services, obs: Observation, action: Action | None) -> _PlanResult:
+    """The policy (when no action is given), the features and the cached FAISS search."""
     stages: dict[str, float] = {}
     t = time.perf_counter()
     if action is None:
@@ -62,12 +66,24 @@ def _plan_pipeline(services: Services, obs: Observation, action: Action | None) 
     stages["cache"] = elapsed_ms(t) - search_ms
     if status is not CacheStatus.HIT:
         stages["retrieval"] = search_ms
+    return _PlanResult(action, neighbours, status, stages)
+
+
+def _planner(services: Services, obs: Observation, result: _PlanResult) -> Callable[[LLMBackend], PlanOutcome]:
+    def work(backend: LLMBackend) -> PlanOutcome:
+        return services.plan(obs, result.action, result.neighbours, backend, services.planner_config)
+
+    return work
+
+
+def _retrieve_and_plan(services: Services, obs: Observation,
+                       action: Action | None) -> tuple[_PlanResult, PlanOutcome]:
+    """Without an LLM the whole pipeline is sub-millisecond: one worker-pool hop."""
+    result = _retrieve(services, obs, action)
     t = time.perf_counter()
-    outcome = services.plan(obs, action, neighbours, services.backend, services.planner_config)
-    stages["planner"] = elapsed_ms(t)
-    for name, ms in outcome.timings_ms.items():
-        stages[f"planner.{name}"] = float(ms)
-    return _PlanResult(action, neighbours, status, outcome, stages)
+    outcome = _planner(services, obs, result)(services.backend)
+    result.stages_ms["planner"] = elapsed_ms(t)
+    return result, outcome
 
 
 @router.post(
@@ -85,8 +101,18 @@ async def plan(request: Annotated[PlanRequest, Body(openapi_examples=openapi_exa
     obs = request.observation
     if request.action is not None:
         check_feasible(obs, request.action, "action")
-    result: _PlanResult = await services.pool.run(_plan_pipeline, services, obs, request.action)
-    outcome = result.outcome
+    if services.backend.name == "none":
+        result, outcome = await services.pool.run(_retrieve_and_plan, services, obs, request.action)
+    else:
+        result = await services.pool.run(_retrieve, services, obs, request.action)
+        t = time.perf_counter()
+        # The LLM in its own pool, under a hard deadline (service.routes.deadline).
+        outcome, _ = await with_llm_deadline(
+            services.llm_pool, services.settings.llm_timeout_s + services.settings.llm_deadline_margin_s,
+            services.backend, _planner(services, obs, result))
+        result.stages_ms["planner"] = elapsed_ms(t)
+    for name, ms in outcome.timings_ms.items():
+        result.stages_ms[f"planner.{name}"] = float(ms)
     m = services.metrics
     m.cache.labels(result.cache.value).inc()
     m.actions.labels("/plan", result.action.value).inc()

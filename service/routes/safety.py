@@ -9,6 +9,9 @@ from fastapi import APIRouter, Body
 
 from client.models import Action, PlanSource, SafetyCheckRequest, SafetyCheckResponse, Timing
 from service.deps import ServicesDep
+from service.llm.base import LLMBackend
+from service.routes.deadline import with_llm_deadline
+from service.safety import SafetyOutcome
 from service.routes.common import ERROR_RESPONSES, elapsed_ms, openapi_examples, timed
 
 router = APIRouter(tags=["planning"])
@@ -26,14 +29,22 @@ async def safety_check(
         request: Annotated[SafetyCheckRequest, Body(openapi_examples=openapi_examples(SafetyCheckRequest))],
         services: ServicesDep) -> SafetyCheckResponse:
     t0 = time.perf_counter()
-    args = (services.safety, request.observation, request.proposed_action, services.backend,
-            services.planner_config)
-    if request.proposed_action is Action.LK or services.backend.name == "none":
+    obs, proposed = request.observation, request.proposed_action
+
+    def work(backend: LLMBackend) -> SafetyOutcome:
+        return services.safety(obs, proposed, backend, services.planner_config)
+
+    if proposed is Action.LK or services.backend.name == "none":
         # No LLM call: the fast path or gap acceptance alone, tens of microseconds of Python,
         # cheaper than the hop to a worker thread.
-        outcome, safety_ms = timed(*args)
+        outcome, safety_ms = timed(work, services.backend)
     else:
-        outcome, safety_ms = await services.pool.run(timed, *args)
+        t = time.perf_counter()
+        # The LLM in its own pool, under a hard deadline (service.routes.deadline).
+        outcome, _ = await with_llm_deadline(
+            services.llm_pool, services.settings.llm_timeout_s + services.settings.llm_deadline_margin_s,
+            services.backend, work)
+        safety_ms = elapsed_ms(t)
     m = services.metrics
     m.actions.labels("/safety-check", outcome.executed_action.value).inc()
     m.plan_sources.labels("/safety-check", outcome.source.value).inc()

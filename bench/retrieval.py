@@ -283,19 +283,25 @@ def timed_queries(index: faiss.Index, queries: np.ndarray,
     return ts * 1e3, (dist, ids)
 
 
-def recalls(found: tuple[np.ndarray, np.ndarray], exact: tuple[np.ndarray, np.ndarray]) -> tuple[float, float]:
+def recalls(found: tuple[np.ndarray, np.ndarray], exact: tuple[np.ndarray, np.ndarray], x: np.ndarray,
+            queries: np.ndarray) -> tuple[float, float]:
     """(recall@k by id, tie-aware recall@k).
 
     By id: |found ids & exact ids| / k.  Tie-aware: a found window counts when its
     distance is within the exact k-th distance (windows of one vehicle in consecutive
     frames can be exact duplicates, so which of several tied ids is "the" neighbour is
-    arbitrary).  Flat and IVFFlat / HNSWFlat return exact distances for what they find.
+    arbitrary).  Distances are recomputed in float64 for both sides: FAISS's batched
+    exact search computes them by matrix products, whose rounding differs from the
+    direct differences of IVF / HNSW.
     """
-    (fd, fi), (ed, ei) = found, exact
+    (_, fi), (_, ei) = found, exact
     k = ei.shape[1]
     by_id = float(np.mean([len(set(f) & set(e)) / k for f, e in zip(fi, ei)]))
-    kth = ed[:, -1:]
-    tie = float(np.mean(np.sum((fi >= 0) & (fd <= kth + 1e-5 * np.maximum(kth, 1e-3)), axis=1) / k))
+    q = queries.astype(np.float64)[:, None, :]
+    d_exact = ((x[ei].astype(np.float64) - q) ** 2).sum(-1)
+    d_found = np.where(fi >= 0, ((x[np.clip(fi, 0, None)].astype(np.float64) - q) ** 2).sum(-1), np.inf)
+    kth = d_exact.max(axis=1, keepdims=True)
+    tie = float(np.mean(np.sum(d_found <= kth * (1 + 1e-9) + 1e-12, axis=1) / k))
     return by_id, tie
 
 
@@ -332,7 +338,7 @@ def part_speed(args: argparse.Namespace, recordings: list[Recording], kb: Knowle
         for nprobe in (1, 4, 8, 16, 32):
             ivf.nprobe = min(nprobe, nlist)
             ts, found = timed_queries(ivf, queries)
-            r_id, r_tie = recalls(found, exact)
+            r_id, r_tie = recalls(found, exact, x, queries)
             print(f"  {size:8d}  {f'IVFFlat nlist={nlist} nprobe={nprobe}':<34s}{b_ivf:9.1f}{pct(ts, 50):9.3f}"
                   f"{pct(ts, 99):9.3f}{r_id:10.3f}{r_tie:10.3f}{pct(ts, 50) / flat_p50:12.2f}")
         if size > args.hnsw_max:
@@ -346,7 +352,7 @@ def part_speed(args: argparse.Namespace, recordings: list[Recording], kb: Knowle
         for ef in (16, 32, 64, 128):
             hnsw.hnsw.efSearch = ef
             ts, found = timed_queries(hnsw, queries)
-            r_id, r_tie = recalls(found, exact)
+            r_id, r_tie = recalls(found, exact, x, queries)
             name = f"HNSW M={args.hnsw_m} efC={args.ef_construction} efS={ef}"
             print(f"  {size:8d}  {name:<34s}{b_h:9.1f}{pct(ts, 50):9.3f}{pct(ts, 99):9.3f}"
                   f"{r_id:10.3f}{r_tie:10.3f}{pct(ts, 50) / flat_p50:12.2f}")

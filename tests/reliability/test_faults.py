@@ -18,6 +18,7 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.redis]
 LLM_TIMEOUT_S = 1.0  # the service's LLM deadline in these tests [s]
 #: Allowance over the deadline for the fallback, HTTP and a loaded 2-core machine [s].
 MARGIN_S = 1.5
+#: The service's own allowance over the LLM timeout before it answers anyway
+#: (Settings.llm_deadline_margin_s, default) [s].
+SERVICE_DEADLINE_MARGIN_S = 0.5
 REDIS_RETRY_S = 0.3  # the service retries a failed Redis after this long [s]
 
 Body = dict[str, Any]
@@ -260,6 +264,42 @@ def test_llm_slower_than_the_deadline(llm_server: FakeLLMServer, http: httpx.Cli
     # Proposing LK never waits for the LLM.
     safe, elapsed_s = _timed(http, "/safety-check", {**example_body, "proposed_action": "LK"})
     assert safe["fast_path"] and safe["executed_action"] == "LK" and elapsed_s < 0.5
+
+
+def test_llm_slow_under_concurrent_clients(llm_server: FakeLLMServer, llm_service: ServiceProcess,
+                                          example_body: Body) -> None:
+    """8 clients at once with the LLM hanging: none waits in a queue past the deadline.
+
+    Each answer is the fallback (``llm_timeout``, the service's hard ``llm_deadline``, or
+    ``llm_busy`` when the LLM pool is full) or a clean 503 ``overloaded`` with
+    ``Retry-After``, all within the deadline plus the service's margin plus ours.
+    """
+    llm_server.mode, llm_server.delay_s = "slow", 4 * LLM_TIMEOUT_S
+    count("faults injected")
+    clients = 8
+
+    def one(i: int) -> tuple[httpx.Response, float]:
+        body = {**_obs(example_body, 24.0 + i), "action": "LLC"}
+        with httpx.Client(base_url=llm_service.url, timeout=30.0) as c:
+            t0 = time.perf_counter()
+            r = _post(c, "/plan", body)
+            return r, time.perf_counter() - t0
+
+    with ThreadPoolExecutor(max_workers=clients) as pool:
+        results = list(pool.map(one, range(clients)))
+    limit_s = LLM_TIMEOUT_S + SERVICE_DEADLINE_MARGIN_S + MARGIN_S
+    fallbacks = 0
+    for r, elapsed_s in results:
+        assert elapsed_s < limit_s, f"a /plan took {elapsed_s:.2f} s (limit {limit_s:.1f} s): queued past the deadline"
+        if r.status_code == 503:
+            assert r.json()["code"] == "overloaded" and "retry-after" in r.headers, r.text
+            continue
+        assert r.status_code == 200, r.text
+        plan = r.json()
+        assert plan["source"] == "fallback" and plan["validation"]["failed_checks"] in (
+            ["llm_timeout"], ["llm_deadline"], ["llm_busy"]), plan["validation"]
+        fallbacks += 1
+    assert fallbacks >= 1, [r.status_code for r, _ in results]
 
 
 @pytest.mark.parametrize(("mode", "plan_check", "safety_check"), [

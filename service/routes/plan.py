@@ -93,7 +93,8 @@ def _retrieve_and_plan(services: Services, obs: Observation,
                 "base in which the driver did the same maneuver (results cached in Redis: `cache` says hit, miss "
                 "or bypass). The LLM (function calling) returns three (x, y) waypoints, spaced by the plan step, "
                 "and a reason; every answer is validated and replaced by the deterministic planner when invalid "
-                "or late (`source` = fallback, `validation.failed_checks` says why). Without `action`, the DQN "
+                "or late (`source` = fallback, `validation.failed_checks` says why; the service waits at most "
+                "llm_timeout_s + llm_deadline_margin_s for the LLM). Without `action`, the DQN "
                 "picks it. An explicit lane change into a lane that does not exist is a 422.")
 async def plan(request: Annotated[PlanRequest, Body(openapi_examples=openapi_examples(PlanRequest))],
                services: ServicesDep) -> PlanResponse:

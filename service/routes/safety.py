@@ -23,8 +23,9 @@ router = APIRouter(tags=["planning"])
     description="The paper's RL+IDM+LLM_safety mode: the LLM picks an action from the observation without seeing "
                 "the proposal; the proposed action is executed only when the LLM agrees and the deterministic "
                 "gap-acceptance check of the target lane passes, otherwise the vehicle keeps its lane (LK). "
-                "Proposing LK takes the fast path (the LLM is not consulted). When the LLM fails or is late the "
-                "deterministic check decides alone and `source` says fallback.")
+                "Proposing LK takes the fast path (the LLM is not consulted). When the LLM fails or is late (the "
+                "service waits at most llm_timeout_s + llm_deadline_margin_s) the ego keeps its lane (fail "
+                "closed) and `source` says fallback. With backend none, gap acceptance alone decides.")
 async def safety_check(
         request: Annotated[SafetyCheckRequest, Body(openapi_examples=openapi_examples(SafetyCheckRequest))],
         services: ServicesDep) -> SafetyCheckResponse:

@@ -3,10 +3,11 @@
 * Redis stopped, restarted and frozen (SIGSTOP) while clients keep sending: every request
   still succeeds, the cache says ``bypass``, ``/readyz`` says degraded naming redis, and the
   cache hits again once Redis is back.
-* The LLM server (backend ``openai``) slow past the deadline, answering garbage, the wrong
-  schema, NaN waypoints or HTTP 500, and finally gone (its port closed): ``/plan`` answers
-  from the fallback planner within the deadline plus a margin and names the failed check;
-  ``/safety-check`` keeps the lane and says why.
+* The LLM server (backend ``openai``) slow past the deadline (alone and with 8 clients at
+  once), answering garbage, the wrong schema, NaN waypoints or HTTP 500, gone mid-run (its
+  port closed), and never there (a closed port from the start): ``/plan`` answers from the
+  fallback planner within the deadline plus a margin and names the failed check;
+  ``/safety-check`` keeps the lane and says why; ``/readyz`` names the llm when it is down.
 
 The numbers of faults injected and requests sent are printed in the run's summary.
 """
@@ -25,7 +26,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.reliability.conftest import REDIS_6379_URL, FakeLLMServer, RedisServer, ServiceProcess
+from tests.reliability.conftest import REDIS_6379_URL, FakeLLMServer, RedisServer, ServiceProcess, free_port
 from tests.reliability.counts import count
 
 pytestmark = [pytest.mark.slow, pytest.mark.redis]
@@ -330,3 +331,22 @@ def test_llm_server_gone(llm_server: FakeLLMServer, http: httpx.Client, example_
     # /decide needs no LLM: unaffected.
     assert _post(http, "/decide", example_body).status_code == 200
     assert "Traceback" not in llm_service.log_text(), llm_service.log_text()[-3000:]
+
+
+def test_llm_at_a_closed_port_from_the_start(kb_dir: Path, tmp_path: Path, example_body: Body) -> None:
+    """Nothing ever listened at the LLM's URL: the service starts, says degraded (llm), and falls back."""
+    service = ServiceProcess(tmp_path, {
+        "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "openai",
+        "HIGHWAYLLM_OPENAI_BASE_URL": f"http://127.0.0.1:{free_port()}/v1", "HIGHWAYLLM_OPENAI_MODEL": "nowhere",
+        "HIGHWAYLLM_LLM_TIMEOUT_S": str(LLM_TIMEOUT_S), "HIGHWAYLLM_REDIS_URL": REDIS_6379_URL,
+        "HIGHWAYLLM_CACHE_PREFIX": f"llm-closed-{uuid.uuid4().hex[:8]}"}, access_log=False)
+    service.start()
+    count("faults injected")
+    try:
+        with httpx.Client(base_url=service.url, timeout=10.0) as c:
+            r = _readyz(c)
+            assert r.status_code == 503 and r.json()["down"] == ["llm"], r.text
+            _assert_plan_falls_back(c, example_body, "llm_unavailable")
+            _assert_safety_keeps_the_lane(c, example_body, "llm_unavailable")
+    finally:
+        service.stop()

@@ -14,7 +14,6 @@ and are printed by ``pytest_terminal_summary`` after every run.
 from __future__ import annotations
 
 import json
-import logging
 import os
 import subprocess
 import sys
@@ -37,8 +36,6 @@ from tests.service.conftest import (  # noqa: F401 - fixtures re-exported for th
     kb_dir,
     kb_recording,
 )
-
-log = logging.getLogger(__name__)
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -24,7 +24,7 @@ from service.errors import install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
 from service.routes import decide, health, plan, safety
 from service.security import BodySizeLimitMiddleware, install_cors, require_api_key
-from service.settings import Settings, load_settings
+from service.settings import Settings, load_settings, redact_url
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +98,8 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
     if cache.enabled:
         up = cache.ping()
         metrics.redis_up.set(1 if up else 0)
-        log.info("redis cache at %s: %s", settings.redis_url, "up" if up else "DOWN (bypassing until it returns)")
+        log.info("redis cache at %s: %s", redact_url(settings.redis_url),
+                 "up" if up else "DOWN (bypassing until it returns)")
     log.info("ready: policy %s, kb %s (plan step %.2f s), llm %s/%s, %d worker threads", policy.version,
              kb.version, kb.plan_step_s, backend.name, backend.model, settings.worker_threads)
     return Services(settings=settings, metrics=metrics, policy=policy, retriever=kb, cache=cache, backend=backend,

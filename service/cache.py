@@ -33,12 +33,10 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import re
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from urllib.parse import urlsplit
 
 import numpy as np
 import redis
@@ -47,6 +45,7 @@ from redis.retry import Retry
 
 from client.models import Action, CacheStatus
 from service.ports import Neighbour
+from service.settings import redact_url
 
 log = logging.getLogger(__name__)
 
@@ -70,15 +69,6 @@ class CacheConfig:
             raise ValueError(f"cache ttl_s must be >= 1 s, got {self.ttl_s}")
         if not self.timeout_s > 0.0:
             raise ValueError(f"cache timeout_s must be > 0, got {self.timeout_s}")
-
-
-def redact_url(url: str) -> str:
-    """``url`` with its password (``redis://user:PW@host`` or ``?password=PW``) replaced by ``***``, for logs."""
-    parts = urlsplit(url)
-    if parts.password is not None:
-        host = parts.netloc.rsplit("@", 1)[1]
-        url = url.replace(parts.netloc, f"{parts.username or ''}:***@{host}", 1)
-    return re.sub(r"([?&]password=)[^&#]*", r"\1***", url)
 
 
 def encode_neighbours(neighbours: list[Neighbour]) -> bytes:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import difflib
 import logging
 import os
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 from urllib.parse import urlsplit
@@ -126,18 +127,19 @@ class Settings(BaseSettings):
     @classmethod
     def _check_redis_url(cls, value: str) -> str:
         parts = urlsplit(value)
+        shown = redact_url(value)  # error messages never echo a password
         if parts.scheme == "unix":
             if not parts.path:
-                raise ValueError(f"redis_url {value!r}: a unix:// URL needs a socket path")
+                raise ValueError(f"redis_url {shown!r}: a unix:// URL needs a socket path")
             return value
         if parts.scheme not in ("redis", "rediss"):
-            raise ValueError(f"redis_url {value!r} must start with redis://, rediss:// or unix://")
+            raise ValueError(f"redis_url {shown!r} must start with redis://, rediss:// or unix://")
         try:
             parts.port  # raises ValueError for a non-numeric or out-of-range port
         except ValueError as exc:
-            raise ValueError(f"redis_url {value!r} has a bad port") from exc
+            raise ValueError(f"redis_url {shown!r} has a bad port") from exc
         if not parts.hostname:
-            raise ValueError(f"redis_url {value!r} has no host")
+            raise ValueError(f"redis_url {shown!r} has no host")
         return value
 
     @field_validator("openai_base_url")
@@ -147,7 +149,8 @@ class Settings(BaseSettings):
             return None
         parts = urlsplit(value)
         if parts.scheme not in ("http", "https") or not parts.hostname:
-            raise ValueError(f"openai_base_url {value!r} must be an http:// or https:// URL with a host")
+            raise ValueError(
+                f"openai_base_url {redact_url(value)!r} must be an http:// or https:// URL with a host")
         return value
 
     @model_validator(mode="after")
@@ -168,6 +171,15 @@ class Settings(BaseSettings):
                 f"train one with `{POLICY_TRAIN_COMMAND}` or unset the variable to use the shipped one")
         if self.llm_model_path is not None and not self.llm_model_path.is_file():
             raise FileNotFoundError(f"GGUF model not found at {self.llm_model_path} (HIGHWAYLLM_LLM_MODEL_PATH)")
+
+
+def redact_url(url: str) -> str:
+    """``url`` with its password (``redis://user:PW@host`` or ``?password=PW``) replaced by ``***``, for logs."""
+    parts = urlsplit(url)
+    if parts.password is not None:
+        host = parts.netloc.rsplit("@", 1)[1]
+        url = url.replace(parts.netloc, f"{parts.username or ''}:***@{host}", 1)
+    return re.sub(r"([?&]password=)[^&#]*", r"\1***", url)
 
 
 def env_var_names() -> tuple[str, ...]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import pytest
 from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 
@@ -99,3 +100,16 @@ def test_outage_mid_run_then_ready_again(make_settings: MakeSettings, example_bo
         assert plan(c, example_body)["cache"] == "hit"
         metrics = c.get("/metrics").text
         assert "highwayllm_redis_up 1.0" in metrics
+
+
+def test_start_up_log_hides_the_redis_password(make_settings: MakeSettings, closed_port_url: str,
+                                               caplog: pytest.LogCaptureFixture) -> None:
+    from service.app import build_services
+    from service.metrics import Metrics
+
+    url = closed_port_url.replace("redis://", "redis://:hunter2-pw@")
+    with caplog.at_level("INFO"):
+        services = build_services(make_settings(redis_url=url), Metrics())
+        services.close()
+    assert "redis cache at" in caplog.text and ":***@" in caplog.text
+    assert "hunter2-pw" not in caplog.text

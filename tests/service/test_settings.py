@@ -103,3 +103,15 @@ def test_env_var_names_cover_every_field() -> None:
     assert {"HIGHWAYLLM_REDIS_URL", "HIGHWAYLLM_KB_DIR", "HIGHWAYLLM_API_KEY", "HIGHWAYLLM_LLM_BACKEND",
             "HIGHWAYLLM_WORKER_THREADS", "HIGHWAYLLM_CACHE_TTL_S"} <= set(names)
     assert all(n.startswith("HIGHWAYLLM_") and n.isupper() for n in names)
+
+
+def test_urls_in_errors_never_show_a_password(monkeypatch: pytest.MonkeyPatch) -> None:
+    from service.settings import redact_url
+
+    assert redact_url("redis://:s3cr3t@redis:6379/0") == "redis://:***@redis:6379/0"
+    assert redact_url("rediss://user:s3cr3t@h/0?password=x2&db=1") == "rediss://user:***@h/0?password=***&db=1"
+    assert redact_url("redis://127.0.0.1:6379/0") == "redis://127.0.0.1:6379/0"
+    monkeypatch.setenv("HIGHWAYLLM_REDIS_URL", "redis://:s3cr3t@redis:badport/0")
+    with pytest.raises(ValueError, match="bad port") as err:
+        load_settings()
+    assert "s3cr3t" not in str(err.value)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Literal
 
 from fastapi import APIRouter, Response
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, RedirectResponse
 from pydantic import BaseModel, Field
 
 from service.cache import RetrievalCache
@@ -26,6 +26,12 @@ class ReadyResponse(BaseModel):
     parts: dict[str, PartState] = Field(description="State of redis, llm, kb and policy.")
     down: list[str] = Field(description="The parts that are down.")
     versions: dict[str, str] = Field(description="Policy and knowledge-base versions, LLM backend and model.")
+
+
+@router.get("/", include_in_schema=False)
+async def root() -> RedirectResponse:
+    """People who open the bare address land on the interactive docs."""
+    return RedirectResponse("/docs")
 
 
 @router.get("/healthz", response_model=HealthResponse, summary="Liveness: the process answers",

@@ -141,6 +141,8 @@ def test_openapi_examples_work_when_sent(client: TestClient) -> None:
             sent += 1
     assert sent >= 4
     assert client.get("/docs").status_code == 200
+    root = client.get("/", follow_redirects=False)
+    assert root.status_code == 307 and root.headers["location"] == "/docs"
 
 
 # --- error paths -----------------------------------------------------------------------------

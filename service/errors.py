@@ -53,11 +53,6 @@ class Unauthorized(ServiceError):
     code = "unauthorized"
 
 
-class PayloadTooLarge(ServiceError):
-    status_code = 413
-    code = "payload_too_large"
-
-
 class InvalidField(ServiceError):
     """A semantically invalid request field: a 422 shaped like a validation error."""
 

@@ -122,9 +122,9 @@ def heldout_observations(n: int, seed: int = 0) -> list[dict[str, Any]]:
 class Server:
     """``highwayllm serve`` in a subprocess."""
 
-    def __init__(self, kb_dir: Path, port: int, prefix: str) -> None:
+    def __init__(self, kb_dir: Path, port: int, prefix: str, backend: str = "none") -> None:
         self.port = port
-        env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none",
+        env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": backend,
                "HIGHWAYLLM_CACHE_PREFIX": prefix, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--no-access-log",
@@ -263,6 +263,90 @@ async def raw_throughput(port: int, method: str, path: str, body: Any, connectio
             "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))}
 
 
+async def _asgi_call(app: Any, path: str, body: bytes) -> None:
+    """One POST straight into the ASGI app (no socket, no HTTP parsing)."""
+    scope = {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST", "scheme": "http",
+             "path": path, "raw_path": path.encode(), "query_string": b"", "root_path": "",
+             "headers": [(b"host", b"bench"), (b"content-type", b"application/json"),
+                         (b"content-length", str(len(body)).encode())],
+             "client": ("127.0.0.1", 1), "server": ("127.0.0.1", 80), "state": {}}
+    sent = False
+
+    async def receive() -> dict[str, Any]:
+        nonlocal sent
+        if not sent:
+            sent = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        await asyncio.sleep(3600)
+        return {"type": "http.disconnect"}
+
+    async def send(message: dict[str, Any]) -> None:
+        return None
+
+    await app(scope, receive, send)
+
+
+def inline_vs_pool(kb_dir: Path, observation: dict[str, Any], rounds: int, per_round: int) -> dict[bool, list[float]]:
+    """/decide in-process with the DQN on the event loop vs in the worker pool, rounds interleaved [ms]."""
+    import uvloop
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    body = json.dumps({"observation": observation}).encode()
+    times: dict[bool, list[float]] = {True: [], False: []}
+
+    async def run() -> None:
+        apps = {inline: create_app(Settings(kb_dir=kb_dir, llm_backend="none", policy_inline=inline,
+                                            cache_prefix=f"bench-inline-{uuid.uuid4().hex[:8]}"))
+                for inline in (True, False)}
+        contexts = [app.router.lifespan_context(app) for app in apps.values()]
+        for cm in contexts:
+            await cm.__aenter__()
+        try:
+            for _ in range(rounds):
+                for inline, app in apps.items():
+                    for _ in range(per_round):
+                        t0 = time.perf_counter()
+                        await _asgi_call(app, "/decide", body)
+                        times[inline].append((time.perf_counter() - t0) * 1000.0)
+        finally:
+            for cm in contexts:
+                await cm.__aexit__(None, None, None)
+
+    uvloop.run(run())
+    return times
+
+
+def llm_section(kb_dir: Path, observations: list[dict[str, Any]], n: int) -> dict[str, Any]:
+    """/plan and /safety-check with the local LLM (SmolLM2-135M): latency and who answered."""
+    server = Server(kb_dir, free_port(), f"bench-llm-{uuid.uuid4().hex[:10]}", backend="local")
+    out: dict[str, Any] = {}
+    try:
+        ready = server.wait_ready(timeout_s=180.0)
+        out["model"] = ready["versions"]["llm_model"]
+        with httpx.Client(base_url=server.url, timeout=60.0) as client:
+            client.post("/plan", json={"observation": observations[0], "action": "LK"})  # warm-up
+            for name, path, make in (
+                    ("/plan (policy's action)", "/plan", lambda o: {"observation": o}),
+                    ("/safety-check LLC/RLC", "/safety-check",
+                     lambda o: {"observation": o, "proposed_action": "LLC" if o["lanes"]["ego_lane"] > 0 else "RLC"})):
+                times, sources = [], {}
+                for o in observations[1:n + 1]:
+                    t0 = time.perf_counter()
+                    r = client.post(path, json=make(o))
+                    times.append((time.perf_counter() - t0) * 1000.0)
+                    if r.status_code != 200:
+                        raise RuntimeError(f"{path} -> {r.status_code}: {r.text[:300]}")
+                    src = r.json()["source"]
+                    sources[src] = sources.get(src, 0) + 1
+                out[name] = {"n": len(times), "p50": float(np.percentile(times, 50)),
+                             "p90": float(np.percentile(times, 90)), "max": float(max(times)), "sources": sources}
+    finally:
+        server.stop()
+    return out
+
+
 def in_process_baselines(kb_dir: Path, obs_json: list[dict[str, Any]], n: int) -> dict[str, float]:
     """Median time [ms] of the same work called directly (no HTTP): policy.decide, and a /plan miss."""
     from client.models import Observation
@@ -304,6 +388,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--requests", type=int, default=None, help="sequential requests per endpoint")
     ap.add_argument("--duration-s", type=float, default=None, help="length of each throughput run [s]")
     ap.add_argument("--connections", type=int, default=8, help="concurrent connections of the throughput runs")
+    ap.add_argument("--llm-requests", type=int, default=None,
+                    help="requests per endpoint with the local LLM (default: 0 with --quick, else 20)")
     args = ap.parse_args(argv)
     n = args.requests or (400 if args.quick else 2000)
     duration = args.duration_s or (3.0 if args.quick else 10.0)
@@ -356,6 +442,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         server.stop()
     base = in_process_baselines(kb_dir, observations, min(n, 500))
+    inline = inline_vs_pool(kb_dir, observations[0], rounds=10, per_round=max(n // 20, 20))
+    n_llm = args.llm_requests if args.llm_requests is not None else (0 if args.quick else 20)
+    llm = llm_section(kb_dir, observations, n_llm) if n_llm > 0 else None
 
     versions = {p: metadata.version(p) for p in ("fastapi", "uvicorn", "httpx", "pydantic", "uvloop", "httptools")}
     print(f"# Service benchmark ({dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC)")
@@ -403,6 +492,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:42s} {base[name]:7.3f}")
     print(f"HTTP + framework share of /decide p50: {results['/decide']['p50'] - base['policy.decide']:.3f} ms of "
           f"{results['/decide']['p50']:.3f} ms")
+    print()
+    print("## /decide in-process (ASGI call, no socket): DQN on the event loop vs in the worker pool, "
+          "10 interleaved rounds [ms]")
+    for flag, label in ((True, "policy_inline=true (default)"), (False, "policy_inline=false (worker pool)")):
+        a = np.array(inline[flag])
+        print(f"{label:42s} n={len(a):5d} p50 {np.percentile(a, 50):7.3f} p90 {np.percentile(a, 90):7.3f} "
+              f"p99 {np.percentile(a, 99):7.3f}")
+    print(f"ratio of p50 (pool / inline): {np.percentile(inline[False], 50) / np.percentile(inline[True], 50):.2f}")
+    if llm is not None:
+        print()
+        print(f"## With the local LLM ({llm['model']}, llama.cpp, 1 thread, deadline 2.5 s per call) [ms], "
+              f"{n_llm} held-out observations each")
+        print(f"{'endpoint':42s} {'n':>4s} {'p50':>8s} {'p90':>8s} {'max':>8s}  who answered")
+        for name in ("/plan (policy's action)", "/safety-check LLC/RLC"):
+            r = llm[name]
+            print(f"{name:42s} {r['n']:4d} {r['p50']:8.1f} {r['p90']:8.1f} {r['max']:8.1f}  {r['sources']}")
     return 0
 
 

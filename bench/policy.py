@@ -10,8 +10,15 @@ the same decision done with a torch forward, and times the parts separately.  Ta
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy/torch load their BLAS
+# Run as a script, bench/ comes first on sys.path, where bench/service.py would shadow the
+# ``service`` package: import the project from the repository root instead.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+sys.path.insert(0, str(_HERE.parent))
 
 import argparse
 import platform
@@ -19,7 +26,6 @@ import statistics
 import time
 from collections.abc import Callable
 from datetime import datetime, timezone
-from pathlib import Path
 
 import numpy as np
 import torch

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 class DQNConfig:
     """Hyper-parameters of DQN training (the field docstrings are the CLI help)."""
 
-    total_steps: int = 50_000
+    total_steps: int = 60_000
     """Environment steps (decisions) to train for."""
     seed: int = 0
     """Seed of torch, numpy, the episode pool and exploration."""
@@ -39,8 +39,8 @@ class DQNConfig:
     """Fraction of total_steps over which epsilon decays linearly."""
     double_dqn: bool = True
     """Use the Double-DQN target (online argmax, target value)."""
-    n_step: int = 1
-    """Steps of reward summed before bootstrapping (1: the paper's one-step target)."""
+    n_step: int = 3
+    """Steps of reward summed before bootstrapping (1: the paper's one-step target; 3 carries a collision back to the lane change that caused it)."""
     hidden: tuple[int, ...] = (128, 128)
     """Hidden layer widths of the Q-network."""
     max_grad_norm: float = 10.0
@@ -80,9 +80,9 @@ class RewardConfig:
     """Speed [m/s] at which the speed reward is 0 (72 km/h): the reward is linear in between."""
     speed_weight: float = 1.0
     """Weight of the normalised-speed reward per decision."""
-    collision_penalty: float = 30.0
+    collision_penalty: float = 200.0
     """Penalty for an ego-at-fault collision (rear-ending, side-swipe, off-road)."""
-    rear_ended_penalty: float = 10.0
+    rear_ended_penalty: float = 100.0
     """Penalty when a replayed vehicle runs into the ego."""
     lane_change_cost: float = 0.3
     """Cost per lane change started."""

@@ -9,7 +9,8 @@ is ``r + gamma * max_a' Q(s', a'; theta^-)``; ``--no-double-dqn`` trains exactly
 
 With ``n_step`` > 1 the target sums n discounted rewards before bootstrapping (Sutton
 1988; one of Rainbow's parts), which carries a collision's penalty back to the lane
-change that caused it a few decisions earlier; the default is the paper's one step.
+change that caused it a few decisions earlier (the shipped policy uses n = 3;
+``--n-step 1`` is the paper's one-step target).
 
 Invalid actions (a lane change towards a lane that does not exist) are never sampled
 nor bootstrapped from: exploration draws among the valid actions, the greedy choice and

@@ -216,9 +216,6 @@ def test_logs_hold_no_secret_and_no_prompt(authed: httpx.Client, anon: httpx.Cli
     assert "Traceback" not in log, log[-3000:]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known bug: service/app.py's start-up line logs settings.redis_url with its password; fix: log "
-    "service.cache.redact_url(settings.redis_url) (cache.py's own lines are redacted); then drop this marker"))
 def test_redis_password_stays_out_of_the_log(kb_dir: Path, tmp_path: Path, example_body: Body) -> None:
     """A Redis URL with a password (``redis://:PW@host``) must not be logged as such, up or down."""
     password = f"redis-pw-{uuid.uuid4().hex}"

@@ -166,6 +166,7 @@ def latency(client: httpx.Client, method: str, path: str, bodies: list[Any] | No
             expect_cache: str | None = None) -> dict[str, Any]:
     """Time ``n`` sequential requests [ms]; bodies cycle (or one per request for misses)."""
     times, server_ms = [], []
+    stages: dict[str, list[float]] = {}
     wrong = 0
     for i in range(n):
         body = bodies[i % len(bodies)] if bodies else None
@@ -180,13 +181,16 @@ def latency(client: httpx.Client, method: str, path: str, bodies: list[Any] | No
                 wrong += 1
                 continue
             server_ms.append(data["timing"]["total_ms"])
+            for name, ms in data["timing"]["stages_ms"].items():
+                stages.setdefault(name, []).append(ms)
         elif method == "POST":
             server_ms.append(r.json()["timing"]["total_ms"])
         times.append(dt_ms)
     a = np.array(times)
     return {"n": len(a), "excluded": wrong, "p50": float(np.percentile(a, 50)), "p90": float(np.percentile(a, 90)),
             "p99": float(np.percentile(a, 99)), "mean": float(a.mean()),
-            "server_p50": float(np.median(server_ms)) if server_ms else float("nan")}
+            "server_p50": float(np.median(server_ms)) if server_ms else float("nan"),
+            "stages_p50": {k: float(np.median(v)) for k, v in stages.items()}}
 
 
 async def throughput(url: str, method: str, path: str, body: Any, connections: int,
@@ -470,6 +474,10 @@ def main(argv: list[str] | None = None) -> int:
     miss = results["/plan miss"]
     print(f"(/plan miss: {miss['n']} responses said miss; {miss['excluded']} landed in an already cached cell "
           f"and were left out)")
+    for name in ("/plan miss", "/plan hit"):
+        stages = ", ".join(f"{k} {v:.3f}" for k, v in results[name]["stages_p50"].items()
+                           if not k.startswith("planner."))
+        print(f"{name} stages inside the service, p50 [ms]: {stages}")
     print()
     print(f"## Throughput, {args.connections} concurrent keep-alive connections, {duration:g} s each, one worker")
     print("client 'raw' = minimal asyncio HTTP/1.1 client (wrk-like, ~no client CPU); 'httpx' = httpx.AsyncClient "

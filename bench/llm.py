@@ -15,6 +15,8 @@ base built from the training recordings only, filtered by that maneuver.
 
     .venv/bin/python bench/llm.py --quick       # a few minutes
     .venv/bin/python bench/llm.py               # more queries
+    .venv/bin/python bench/llm.py --quick --timeout-s 60 --cache-repeats 0   # answer quality without
+                                                  # the deadline (a loaded machine makes every answer late)
 
 Latencies are wall clock of the in-process functions (what the endpoint adds on
 top is in bench/service.py).  The machine is shared: the load average is printed
@@ -313,7 +315,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma list of none, local (relative positions), local-abs, openai")
     p.add_argument("--threads", type=int, default=1, help="llama.cpp threads")
     p.add_argument("--timeout-s", type=float, default=2.5, help="per-request LLM deadline [s]")
-    p.add_argument("--cache-repeats", type=int, default=None, help="cold/warm pairs for the prefix measurement")
+    p.add_argument("--cache-repeats", type=int, default=None,
+                   help="cold/warm pairs for the prefix measurement (0 = skip it)")
     p.add_argument("--recordings", type=Path, default=SAMPLE_DIR)
     p.add_argument("--train-ids", type=int, nargs="+", default=list(TRAIN_IDS))
     p.add_argument("--heldout-ids", type=int, nargs="+", default=list(HELDOUT_IDS))
@@ -324,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, default=None, help="also write the figures as JSON here")
     args = p.parse_args(argv)
     args.queries = args.queries or (8 if args.quick else 40)
-    args.cache_repeats = args.cache_repeats or (3 if args.quick else 6)
+    if args.cache_repeats is None:
+        args.cache_repeats = 3 if args.quick else 6
     logging.basicConfig(level=logging.WARNING)
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
     unknown = set(backends) - {"none", "local", "local-abs", "openai"}
@@ -373,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
                      "local-abs": "local, absolute positions",
                      "openai": "openai -> llama_cpp.server, absolute"}[name]
             results.append(run_backend(label, b, queries, cfg))
-            if name == "local":
+            if name == "local" and args.cache_repeats > 0:
                 cache_text = prefix_cache_savings(b, queries, args.cache_repeats)
             b.close()
             if server is not None:

@@ -11,10 +11,13 @@
   so the second context costs its KV cache only.
 * One generation at a time per backend (a lock): llama.cpp contexts are not
   thread-safe, and on two shared cores concurrent generations only slow each other.
-* Deadline: a llama.cpp call cannot be interrupted from outside, so generation is
-  bounded by ``max_tokens`` and by a stopping criterion that checks the clock after
-  every token; an answer finished after the deadline is late (``LLMTimeoutError``).
-  The prompt evaluation itself is not interruptible; it is bounded by the prompt size.
+* Deadline: a llama.cpp call cannot be interrupted from outside, so the prompt is
+  evaluated here in chunks of ``_PREFILL_CHUNK`` tokens with a clock check between
+  them (after reusing the longest prefix the context already holds), and generation
+  is bounded by ``max_tokens`` and by a stopping criterion that checks the clock
+  after every token; an answer not complete by the deadline is late
+  (``LLMTimeoutError``).  A call therefore overruns the deadline by at most one chunk
+  or one token.  A prefill cut short is not wasted: the next prompt reuses it.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from service.llm.base import (
-    ChatMessage, LLMError, LLMMalformedError, LLMReply, LLMTask, LLMTimeoutError, LLMUnavailableError,
+    ChatMessage, LLMMalformedError, LLMReply, LLMTask, LLMTimeoutError, LLMUnavailableError,
 )
 from service.llm.config import LLMConfig
 from service.llm.schema import GBNF
@@ -39,6 +42,8 @@ _GGUF_MAGIC = b"GGUF"
 # Llama() reads llama_model_default_params() while it loads; disabling llama.cpp's
 # extra buffer types means swapping that function for the duration of a load.
 _LOAD_LOCK = threading.Lock()
+#: Prompt tokens evaluated between two clock checks (~0.1-0.3 s on one core).
+_PREFILL_CHUNK = 32
 # ChatML, for GGUF files without a chat template.
 _CHATML = ("{% for m in messages %}<|im_start|>{{ m['role'] }}\n{{ m['content'] }}<|im_end|>\n{% endfor %}"
            "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}")
@@ -134,6 +139,7 @@ class LocalBackend:
                 raise LLMUnavailableError("the local model was closed")
             llm = self._llms[task]
             prompt = self._formatter(messages=messages)
+            self._prefill(llm, prompt.prompt, deadline, timeout)
             past_deadline = StoppingCriteriaList([lambda _ids, _logits: time.monotonic() > deadline])
             try:
                 out = llm.create_completion(
@@ -156,6 +162,26 @@ class LocalBackend:
             raise LLMMalformedError(f"answer cut at max_tokens={self._max_tokens[task]}", reply)
         return reply
 
+    @staticmethod
+    def _prefill(llm: Any, prompt: str, deadline: float, timeout: float) -> None:
+        """Evaluate all but the last prompt token in chunks, checking the deadline between them.
+
+        ``create_completion`` then finds the prompt cached (its prefix match) and only
+        evaluates the last token.  Uses the context's ``n_tokens`` / ``input_ids``, the
+        same bookkeeping llama-cpp-python's own prefix matching uses.
+        """
+        tokens = llm.tokenize(prompt.encode("utf-8"), special=True)  # exactly as create_completion does
+        if len(tokens) >= llm.n_ctx():
+            return  # create_completion raises its own clear error
+        keep = min(llm.longest_token_prefix(llm.input_ids.tolist(), tokens), len(tokens) - 1)
+        llm.n_tokens = keep  # eval() drops the KV cache beyond n_tokens first
+        todo = tokens[keep:len(tokens) - 1]
+        for i in range(0, len(todo), _PREFILL_CHUNK):
+            if time.monotonic() > deadline:
+                raise LLMTimeoutError(f"prompt evaluation not done within the {timeout:g} s deadline "
+                                      f"({keep + i} of {len(tokens)} tokens)")
+            llm.eval(todo[i:i + _PREFILL_CHUNK])
+
     def healthy(self) -> bool:
         return not self._closed
 
@@ -164,6 +190,3 @@ class LocalBackend:
             self._closed = True
             for llm in self._llms.values():
                 llm.close()
-
-
-__all__ = ["LocalBackend", "LLMError", "default_model_path", "load_llama"]

@@ -53,6 +53,7 @@ class OpenAIBackend:
         self._mode_index = 0
         self._mode_lock = threading.Lock()
         self._max_tokens = {LLMTask.PLAN: cfg.max_tokens_plan, LLMTask.SAFETY: cfg.max_tokens_safety}
+        self.tool_call_answers = 0  # answers that came back as a tool call (vs JSON content)
 
     @property
     def mode(self) -> str:
@@ -94,6 +95,7 @@ class OpenAIBackend:
                     raise LLMMalformedError(f"the server called {fn.get('name')!r}, "
                                             f"not {TOOLS[task]['function']['name']!r}")
                 args = fn.get("arguments")
+                self.tool_call_answers += 1
                 return args if isinstance(args, str) else json.dumps(args)
             # Some servers put the forced call's arguments in the content instead.
         content = message.get("content")
@@ -132,7 +134,7 @@ class OpenAIBackend:
             payload = resp.json()
         except ValueError as exc:
             raise LLMMalformedError(f"response is not JSON: {resp.text[:200]}") from exc
-        usage = payload.get("usage") or {} if isinstance(payload, dict) else {}
+        usage = (payload.get("usage") or {}) if isinstance(payload, dict) else {}
         reply = LLMReply(text="", model=str(payload.get("model") or self.model) if isinstance(payload, dict)
                          else self.model, prompt_tokens=int(usage.get("prompt_tokens") or 0),
                          completion_tokens=int(usage.get("completion_tokens") or 0), elapsed_ms=elapsed * 1e3)

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from client.models import Action, Observation, Slot
 from service.llm.base import ChatMessage
 from service.llm.schema import PLAN_POSITION_KEYS
-from service.llm.scene import bumper_gap_m, sight_distances, target_lane
+from service.llm.scene import bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 from service.ports import Neighbour
 
 #: The paper's "LLM role" (Fig. 2), verbatim.
@@ -82,25 +82,28 @@ def plan_system_message(plan_step_s: float, relative: bool) -> str:
     )
 
 
-def _neighbours_text(obs: Observation, neighbours: Sequence[Neighbour], relative: bool) -> str:
-    """Each neighbour's future, aligned to the ego, written like the function's arguments.
+def _neighbours_text(obs: Observation, neighbours: Sequence[Neighbour], relative: bool,
+                     plan_step_s: float) -> str:
+    """Each neighbour's future, aligned to the ego (position and speed), written like the answer.
 
     Small models copy what they see; writing the past trajectories in the answer's own
-    format makes the nearest neighbour the easiest thing to copy.
+    format, already aligned to the ego's position and speed, makes the nearest
+    neighbour the easiest thing to copy and a sensible one.
     """
     if not neighbours:
         return "none"
     x0, y0 = (0.0, 0.0) if relative else (obs.ego.x_m, obs.ego.y_m)
     items = []
     for i, nb in enumerate(neighbours, start=1):
+        dxs = speed_aligned_dx_m(obs.ego, nb, plan_step_s)
         pts = ", ".join(f'"t{k}_x": {_f(x0 + dx)}, "t{k}_y": {_f(y0 + dy)}'
-                        for k, (dx, dy) in enumerate(zip(nb.future_dx_m, nb.future_dy_m), start=1))
+                        for k, (dx, dy) in enumerate(zip(dxs, nb.future_dy_m), start=1))
         items.append(f"[{i}] {nb.maneuver.value} {{{pts}}}")
     return "; ".join(items)
 
 
 def plan_user_message(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
-                      relative: bool) -> str:
+                      relative: bool, plan_step_s: float = 1.0) -> str:
     """The paper's prompt, filled with the state, surroundings, neighbours, command and road."""
     ego, lanes = obs.ego, obs.lanes
     x0, y0 = (ego.x_m, ego.y_m) if not relative else (0.0, 0.0)
@@ -116,7 +119,7 @@ def plan_user_message(obs: Observation, action: Action, neighbours: Sequence[Nei
         f"acceleration in y {ego.ay_mps2:.2f}, front sight distance {_f(sight.front_m)}, "
         f"back sight distance {_f(sight.back_m)}, and preceding vehicle's x velocity "
         f"{_f(sight.preceding_vx_mps)}, along with similar past trajectories: "
-        f"{_neighbours_text(obs, neighbours, relative)}. "
+        f"{_neighbours_text(obs, neighbours, relative, plan_step_s)}. "
         f"You are also given a command to {COMMANDS[action]}. "
         f"Highway boundaries for the y-position: {_f(lanes.markings_y_m[0] + dy)} and "
         f"{_f(lanes.markings_y_m[-1] + dy)}; lane markings at y {marks}; {target}."
@@ -126,7 +129,7 @@ def plan_user_message(obs: Observation, action: Action, neighbours: Sequence[Nei
 def plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
                   plan_step_s: float, relative: bool) -> list[ChatMessage]:
     return [{"role": "system", "content": plan_system_message(plan_step_s, relative)},
-            {"role": "user", "content": plan_user_message(obs, action, neighbours, relative)}]
+            {"role": "user", "content": plan_user_message(obs, action, neighbours, relative, plan_step_s)}]
 
 
 def safety_system_message() -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from client.models import RADAR_RANGE_M, Action, EgoState, Observation, Slot, SurroundingVehicle
+from service.ports import Neighbour
 
 
 def target_lane(obs: Observation, action: Action) -> int | None:
@@ -35,3 +36,15 @@ def sight_distances(obs: Observation) -> SightDistances:
     lead = obs.neighbour(Slot.PRECEDING)
     return SightDistances(front_m=gap(Slot.PRECEDING), back_m=gap(Slot.FOLLOWING),
                           preceding_vx_mps=0.0 if lead is None else lead.vx_mps)
+
+
+def speed_aligned_dx_m(ego: EgoState, nb: Neighbour, plan_step_s: float) -> tuple[float, ...]:
+    """A neighbour's future x offsets [m] aligned to the ego's speed.
+
+    ``vx_ego * t_k + (dx_k - vx_nb * t_k)``: the ego's constant-speed progress plus the
+    human's deviation from its own constant speed (its acceleration profile).  The
+    neighbour's speed is its stored state ``vx_mps``, else its first-step mean speed.
+    """
+    v_nb = float(nb.state.get("vx_mps", 0.0)) or (nb.future_dx_m[0] / plan_step_s if nb.future_dx_m else 0.0)
+    return tuple(ego.vx_mps * t + (dx - v_nb * t)
+                 for t, dx in ((k * plan_step_s, dx) for k, dx in enumerate(nb.future_dx_m, start=1)))

@@ -10,7 +10,6 @@ model's answer short (fewer generated tokens = lower latency) and always parseab
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -148,7 +147,3 @@ def parse_safety_answer(text: str) -> SafetyAnswer:
     if not isinstance(reason, str):
         raise LLMMalformedError(f"field 'reason' must be a string, got {reason!r}")
     return SafetyAnswer(action=action, reason=reason.strip())
-
-
-def is_finite(values: tuple[float, ...]) -> bool:
-    return all(math.isfinite(v) for v in values)

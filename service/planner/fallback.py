@@ -26,7 +26,7 @@ import numpy as np
 
 from client.models import Action, Observation, Slot
 from service.planner.config import PlannerConfig
-from service.llm.scene import target_lane
+from service.llm.scene import speed_aligned_dx_m, target_lane
 from service.ports import Neighbour
 
 _DISTANCE_EPS = 1e-2  # added to squared distances before inverting (an exact match would dominate)
@@ -77,13 +77,7 @@ def _longitudinal(obs: Observation, neighbours: Sequence[Neighbour], ts: np.ndar
     ego = obs.ego
     dt = cfg.plan_step_s
     if neighbours:
-        rows = []
-        for nb in neighbours:
-            dx = np.asarray(nb.future_dx_m[:3], dtype=float)
-            v_nb = float(nb.state.get("vx_mps", 0.0)) or dx[0] / dt
-            # Keep the human's deviation from its own constant speed (its acceleration
-            # profile), on top of the ego's constant speed.
-            rows.append(ego.vx_mps * ts + (dx - v_nb * ts))
+        rows = [np.asarray(speed_aligned_dx_m(ego, nb, dt)[:3], dtype=float) for nb in neighbours]
         dx = neighbour_weights(neighbours) @ np.vstack(rows)
         how = (f"blended the speed profiles of {len(neighbours)} retrieved trajectories on top of the "
                f"ego's {ego.vx_mps:.1f} m/s")

@@ -56,7 +56,7 @@ def test_forced_tool_call_is_requested_and_parsed():
     args = plan_json(o, (30.0, 60.0, 90.0), (0.0, 0.0, 0.0), relative=False, reason="keep")
     backend, seen = backend_with(lambda body: httpx.Response(200, json=tool_response(args)))
     out = plan_trajectory(o, Action.LK, [neighbour(Action.LK)], backend, CFG)
-    assert out.source is PlanSource.LLM and out.reason == "keep"
+    assert out.source is PlanSource.LLM and out.reason == "keep" and backend.tool_call_answers == 1
     assert out.llm is not None and (out.llm.prompt_tokens, out.llm.completion_tokens) == (50, 9)
     req = seen[0]
     assert req["path"] == "/v1/chat/completions" and req["auth"] == "Bearer k"
@@ -194,7 +194,8 @@ def test_real_server_forced_tool_call_plan(llama_server):
                                        timeout_s=90.0))
     assert backend.healthy()
     out = plan_trajectory(obs(), Action.LLC, [neighbour(Action.LLC, dy=-3.4)], backend, CFG)
-    assert backend.mode == "tools"  # llama.cpp's server honours the forced tool call
+    assert backend.mode == "tools"  # llama.cpp's server honours the forced tool call ...
+    assert backend.tool_call_answers == 1  # ... and answers with tool_calls, not content
     assert not {"schema", "llm_timeout", "llm_unavailable"} & set(out.validation.failed_checks)
     assert set(out.validation.failed_checks) <= set(CHECKS)
     assert out.llm is not None and out.llm.prompt_tokens > 100 and out.llm.completion_tokens > 10
@@ -207,4 +208,5 @@ def test_real_server_safety_check(llama_server):
                                        timeout_s=90.0))
     out = safety_check(obs(), Action.RLC, backend, CFG)
     assert out.source is PlanSource.LLM and out.llm_action in set(Action)
+    assert backend.mode == "tools" and backend.tool_call_answers == 1
     assert out.executed_action is (Action.RLC if out.llm_action is Action.RLC else Action.LK)

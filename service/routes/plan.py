@@ -24,7 +24,7 @@ from service.llm.base import LLMBackend
 from service.planner import PlanOutcome
 from service.ports import Neighbour
 from service.routes.common import ERROR_RESPONSES, check_feasible, elapsed_ms, openapi_examples
-from service.routes.deadline import with_llm_deadline
+from service.routes.deadline import LLMBusy, with_llm_deadline
 
 router = APIRouter(tags=["planning"])
 
@@ -118,7 +118,7 @@ async def plan(request: Annotated[PlanRequest, Body(openapi_examples=openapi_exa
     m.cache.labels(result.cache.value).inc()
     m.actions.labels("/plan", result.action.value).inc()
     m.plan_sources.labels("/plan", outcome.source.value).inc()
-    if services.backend.name != "none":
+    if services.backend.name != "none" and LLMBusy.check not in outcome.validation.failed_checks:
         m.observe_llm("/plan", services.backend.name, outcome.llm)
     if outcome.source is PlanSource.FALLBACK:
         m.fallbacks.labels("/plan").inc()

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Body
 from client.models import Action, PlanSource, SafetyCheckRequest, SafetyCheckResponse, Timing
 from service.deps import ServicesDep
 from service.llm.base import LLMBackend
-from service.routes.deadline import with_llm_deadline
+from service.routes.deadline import LLMBusy, with_llm_deadline
 from service.safety import SafetyOutcome
 from service.routes.common import ERROR_RESPONSES, elapsed_ms, openapi_examples, timed
 
@@ -49,7 +49,7 @@ async def safety_check(
     m = services.metrics
     m.actions.labels("/safety-check", outcome.executed_action.value).inc()
     m.plan_sources.labels("/safety-check", outcome.source.value).inc()
-    if not outcome.fast_path and services.backend.name != "none":
+    if not outcome.fast_path and services.backend.name != "none" and LLMBusy.check not in outcome.failed_checks:
         m.observe_llm("/safety-check", services.backend.name, outcome.llm)
     if outcome.source is PlanSource.FALLBACK:
         m.fallbacks.labels("/safety-check").inc()

@@ -69,6 +69,9 @@ def test_plan_and_safety_answer_at_the_deadline_with_the_fallback(make_settings:
             assert 'highwayllm_validation_failures_total{check="llm_deadline"} 1.0' in metrics
             assert 'highwayllm_validation_failures_total{check="llm_busy"} 1.0' in metrics
             assert 'highwayllm_fallbacks_total{endpoint="/plan"} 1.0' in metrics
+            # The late call was an LLM call; the busy one never reached the LLM.
+            assert 'highwayllm_llm_calls_total{backend="local",endpoint="/plan"} 1.0' in metrics
+            assert 'highwayllm_llm_calls_total{backend="local",endpoint="/safety-check"}' not in metrics
         finally:
             backend.release.set()
             services.llm_pool.close()

@@ -6,11 +6,12 @@
 * ``hnsw``: ``IndexHNSWFlat`` (graph, M links per node), searched with ``ef_search``
   candidates; on request.
 
-Why IVF for large: on this project's windows (``bench/retrieval.py``, 2 shared cores)
-IVF with nprobe 8-16 reached recall@3 0.98-0.99 at 1M windows in 0.1-0.2 ms per query
-and builds in seconds, while HNSW (M=32, efConstruction=40) took minutes to build and
-stayed at lower recall: consecutive windows of one vehicle are near-duplicates, which
-HNSW graphs handle poorly.
+Why IVF for large: on this project's windows (``bench/retrieval.py``, 2 shared cores,
+one query thread) IVF with nprobe 8 / 16 reached recall@3 0.98 / 1.00 at 1M windows
+with a p50 of 0.14 / 0.17 ms per query and builds in 25 s, while HNSW (M=32,
+efConstruction=40) took 290 s to build and reached only 0.79 at efSearch=128
+(0.30 ms); at 100k windows even efConstruction=200 stayed below IVF (0.97).
+Consecutive windows of one vehicle are near-duplicates, which HNSW graphs handle poorly.
 
 ``ManeuverIndexes`` keeps the all-windows index plus one sub-index per maneuver, so
 that a maneuver-restricted search is an ordinary search in a smaller index (no

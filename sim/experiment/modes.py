@@ -9,6 +9,7 @@ latency the client saw (lockstep: simulated time waits for the answer).
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -16,6 +17,8 @@ from enum import Enum
 
 from client.http import HighwayClient
 from client.models import Action, Observation, PlanSource, Waypoint
+
+log = logging.getLogger(__name__)
 
 
 class Mode(str, Enum):
@@ -83,6 +86,15 @@ class Decision:
 Driver = Callable[[Observation, Action | None], Decision]
 
 
+def feasible(obs: Observation, action: Action) -> bool:
+    """Whether the lane ``action`` leads to exists (LK always does)."""
+    if action is Action.LLC:
+        return obs.lanes.ego_lane > 0
+    if action is Action.RLC:
+        return obs.lanes.ego_lane < obs.lanes.n_lanes - 1
+    return True
+
+
 def _timed(fn: Callable[[], object]) -> tuple[object, float]:
     t0 = time.perf_counter()
     out = fn()
@@ -100,6 +112,12 @@ def service_driver(mode: Mode, client: HighwayClient) -> Driver:
         # The paper plans explicitly only for lane changes (LK keeps IDM + PID); while a
         # change is under way and the DQN says LK, the LLM keeps planning that change.
         plan_action = d.action if d.action is not Action.LK else changing
+        if plan_action is not None and not feasible(obs, plan_action):
+            # The ego's centre has already crossed into the outermost lane (or the policy
+            # asked for a lane that does not exist): nothing to plan, IDM + PID keep the lane.
+            log.debug("t=%.1f s: no plan for %s from lane %d of %d", obs.time_s, plan_action.value,
+                      obs.lanes.ego_lane, obs.lanes.n_lanes)
+            plan_action = None
         if mode is Mode.RL_LLM_TRAJECTORY and plan_action is not None:
             plan, ms = _timed(lambda: client.plan(obs, plan_action))
             d.waypoints = plan.waypoints  # type: ignore[attr-defined]

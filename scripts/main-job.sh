@@ -35,6 +35,9 @@ fi
 
 step "4/5 service on 127.0.0.1:$PORT (uvicorn, local LLM)"
 mkdir -p "$OUT"
+if (exec 3<>/dev/tcp/127.0.0.1/$PORT) 2>/dev/null; then
+  echo "port $PORT is already in use: stop what listens there or set HIGHWAYLLM_PORT" >&2; exit 1
+fi
 HIGHWAYLLM_KB_DIR="$KB" HIGHWAYLLM_CACHE_ENABLED=$CACHE HIGHWAYLLM_LLM_BACKEND=${HIGHWAYLLM_LLM_BACKEND:-local} \
   $HW serve --host 127.0.0.1 --port "$PORT" > "$OUT/service.log" 2>&1 &
 SERVICE_PID=$!

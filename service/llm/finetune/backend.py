@@ -6,9 +6,12 @@
 * the GGUF LoRA adapter attached to each of its llama.cpp contexts
   (``llama_adapter_lora_init`` + ``llama_set_adapters_lora``, exactly what
   ``llama_cpp.Llama(lora_path=...)`` does), at scale ``lora_scale``;
-* ``plan_messages`` / ``safety_messages``: the prompt builders of the style the
-  adapter was trained with (``service.llm.finetune.prompts``), for callers that
-  choose prompts per backend.
+* ``plan_messages`` / ``safety_messages``: the prompt builders of its style
+  (``service.llm.finetune.prompts``), for callers that choose prompts per backend.
+  The default is the paper's prompt: the shipped adapter was trained on compact
+  prompts, yet on held-out lane changes it plans far better with the paper's
+  prompt (bench/llm_finetune.py, figures in service/llm/adapters/README.md), which
+  writes the retrieved trajectories in the answer's own JSON format.
 
 ``default_adapter_path()`` is the adapter shipped in ``service/llm/adapters``.
 """
@@ -58,7 +61,7 @@ def attach_lora(llm: object, lora_path: Path, scale: float = 1.0) -> object:
 class TunedLocalBackend(LocalBackend):
     """``LocalBackend`` + a LoRA adapter + the adapter's prompt style (module docstring)."""
 
-    def __init__(self, cfg: LLMConfig, lora_path: Path | None = None, prompt_style: str = "compact",
+    def __init__(self, cfg: LLMConfig, lora_path: Path | None = None, prompt_style: str = "paper",
                  lora_scale: float = 1.0) -> None:
         self.lora_path = Path(lora_path) if lora_path is not None else default_adapter_path()
         if not self.lora_path.is_file():

@@ -52,6 +52,7 @@ from service.llm import LLMConfig, LLMError, LLMReply, LLMTask, create_backend  
 from service.llm.base import ChatMessage, LLMBackend  # noqa: E402
 from service.llm.local import default_model_path  # noqa: E402
 from service.llm.prompts import safety_messages, to_absolute  # noqa: E402
+from service.llm.scene import speed_aligned_dx_m  # noqa: E402
 from service.llm.schema import parse_plan_answer  # noqa: E402
 from service.planner import PlannerConfig, plan_trajectory  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
@@ -169,13 +170,16 @@ def build_queries(args: argparse.Namespace, kb: KnowledgeBase, rng: np.random.Ge
 
 def baselines(queries: list[Query], cfg: PlannerConfig) -> dict[str, list[np.ndarray]]:
     t = cfg.plan_step_s * np.arange(1, 4)
-    out: dict[str, list[np.ndarray]] = {"constant velocity": [], "raw nearest neighbour": [], "fallback planner": []}
+    out: dict[str, list[np.ndarray]] = {"constant velocity": [], "raw nearest neighbour": [],
+                                        "nearest neighbour, speed-aligned": [], "fallback planner": []}
     for q in queries:
         e = q.obs.ego
         out["constant velocity"].append(np.stack([e.x_m + e.vx_mps * t, e.y_m + e.vy_mps * t], axis=-1))
         nb = q.neighbours[0]
         out["raw nearest neighbour"].append(np.stack([e.x_m + np.array(nb.future_dx_m),
                                                       e.y_m + np.array(nb.future_dy_m)], axis=-1))
+        out["nearest neighbour, speed-aligned"].append(np.stack([
+            e.x_m + np.array(speed_aligned_dx_m(e, nb, cfg.plan_step_s)), e.y_m + np.array(nb.future_dy_m)], axis=-1))
         fb = fallback_plan(q.obs, q.action, q.neighbours, cfg)
         out["fallback planner"].append(np.stack([fb.xs_m, fb.ys_m], axis=-1))
     return out
@@ -311,8 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few queries (a few minutes)")
     p.add_argument("--queries", type=int, default=None, help="held-out lane-change queries (default 40; quick 8)")
-    p.add_argument("--backends", default="none,local,local-abs,openai",
-                   help="comma list of none, local (relative positions), local-abs, openai")
+    p.add_argument("--backends", default="none,local,local-abs,openai,openai-rel",
+                   help="comma list of none, local (relative positions), local-abs, openai (absolute), openai-rel")
     p.add_argument("--threads", type=int, default=1, help="llama.cpp threads")
     p.add_argument("--timeout-s", type=float, default=2.5, help="per-request LLM deadline [s]")
     p.add_argument("--cache-repeats", type=int, default=None,
@@ -331,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
         args.cache_repeats = 3 if args.quick else 6
     logging.basicConfig(level=logging.WARNING)
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
-    unknown = set(backends) - {"none", "local", "local-abs", "openai"}
+    unknown = set(backends) - {"none", "local", "local-abs", "openai", "openai-rel"}
     if unknown:
         p.error(f"unknown backends {sorted(unknown)}")
 
@@ -372,10 +376,11 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 server, url, _ = start_llama_server(args.threads)
                 b = create_backend(LLMConfig(backend="openai", openai_base_url=url, openai_model="smollm2",
-                                             timeout_s=args.timeout_s))
+                                             timeout_s=args.timeout_s, relative_positions=(name == "openai-rel")))
             label = {"none": "none (deterministic)", "local": "local, relative positions",
                      "local-abs": "local, absolute positions",
-                     "openai": "openai -> llama_cpp.server, absolute"}[name]
+                     "openai": "openai -> llama_cpp.server, absolute",
+                     "openai-rel": "openai -> llama_cpp.server, relative"}[name]
             results.append(run_backend(label, b, queries, cfg))
             if name == "local" and args.cache_repeats > 0:
                 cache_text = prefix_cache_savings(b, queries, args.cache_repeats)

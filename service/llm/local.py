@@ -173,7 +173,8 @@ class LocalBackend:
         tokens = llm.tokenize(prompt.encode("utf-8"), special=True)  # exactly as create_completion does
         if len(tokens) >= llm.n_ctx():
             return  # create_completion raises its own clear error
-        keep = min(llm.longest_token_prefix(llm.input_ids.tolist(), tokens), len(tokens) - 1)
+        held = llm.input_ids[:llm.n_tokens].tolist()  # the buffer beyond n_tokens is stale
+        keep = min(llm.longest_token_prefix(held, tokens), len(tokens) - 1)
         llm.n_tokens = keep  # eval() drops the KV cache beyond n_tokens first
         todo = tokens[keep:len(tokens) - 1]
         for i in range(0, len(todo), _PREFILL_CHUNK):

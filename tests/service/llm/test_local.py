@@ -69,9 +69,23 @@ def test_repeated_prompt_reuses_the_cached_prefix(local):
     llm = local._llms[LLMTask.SAFETY]
     prompt2 = local._formatter(messages=safety_messages(obs(vx=24.0))).prompt
     toks2 = llm.tokenize(prompt2.encode(), add_bos=False, special=True)
-    held = list(llm._input_ids)
+    held = llm.input_ids[:llm.n_tokens].tolist()
     common = next((i for i, (a, b) in enumerate(zip(held, toks2)) if a != b), min(len(held), len(toks2)))
     assert common >= 0.5 * len(toks2)
+
+
+def test_reset_context_is_evaluated_in_full(local):
+    # After a reset the stale token buffer must not count as cached: every prompt token is evaluated.
+    llm = local._llms[LLMTask.SAFETY]
+    llm.reset()
+    evaluated: list[int] = []
+    original = llm.eval
+    llm.eval = lambda tokens: (evaluated.append(len(tokens)), original(tokens))[1]
+    try:
+        reply = local.generate(LLMTask.SAFETY, safety_messages(obs(vx=27.0)))
+    finally:
+        del llm.eval
+    assert sum(evaluated) >= reply.prompt_tokens - 1
 
 
 def test_deadline_makes_the_answer_late(local):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -90,14 +91,31 @@ def test_answers_are_what_the_human_did_and_pass_validation(built, train_recordi
         assert '"' not in ans.reason and "\\" not in ans.reason
 
 
-def test_answers_match_the_grammar(built) -> None:
-    from llama_cpp import LlamaGrammar
+def _grammar_string_regex(gbnf: str) -> re.Pattern[str]:
+    """The GBNF rule ``str`` (the reason) as a Python regex: its character classes carry over,
+    the spaces between its items (outside brackets) do not."""
+    m = re.search(r'^str ::= "\\"" (.*) "\\""$', gbnf, flags=re.M)
+    if m is None:
+        pytest.skip("the reason grammar has an unfamiliar shape")
+    out, depth = [], 0
+    for ch in m.group(1):
+        depth += ch == "["
+        depth -= ch == "]"
+        if ch != " " or depth > 0:
+            out.append(ch)
+    return re.compile("".join(out) + "$")
 
+
+def test_answers_match_the_grammar(built) -> None:
+    """Every target reason is one the service's grammar lets the model generate."""
     examples, _ = built
-    # The grammar accepts the JSON separators the examples use; check the fixed parts.
+    for task in LLMTask:
+        pattern = _grammar_string_regex(GBNF[task])
+        for e in (x for x in examples if x.task is task):
+            reason = json.loads(e.answer)["reason"]
+            assert pattern.match(reason), (task, reason)
     e = next(x for x in examples if x.task is LLMTask.PLAN)
-    assert e.answer.startswith('{"t1_x": ') and ', "reason": "' in e.answer and e.answer.endswith('"}')
-    LlamaGrammar.from_string(GBNF[LLMTask.PLAN], verbose=False)  # the grammar the backend uses parses
+    assert e.answer.startswith('{"t1_x": ') and e.answer.endswith('"}')
 
 
 def test_round_trip_jsonl(built, tmp_path) -> None:

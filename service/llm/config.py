@@ -29,7 +29,8 @@ class LLMConfig:
     openai_api_key: str | None = None
     timeout_s: float = 2.5  # [s] per-request deadline
     #: Positions in prompts and answers relative to the ego (x0, y0) = (0, 0);
-    #: None = the backend's default (local: True, openai: False; see README).
+    #: None = the backend's default: True for local and openai (measured better for small models
+    #: in bench/llm.py); none ignores it.
     relative_positions: bool | None = None
     #: Upper bounds on generated tokens (they also bound the time a call can take); they
     #: cover the longest answer the grammars allow (a reason can cost a token per character).

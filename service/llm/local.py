@@ -108,7 +108,7 @@ class LocalBackend:
         self.path = cfg.model_path if cfg.model_path is not None else default_model_path()
         _check_gguf(self.path)
         # Relative positions by default: small numbers are fewer tokens and easier for a small model
-        # (measured in bench/llm.py).
+        # (bench/llm.py, SmolLM2-135M: 8/8 relative answers valid vs 6/8 absolute ones).
         self.relative_positions = True if cfg.relative_positions is None else cfg.relative_positions
         t0 = time.perf_counter()
         self._llms = {task: load_llama(self.path, cfg) for task in LLMTask}

@@ -53,7 +53,7 @@ def backend_with(handler) -> tuple[OpenAIBackend, list[dict]]:
 
 def test_forced_tool_call_is_requested_and_parsed():
     o = obs()
-    args = plan_json(o, (30.0, 60.0, 90.0), (0.0, 0.0, 0.0), relative=False, reason="keep")
+    args = plan_json(o, (30.0, 60.0, 90.0), (0.0, 0.0, 0.0), relative=True, reason="keep")
     backend, seen = backend_with(lambda body: httpx.Response(200, json=tool_response(args)))
     out = plan_trajectory(o, Action.LK, [neighbour(Action.LK)], backend, CFG)
     assert out.source is PlanSource.LLM and out.reason == "keep" and backend.tool_call_answers == 1
@@ -62,7 +62,22 @@ def test_forced_tool_call_is_requested_and_parsed():
     assert req["path"] == "/v1/chat/completions" and req["auth"] == "Bearer k"
     assert req["body"]["tool_choice"] == {"type": "function", "function": {"name": "predict_next_states"}}
     assert req["body"]["tools"][0]["function"]["parameters"]["required"][0] == "t1_x"
-    assert backend.relative_positions is False and "x position 120.0" in req["body"]["messages"][1]["content"]
+    assert backend.relative_positions is True and "x position 0.0" in req["body"]["messages"][1]["content"]
+    assert [w.x_m for w in out.waypoints] == [150.0, 180.0, 210.0]  # converted back to the road frame
+
+
+def test_absolute_positions_setting():
+    o = obs()
+    args = plan_json(o, (30.0, 60.0, 90.0), (0.0, 0.0, 0.0), relative=False)
+    seen: list[dict] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        seen.append(json.loads(request.content))
+        return httpx.Response(200, json=tool_response(args))
+    backend = OpenAIBackend(config(relative_positions=False), transport=httpx.MockTransport(handler))
+    out = plan_trajectory(o, Action.LK, [], backend, CFG)
+    assert out.source is PlanSource.LLM and [w.x_m for w in out.waypoints] == [150.0, 180.0, 210.0]
+    assert "x position 120.0" in seen[0]["messages"][1]["content"]
 
 
 def test_server_without_tools_falls_back_to_json_schema_then_remembers():

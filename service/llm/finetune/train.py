@@ -61,7 +61,7 @@ class TrainConfig:
     """Adapt the top this many transformer blocks (of 30)."""
     target_modules: str = "q_proj,k_proj,v_proj,o_proj,gate_proj,up_proj,down_proj"
     """Comma-separated projections that get an adapter."""
-    max_tokens: int = 768
+    max_tokens: int = 1024
     """Longest example (prompt + answer) [tokens]; longer ones are skipped."""
     val_examples: int = 12
     """Examples held back from training to measure the validation loss before and after."""

@@ -59,10 +59,14 @@ services:
   llm-server:
     <<: *planner-image
     profiles: ["llm-server"]
-    command: ["python", "-m", "llama_cpp.server",
+    # service.llm.llama_server is llama_cpp.server with the load settings this project
+    # needs (AMX extra buffers off: they crash on CPUs that advertise AMX without enabling
+    # it); forced tool calling works with the GGUF's own chat template. One batch thread:
+    # two made decoding crawl under contention.
+    command: ["python", "-m", "service.llm.llama_server",
               "--model", "/opt/highwayllm/models/smollm2.gguf", "--model_alias", "${LLM_SERVER_MODEL:-smollm2}",
-              "--chat_format", "${LLM_SERVER_CHAT_FORMAT:-chatml-function-calling}",
-              "--n_threads", "${LLM_SERVER_THREADS:-1}", "--n_ctx", "${LLM_SERVER_CTX:-2048}",
+              "--n_threads", "${LLM_SERVER_THREADS:-1}", "--n_threads_batch", "${LLM_SERVER_THREADS:-1}",
+              "--n_ctx", "${LLM_SERVER_CTX:-2048}",
               "--host", "0.0.0.0", "--port", "8080"]
     # Reached by planner-openai on the compose network only; no port published.
     expose:

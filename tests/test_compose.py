@@ -200,7 +200,7 @@ def test_raw_compose_shape() -> None:
     # Same image for the planner, the LLM server and the experiment: built once.
     images = {raw["services"][n]["image"] for n in ("planner", "planner-openai", "llm-server", "experiment")}
     assert images == {"${IMAGE:-highwayllm:latest}"}
-    assert raw["services"]["llm-server"]["command"][:3] == ["python", "-m", "llama_cpp.server"]
+    assert raw["services"]["llm-server"]["command"][:3] == ["python", "-m", "service.llm.llama_server"]
     assert "/opt/highwayllm/models/smollm2.gguf" in raw["services"]["llm-server"]["command"]
 
 

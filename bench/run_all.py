@@ -70,7 +70,19 @@ def audit() -> str:
     if not Path(exe).exists():
         return "pip-audit is not installed (`.venv/bin/pip install pip-audit`)."
     rc, out, _ = run([exe, "--progress-spinner", "off", "--skip-editable"], 600)
-    return out if out else f"pip-audit exited {rc} with no output"
+    if not out:
+        return f"pip-audit exited {rc} with no output"
+    skipped = [ln.split()[0] for ln in out.splitlines() if "could not be audited" in ln]
+    if skipped:
+        # pip-audit asks PyPI's JSON API for each package's advisories; where only the
+        # package index is reachable every lookup fails, which is no verdict at all.
+        vulns = [ln for ln in out.splitlines() if "GHSA-" in ln or "PYSEC-" in ln or "CVE-" in ln]
+        return (f"pip-audit (exit {rc}) could not audit {len(skipped)} packages: it found no advisory data "
+                "for them (PyPI's JSON API, which it queries, is not reachable from this machine; only the "
+                "package index is). This is NOT a clean bill of health.\n"
+                + (f"Advisories it did report:\n" + "\n".join(vulns) if vulns else "It reported no advisories.")
+                + f"\nUnaudited: {', '.join(sorted(skipped))}")
+    return out
 
 
 def main() -> int:

@@ -37,14 +37,20 @@ def plot_mode_charts(summaries: list[ModeSummary], path: Path) -> Path:
     fig = Figure(figsize=(12, 3.8), constrained_layout=True)
     a1, a2, a3 = fig.subplots(1, 3)
     w = 0.38
-    a1.bar(x - w / 2, [s.collisions["ego_at_fault"]["mean"] for s in summaries], w,
-           yerr=[s.collisions["ego_at_fault"]["std"] for s in summaries], label="ego at fault", color="tab:red")
-    a1.bar(x + w / 2, [s.collisions["rear_ended"]["mean"] for s in summaries], w,
-           yerr=[s.collisions["rear_ended"]["std"] for s in summaries], label="rear-ended", color="tab:gray")
+
+    def err(stats: list[dict[str, float]]) -> list[list[float]]:
+        # Counts cannot go below zero: clip the lower whisker there.
+        return [[min(st["mean"], st["std"]) for st in stats], [st["std"] for st in stats]]
+
+    fault = [s.collisions["ego_at_fault"] for s in summaries]
+    rear = [s.collisions["rear_ended"] for s in summaries]
+    a1.bar(x - w / 2, [st["mean"] for st in fault], w, yerr=err(fault), label="ego at fault", color="tab:red")
+    a1.bar(x + w / 2, [st["mean"] for st in rear], w, yerr=err(rear), label="rear-ended", color="tab:gray")
     a1.set_ylabel("collisions / episode")
     a1.legend(fontsize=8)
     a2.bar(x, [s.velocity_kmh["mean"] for s in summaries], yerr=[s.velocity_kmh["std"] for s in summaries],
            color="tab:blue")
+    a2.set_ylim(0, None)
     a2.set_ylabel("mean velocity [km/h]")
     lat = [s.decision_latency_s["p50"] * 1e3 if s.mode.uses_service else 0.0 for s in summaries]
     a3.bar(x, lat, color="tab:green")

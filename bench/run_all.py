@@ -123,6 +123,9 @@ def main() -> int:
     if not args.no_audit:
         print("[bench] pip-audit", flush=True)
         parts.append(f"\n## Dependency audit (pip-audit)\n\n```\n{audit()}\n```\n")
+    full_runs = BENCH_DIR / "FULL_RUNS.md"
+    if full_runs.exists():
+        parts.append("\n" + full_runs.read_text())
     (BENCH_DIR / "RESULTS.md").write_text("".join(parts))
     print(f"[bench] wrote {BENCH_DIR / 'RESULTS.md'}" + (f"; failed: {failed}" if failed else ""))
     return 1 if failed else 0

@@ -8,10 +8,9 @@
   ``llama_cpp.Llama(lora_path=...)`` does), at scale ``lora_scale``;
 * ``plan_messages`` / ``safety_messages``: the prompt builders of its style
   (``service.llm.finetune.prompts``), for callers that choose prompts per backend.
-  The default is the paper's prompt: the shipped adapter was trained on compact
-  prompts, yet on held-out lane changes it plans far better with the paper's
-  prompt (bench/llm_finetune.py, figures in service/llm/adapters/README.md), which
-  writes the retrieved trajectories in the answer's own JSON format.
+  The default is the paper's prompt, which the service sends and the shipped adapter
+  was trained on; an adapter trained on compact prompts did worse on held-out lane
+  changes (bench/llm_finetune.py, figures in service/llm/adapters/README.md).
 
 ``default_adapter_path()`` is the adapter shipped in ``service/llm/adapters``.
 """

@@ -12,7 +12,6 @@ pytestmark = [pytest.mark.llm, pytest.mark.slow]
 def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     from service.llm.config import LLMConfig
     from service.llm.finetune.backend import TunedLocalBackend, default_adapter_path
-    from service.llm.finetune.prompts import prompt_style
     from service.llm.schema import parse_safety_answer
     from service.retrieval.windows import observation_at
     from sim.data.highd import read_recording
@@ -27,8 +26,7 @@ def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     backend = TunedLocalBackend(LLMConfig(n_threads=1, timeout_s=120.0))
     try:
         assert backend.prompt_style == "paper" and backend.relative_positions
-        _, compact_safety = prompt_style("compact")  # the prompt style the adapter was trained on
-        reply = backend.generate(LLMTask.SAFETY, compact_safety(obs))
+        reply = backend.generate(LLMTask.SAFETY, backend.safety_messages(obs))  # the paper prompt it learned
         answer = parse_safety_answer(reply.text)
         assert answer.reason.startswith(f"{answer.action.value}:")  # the trained reason format
     finally:

@@ -73,8 +73,8 @@ class DataConfig:
     """/safety-check examples per maneuver (LLC, RLC, LK)."""
     data_seed: int = 0
     """Seed of the window selection."""
-    prompt_style: str = "compact"
-    """Prompt style the examples use: paper or compact."""
+    prompt_style: str = "paper"
+    """Prompt style the examples use: paper (what the service sends) or compact."""
     relative: bool = True
     """Positions relative to the ego in prompts and answers (the local backend's default)."""
     neighbours: int = 3

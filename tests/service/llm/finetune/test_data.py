@@ -30,7 +30,7 @@ def train_recordings():
 def built(train_recordings):
     from sim.data.sample import HELDOUT_IDS
 
-    cfg = DataConfig(plan_per_maneuver=4, safety_per_maneuver=3, data_seed=1)
+    cfg = DataConfig(plan_per_maneuver=4, safety_per_maneuver=3, data_seed=1, prompt_style="compact")
     return build_examples(train_recordings, cfg, forbidden_ids=HELDOUT_IDS, progress=False)
 
 
@@ -125,6 +125,21 @@ def test_round_trip_jsonl(built, tmp_path) -> None:
     (tmp_path / "bad.jsonl").write_text(json.dumps({"task": "plan"}) + "\n")
     with pytest.raises(ValueError, match="bad.jsonl:1"):
         load_examples(tmp_path / "bad.jsonl")
+
+
+def test_paper_style_is_the_service_prompt(train_recordings) -> None:
+    from service.llm.prompts import plan_messages, safety_messages
+
+    examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=1, safety_per_maneuver=1),
+                                 progress=False)
+    recs = {r.recording_id: r for r in train_recordings}
+    for e in examples:
+        rec_id, vid, frame = (int(v) for v in e.source.split("/"))
+        obs = observation_at(recs[rec_id], vid, frame)
+        if e.task is LLMTask.SAFETY:
+            assert e.messages == safety_messages(obs)
+        else:
+            assert e.messages[0] == plan_messages(obs, e.maneuver, [], 1.0, True)[0]
 
 
 def test_config_validation() -> None:

@@ -67,14 +67,7 @@ from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS  # noqa: E402
 log = logging.getLogger("bench.llm")
 
 
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from conditions import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 def load_avg() -> str:

@@ -51,14 +51,7 @@ log = logging.getLogger("bench.retrieval")
 LC_CODES = (MANEUVER_CODES[Action.LLC], MANEUVER_CODES[Action.RLC])
 
 
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from conditions import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 def pct(a: np.ndarray, q: float) -> float:

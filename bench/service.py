@@ -54,14 +54,7 @@ TARGETS_MS = {"/decide": 2.0, "/plan miss": 5.0, "/plan hit": 2.0}
 TARGET_RPS = {"/decide": 2000.0}
 
 
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from conditions import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 def free_port() -> int:

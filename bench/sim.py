@@ -41,14 +41,7 @@ from sim.scenes import dense_traffic_specs, write_scene  # noqa: E402
 from sim.vehicle import VehicleState, step  # noqa: E402
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+from conditions import cpu_name as _cpu  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 #: The clock of every rate: CPU time of this (single-threaded) process, so that other

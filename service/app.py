@@ -90,7 +90,8 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
         n_ctx=settings.llm_ctx, seed=settings.llm_seed, openai_base_url=settings.openai_base_url,
         openai_model=settings.openai_model,
         openai_api_key=settings.openai_api_key.get_secret_value() if settings.openai_api_key else None,
-        timeout_s=settings.llm_timeout_s, relative_positions=settings.llm_relative_positions))
+        timeout_s=settings.llm_timeout_s, relative_positions=settings.llm_relative_positions,
+        lora_path=settings.llm_lora_path))
     cache = RetrievalCache(CacheConfig(
         url=settings.redis_url, enabled=settings.cache_enabled, ttl_s=settings.cache_ttl_s,
         quantum=settings.cache_quantum, prefix=settings.cache_prefix, timeout_s=settings.redis_timeout_s,

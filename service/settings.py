@@ -63,6 +63,9 @@ class Settings(BaseSettings):
                                      "none = the deterministic retrieval planner only.")
     llm_model_path: Path | None = Field(default=None,
                                         description="GGUF of the local backend; None = SmolLM2-135M-Instruct.")
+    llm_lora_path: Path | None = Field(
+        default=None, description="GGUF LoRA adapter on top of the local model (the fine-tuned planner: "
+                                  "service/llm/adapters/smollm2-135m-highway-lora.gguf); None = base model.")
     llm_threads: int = Field(default=1, ge=1, le=64, description="llama.cpp threads.")
     llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")
     llm_seed: int = Field(default=0, ge=0, description="Sampling seed.")
@@ -157,6 +160,8 @@ class Settings(BaseSettings):
     def _check_backend(self) -> Settings:
         if self.llm_backend == "openai" and not (self.openai_base_url and self.openai_model):
             raise ValueError("llm_backend 'openai' needs HIGHWAYLLM_OPENAI_BASE_URL and HIGHWAYLLM_OPENAI_MODEL")
+        if self.llm_lora_path is not None and self.llm_backend != "local":
+            raise ValueError(f"HIGHWAYLLM_LLM_LORA_PATH needs HIGHWAYLLM_LLM_BACKEND=local, not {self.llm_backend!r}")
         return self
 
     def check_artifacts(self) -> None:
@@ -171,6 +176,8 @@ class Settings(BaseSettings):
                 f"train one with `{POLICY_TRAIN_COMMAND}` or unset the variable to use the shipped one")
         if self.llm_model_path is not None and not self.llm_model_path.is_file():
             raise FileNotFoundError(f"GGUF model not found at {self.llm_model_path} (HIGHWAYLLM_LLM_MODEL_PATH)")
+        if self.llm_lora_path is not None and not self.llm_lora_path.is_file():
+            raise FileNotFoundError(f"LoRA adapter not found at {self.llm_lora_path} (HIGHWAYLLM_LLM_LORA_PATH)")
 
 
 def redact_url(url: str) -> str:

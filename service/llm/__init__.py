@@ -25,6 +25,9 @@ def create_backend(cfg: LLMConfig) -> LLMBackend:
     if cfg.backend == "none":
         from service.llm.none import NoneBackend
         return NoneBackend()
+    if cfg.backend == "local" and cfg.lora_path is not None:
+        from service.llm.finetune.backend import TunedLocalBackend
+        return TunedLocalBackend(cfg, lora_path=cfg.lora_path)
     if cfg.backend == "local":
         from service.llm.local import LocalBackend
         return LocalBackend(cfg)

@@ -42,10 +42,15 @@ class LLMConfig:
     #: dies with SIGSEGV (``ldtilecfg``) on the first batched decode; a 135M model gains
     #: nothing measurable from them.
     extra_buffers: bool = False
+    #: A GGUF LoRA adapter applied on top of the local model (issue 9's fine-tuned
+    #: planner, e.g. service/llm/adapters/smollm2-135m-highway-lora.gguf); None = base model.
+    lora_path: Path | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"LLMConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.lora_path is not None and self.backend != "local":
+            raise ValueError(f"LLMConfig.lora_path applies to the local backend only, not {self.backend!r}")
         for name in ("n_threads", "n_ctx", "max_tokens_plan", "max_tokens_safety"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -14,11 +14,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import TypeVar
 
 from client.http import HighwayClient
 from client.models import Action, Observation, PlanSource, Waypoint
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 class Mode(str, Enum):
@@ -95,7 +97,8 @@ def feasible(obs: Observation, action: Action) -> bool:
     return True
 
 
-def _timed(fn: Callable[[], object]) -> tuple[object, float]:
+def _timed(fn: Callable[[], T]) -> tuple[T, float]:
+    """``fn()`` and its wall-clock duration [ms]."""
     t0 = time.perf_counter()
     out = fn()
     return out, (time.perf_counter() - t0) * 1e3
@@ -106,7 +109,7 @@ def service_driver(mode: Mode, client: HighwayClient) -> Driver:
 
     def drive(obs: Observation, changing: Action | None) -> Decision:
         decided, ms = _timed(lambda: client.decide(obs))
-        d = Decision(action=decided.action)  # type: ignore[attr-defined]
+        d = Decision(action=decided.action)
         d.calls.append(CallRecord("decide", obs.time_s, ms, d.action,
                                   ego_xy_m=(obs.ego.x_m, obs.ego.y_m)))
         # The paper plans explicitly only for lane changes (LK keeps IDM + PID); while a
@@ -120,22 +123,22 @@ def service_driver(mode: Mode, client: HighwayClient) -> Driver:
             plan_action = None
         if mode is Mode.RL_LLM_TRAJECTORY and plan_action is not None:
             plan, ms = _timed(lambda: client.plan(obs, plan_action))
-            d.waypoints = plan.waypoints  # type: ignore[attr-defined]
+            d.waypoints = plan.waypoints
             d.calls.append(CallRecord(
-                "plan", obs.time_s, ms, plan_action, source=plan.source,  # type: ignore[attr-defined]
-                valid=plan.validation.passed and plan.source is PlanSource.LLM,  # type: ignore[attr-defined]
-                failed_checks=tuple(plan.validation.failed_checks),  # type: ignore[attr-defined]
-                reason=plan.reason, waypoints=tuple(plan.waypoints),  # type: ignore[attr-defined]
+                "plan", obs.time_s, ms, plan_action, source=plan.source,
+                valid=plan.validation.passed and plan.source is PlanSource.LLM,
+                failed_checks=tuple(plan.validation.failed_checks),
+                reason=plan.reason, waypoints=tuple(plan.waypoints),
                 ego_xy_m=(obs.ego.x_m, obs.ego.y_m)))
         elif mode is Mode.RL_IDM_LLM_SAFETY:
             proposed = d.action
             safe, ms = _timed(lambda: client.safety_check(obs, proposed))
-            d.action = safe.executed_action  # type: ignore[attr-defined]
+            d.action = safe.executed_action
             d.calls.append(CallRecord(
-                "safety-check", obs.time_s, ms, proposed, source=safe.source,  # type: ignore[attr-defined]
-                valid=None if safe.fast_path else safe.llm_action is not None,  # type: ignore[attr-defined]
-                reason=safe.reason, llm_action=safe.llm_action,  # type: ignore[attr-defined]
-                executed=safe.executed_action, fast_path=safe.fast_path,  # type: ignore[attr-defined]
+                "safety-check", obs.time_s, ms, proposed, source=safe.source,
+                valid=None if safe.fast_path else safe.llm_action is not None,
+                reason=safe.reason, llm_action=safe.llm_action,
+                executed=safe.executed_action, fast_path=safe.fast_path,
                 ego_xy_m=(obs.ego.x_m, obs.ego.y_m)))
         return d
 

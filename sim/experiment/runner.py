@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -19,6 +20,9 @@ from client.models import Action
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.experiment.modes import CallRecord, Driver, Mode, baseline_driver, service_driver
+
+if TYPE_CHECKING:
+    from sim.render import Renderer
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +75,7 @@ def changing_direction(episode: Episode) -> Action | None:
     return Action.LLC if episode.target_lane < episode.lane else Action.RLC
 
 
-def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: object | None = None,
+def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: Renderer | None = None,
                 gif_every_ticks: int = 0) -> EpisodeResult:
     """Drive one episode to its end, one decision period at a time.
 
@@ -83,7 +87,7 @@ def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: object |
     if renderer is not None and gif_every_ticks > 0:
         from sim.render import FrameRecorder
 
-        recorder = FrameRecorder(renderer, every=gif_every_ticks)  # type: ignore[arg-type]
+        recorder = FrameRecorder(renderer, every=gif_every_ticks)
     while not episode.done:
         obs = episode.observe()
         decision = driver(obs, changing_direction(episode))
@@ -92,7 +96,7 @@ def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: object |
         if renderer is not None:
             for c in decision.calls:
                 if c.endpoint == "plan":
-                    image = renderer.frame(episode, c.waypoints)  # type: ignore[attr-defined]
+                    image = renderer.frame(episode, c.waypoints)
                     result.plan_frames.append(PlanFrame(obs.time_s, image, c.reason,
                                                         c.source.value if c.source else ""))
         episode.apply(decision.action, decision.waypoints, on_tick=recorder)

@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 from client.models import ACTION_ORDER, Action, Observation  # noqa: E402
 from service.llm.base import LLMError, LLMTask  # noqa: E402
 from service.llm.config import LLMConfig  # noqa: E402
-from service.llm.finetune.prompts import prompt_style  # noqa: E402
+from service.llm.prompt_styles import prompt_style  # noqa: E402
 from service.llm.prompts import to_absolute  # noqa: E402
 from service.llm.schema import parse_plan_answer, parse_safety_answer  # noqa: E402
 from service.planner.config import PlannerConfig  # noqa: E402
@@ -122,8 +122,9 @@ def run_plan(cases: list[Case], backend, style: str, cfg: PlannerConfig, timeout
         served = (fb.xs_m, fb.ys_m)
         t0 = time.perf_counter()
         try:
-            reply = backend.generate(LLMTask.PLAN, plan_fn(c.obs, c.action, c.neighbours, cfg.plan_step_s, relative),
-                                     timeout_s=timeout_s)
+            messages = plan_fn(c.obs, c.action, c.neighbours, cfg.plan_step_s, relative,
+                               reference=list(zip(fb.xs_m, fb.ys_m)))
+            reply = backend.generate(LLMTask.PLAN, messages, timeout_s=timeout_s)
             st.latency_ms.append((time.perf_counter() - t0) * 1e3)
             ans = parse_plan_answer(reply.text)
         except LLMError as exc:

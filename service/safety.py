@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 from client.models import Action, LLMUsage, Observation, PlanSource, Slot
 from service.llm.base import LLMBackend, LLMError, LLMTask
-from service.llm.prompts import safety_messages
+from service.llm.prompt_styles import prompt_style
 from service.llm.scene import bumper_gap_m, target_lane
 from service.llm.schema import parse_safety_answer
 from service.planner import usage_of
@@ -130,6 +130,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend, cfg: P
                            f"{gap.reason}; executing {executed.value}.")
 
     t0 = time.perf_counter()
+    _, safety_messages = prompt_style(backend.prompt_style)
     messages = safety_messages(obs)
     timings["prompt"] = _ms(t0)
     t0 = time.perf_counter()

@@ -66,6 +66,9 @@ class Settings(BaseSettings):
     llm_lora_path: Path | None = Field(
         default=None, description="GGUF LoRA adapter on top of the local model (the fine-tuned planner: "
                                   "service/llm/adapters/smollm2-135m-highway-lora.gguf); None = base model.")
+    llm_prompt_style: Literal["paper", "compact", "guided"] | None = Field(
+        default=None, description="Prompt style (service.llm.prompt_styles); None = the LoRA adapter's own "
+                                  "(its JSON card), else paper.")
     llm_threads: int = Field(default=1, ge=1, le=64, description="llama.cpp threads.")
     llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")
     llm_seed: int = Field(default=0, ge=0, description="Sampling seed.")

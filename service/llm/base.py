@@ -72,6 +72,7 @@ class LLMBackend(Protocol):
     name: str  # "local" | "openai" | "none"
     model: str  # model name for responses
     relative_positions: bool  # prompts and answers use positions relative to the ego
+    prompt_style: str  # the prompts it is sent (service.llm.prompt_styles): paper, compact or guided
 
     def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:
         """Answer ``messages`` with one JSON object of ``task``'s schema within ``timeout_s`` [s]

@@ -8,6 +8,9 @@ from pathlib import Path
 from typing import Literal
 
 BACKENDS: tuple[str, ...] = ("local", "openai", "none")
+#: Prompt styles (``service.llm.prompt_styles``): the paper's wording, compact fields, compact
+#: fields + the deterministic plan (what the shipped LoRA adapter was trained on).
+PROMPT_STYLE_NAMES: tuple[str, ...] = ("paper", "compact", "guided")
 
 
 @dataclass(frozen=True)
@@ -45,12 +48,17 @@ class LLMConfig:
     #: A GGUF LoRA adapter applied on top of the local model (issue 9's fine-tuned
     #: planner, e.g. service/llm/adapters/smollm2-135m-highway-lora.gguf); None = base model.
     lora_path: Path | None = None
+    #: Prompt style of plan and safety prompts; None = the LoRA adapter's own (its JSON card
+    #: beside the GGUF names the style it was trained on), else ``paper``.
+    prompt_style: str | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise ValueError(f"LLMConfig.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.lora_path is not None and self.backend != "local":
             raise ValueError(f"LLMConfig.lora_path applies to the local backend only, not {self.backend!r}")
+        if self.prompt_style is not None and self.prompt_style not in PROMPT_STYLE_NAMES:
+            raise ValueError(f"LLMConfig.prompt_style must be one of {PROMPT_STYLE_NAMES}, got {self.prompt_style!r}")
         for name in ("n_threads", "n_ctx", "max_tokens_plan", "max_tokens_safety"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -110,6 +110,7 @@ class LocalBackend:
         # Relative positions by default: small numbers are fewer tokens and easier for a small model
         # (bench/llm.py, SmolLM2-135M: 8/8 relative answers valid vs 6/8 absolute ones).
         self.relative_positions = True if cfg.relative_positions is None else cfg.relative_positions
+        self.prompt_style = cfg.prompt_style or "paper"
         t0 = time.perf_counter()
         self._llms = {task: load_llama(self.path, cfg) for task in LLMTask}
         meta = self._llms[LLMTask.PLAN].metadata

@@ -11,6 +11,7 @@ class NoneBackend:
     name = "none"
     model = "none"
     relative_positions = False
+    prompt_style = "paper"  # no prompt is ever sent
 
     def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:
         # The planner never calls this for backend "none"; reaching it is a wiring bug.

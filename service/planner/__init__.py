@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 
 from client.models import Action, LLMUsage, Observation, PlanSource, Validation, Waypoint
 from service.llm.base import LLMBackend, LLMError, LLMReply, LLMTask
-from service.llm.prompts import plan_messages, to_absolute
+from service.llm.prompt_styles import prompt_style
+from service.llm.prompts import to_absolute
 from service.llm.schema import parse_plan_answer
 from service.planner.config import PlannerConfig
 from service.planner.fallback import FallbackPlan, fallback_plan
@@ -61,10 +62,12 @@ def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neigh
     timings: dict[str, float] = {}
     dt = cfg.plan_step_s
 
+    # The deterministic plan first: a guided prompt carries it, and it answers whenever the LLM fails.
+    t0 = time.perf_counter()
+    plan: FallbackPlan = fallback_plan(obs, action, neighbours, cfg)
+    timings["fallback"] = _ms(t0)
+
     def fallback(source: PlanSource, failed: list[str], usage: LLMUsage | None) -> PlanOutcome:
-        t0 = time.perf_counter()
-        plan: FallbackPlan = fallback_plan(obs, action, neighbours, cfg)
-        timings["fallback"] = _ms(t0)
         reason = plan.reason
         if failed:
             reason = f"LLM answer rejected ({', '.join(failed)}); fallback planner used. {reason}"
@@ -78,7 +81,8 @@ def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neigh
 
     relative = bool(backend.relative_positions)
     t0 = time.perf_counter()
-    messages = plan_messages(obs, action, neighbours, dt, relative)
+    plan_messages, _ = prompt_style(backend.prompt_style)
+    messages = plan_messages(obs, action, neighbours, dt, relative, reference=list(zip(plan.xs_m, plan.ys_m)))
     timings["prompt"] = _ms(t0)
 
     t0 = time.perf_counter()

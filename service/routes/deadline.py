@@ -42,6 +42,7 @@ class FailingBackend:
         self.name = backend.name
         self.model = backend.model
         self.relative_positions = backend.relative_positions
+        self.prompt_style = backend.prompt_style
         self._error = error
 
     def generate(self, task: LLMTask, messages: list[dict[str, str]], timeout_s: float | None = None) -> LLMReply:

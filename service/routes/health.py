@@ -25,7 +25,7 @@ class ReadyResponse(BaseModel):
     status: Literal["ready", "degraded"] = Field(description="degraded when any enabled part is down.")
     parts: dict[str, PartState] = Field(description="State of redis, llm, kb and policy.")
     down: list[str] = Field(description="The parts that are down.")
-    versions: dict[str, str] = Field(description="Policy and knowledge-base versions, LLM backend and model.")
+    versions: dict[str, str] = Field(description="Policy and knowledge-base versions, LLM backend, model and prompt style.")
 
 
 @router.get("/", include_in_schema=False)
@@ -68,7 +68,8 @@ async def readyz(services: ServicesDep) -> JSONResponse:
     down = [name for name, state in parts.items() if state == "down"]
     body = ReadyResponse(status="degraded" if down else "ready", parts=parts, down=down,
                          versions={"policy": policy.version, "kb": retriever.version,
-                                   "llm_backend": backend.name, "llm_model": backend.model})
+                                   "llm_backend": backend.name, "llm_model": backend.model,
+                                   "llm_prompt_style": backend.prompt_style})
     return JSONResponse(body.model_dump(), status_code=503 if down else 200)
 
 

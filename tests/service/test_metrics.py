@@ -69,6 +69,7 @@ class TimingOutBackend:
     name = "local"
     model = "late-model"
     relative_positions = True
+    prompt_style = "paper"
 
     def generate(self, task: LLMTask, messages: Sequence[dict[str, str]]) -> None:
         raise LLMTimeoutError("no answer within 2.5 s")

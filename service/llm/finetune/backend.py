@@ -6,11 +6,10 @@
 * the GGUF LoRA adapter attached to each of its llama.cpp contexts
   (``llama_adapter_lora_init`` + ``llama_set_adapters_lora``, exactly what
   ``llama_cpp.Llama(lora_path=...)`` does), at scale ``lora_scale``;
-* ``plan_messages`` / ``safety_messages``: the prompt builders of its style
-  (``service.llm.finetune.prompts``), for callers that choose prompts per backend.
-  The default is the paper's prompt, which the service sends and the shipped adapter
-  was trained on; an adapter trained on compact prompts did worse on held-out lane
-  changes (bench/llm_finetune.py, figures in service/llm/adapters/README.md).
+* ``prompt_style``: the style of prompts it is sent (``service.llm.prompt_styles``):
+  the argument, else ``LLMConfig.prompt_style``, else the style the adapter was
+  trained on (its JSON card, ``adapter_prompt_style``), else ``paper``;
+  ``plan_messages`` / ``safety_messages`` are that style's builders.
 
 ``default_adapter_path()`` is the adapter shipped in ``service/llm/adapters``.
 """
@@ -18,11 +17,12 @@
 from __future__ import annotations
 
 import ctypes
+import json
 import logging
 from pathlib import Path
 
-from service.llm.config import LLMConfig
-from service.llm.finetune.prompts import prompt_style as _prompt_style
+from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
+from service.llm.prompt_styles import prompt_style as _prompt_style
 from service.llm.local import LocalBackend
 
 log = logging.getLogger(__name__)
@@ -57,19 +57,34 @@ def attach_lora(llm: object, lora_path: Path, scale: float = 1.0) -> object:
     return adapter
 
 
+def adapter_prompt_style(lora_path: Path) -> str:
+    """The prompt style an adapter was trained on: ``prompt_style`` of the JSON card beside it
+    (``<name>.json``, written by ``highwayllm train llm``), else ``paper``; ValueError on a bad card."""
+    card = lora_path.with_suffix(".json")
+    if not card.is_file():
+        return "paper"
+    try:
+        style = json.loads(card.read_text()).get("prompt_style", "paper")
+    except (json.JSONDecodeError, AttributeError) as exc:
+        raise ValueError(f"adapter card {str(card)!r} is not a JSON object: {exc}") from exc
+    if style not in PROMPT_STYLE_NAMES:
+        raise ValueError(f"adapter card {str(card)!r}: prompt_style {style!r} is not one of {PROMPT_STYLE_NAMES}")
+    return str(style)
+
+
 class TunedLocalBackend(LocalBackend):
     """``LocalBackend`` + a LoRA adapter + the adapter's prompt style (module docstring)."""
 
-    def __init__(self, cfg: LLMConfig, lora_path: Path | None = None, prompt_style: str = "paper",
+    def __init__(self, cfg: LLMConfig, lora_path: Path | None = None, prompt_style: str | None = None,
                  lora_scale: float = 1.0) -> None:
         self.lora_path = Path(lora_path) if lora_path is not None else default_adapter_path()
         if not self.lora_path.is_file():
             raise ValueError(f"LoRA adapter {str(self.lora_path)!r}: no such file")
-        self.plan_messages, self.safety_messages = _prompt_style(prompt_style)
-        self.prompt_style = prompt_style
+        style = prompt_style or cfg.prompt_style or adapter_prompt_style(self.lora_path)
+        self.plan_messages, self.safety_messages = _prompt_style(style)
         super().__init__(cfg)
+        self.prompt_style = style
         for llm in self._llms.values():
             attach_lora(llm, self.lora_path, lora_scale)
         self.model = f"{self.model}+{self.lora_path.name.removesuffix('.gguf')}"
-        log.info("LoRA adapter %s applied (scale %g, prompt style %s)", self.lora_path.name, lora_scale,
-                 prompt_style)
+        log.info("LoRA adapter %s applied (scale %g, prompt style %s)", self.lora_path.name, lora_scale, style)

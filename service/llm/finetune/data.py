@@ -8,6 +8,8 @@ recording:
   actually took, and the 3 neighbours the service would retrieve (same maneuver) from
   a knowledge base built from the *other* training recordings (leave one recording
   out: the window, its vehicle and its recording can never be their own neighbour).
+  A ``guided`` prompt also carries the deterministic plan for those neighbours
+  (``service.planner.fallback``), exactly as ``/plan`` computes it.
   Target: the positions the human actually drove at t = k * plan_step_s (relative or
   absolute, as the prompt says), 1 decimal, and a reason (``plan_reason``).
 * **/safety-check** example: the safety prompt for the same kind of window; target:
@@ -16,6 +18,10 @@ recording:
 Selection rules (documented, seeded):
 
 * balance: the same number of windows per maneuver (LLC, RLC, LK) for each task;
+* a /safety-check lane-change example is the maneuver's *decision window* (the first
+  window of the vehicle that carries the label, ``decision_windows``): later windows
+  show the lateral motion already under way, and a model trained on them learns to
+  read the answer off ``vy`` and to veto every lane change that has not begun;
   lane changes are ~2% of windows, so LK is subsampled.  When a maneuver has fewer
   usable windows than asked for, all are used (and the shortfall is logged);
 * a /plan window is used only when the human's own future passes the service's
@@ -43,10 +49,11 @@ from tqdm import tqdm
 
 from client.models import ACTION_ORDER, Action, Observation, Slot
 from service.llm.base import ChatMessage, LLMTask
-from service.llm.finetune.prompts import PROMPT_STYLE_NAMES, prompt_style
+from service.llm.prompt_styles import PROMPT_STYLE_NAMES, prompt_style
 from service.llm.scene import bumper_gap_m, target_lane
 from service.llm.schema import PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS
 from service.planner.config import PlannerConfig
+from service.planner.fallback import fallback_plan
 from service.planner.validation import validate_waypoints
 from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows, build_windows_many, observation_at
 
@@ -73,8 +80,8 @@ class DataConfig:
     """/safety-check examples per maneuver (LLC, RLC, LK)."""
     data_seed: int = 0
     """Seed of the window selection."""
-    prompt_style: str = "paper"
-    """Prompt style the examples use: paper (what the service sends) or compact."""
+    prompt_style: str = "guided"
+    """Prompt style the examples use: paper, compact or guided (service.llm.prompt_styles)."""
     relative: bool = True
     """Positions relative to the ego in prompts and answers (the local backend's default)."""
     neighbours: int = 3
@@ -238,27 +245,31 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
     rng = np.random.default_rng(cfg.data_seed)
     report = BuildReport(recording_ids=tuple(ids))
     examples: list[Example] = []
-    # Plan and safety examples use disjoint windows: draw one permutation per maneuver.
+    decision = decision_windows(windows, window_cfg.stride_frames)
+    # Plan and safety examples use disjoint windows: safety draws first, from the decision
+    # windows of lane changes (any LK window), plan from the rest.
     for action in ACTION_ORDER:
-        candidates = rng.permutation(np.flatnonzero(windows.maneuver == MANEUVER_CODES[action]))
-        plan, safety, rejected = [], [], 0
-        bar = tqdm(total=cfg.plan_per_maneuver + cfg.safety_per_maneuver, desc=f"examples {action.value}",
-                   unit="ex", disable=not progress)
-        for i in candidates:
-            if len(plan) >= cfg.plan_per_maneuver and len(safety) >= cfg.safety_per_maneuver:
+        of_action = windows.maneuver == MANEUVER_CODES[action]
+        pool = of_action & decision if action is not Action.LK else of_action
+        safety_idx = rng.permutation(np.flatnonzero(pool))[:cfg.safety_per_maneuver]
+        rest = of_action.copy()
+        rest[safety_idx] = False
+        safety = [Example(task=LLMTask.SAFETY, messages=safety_fn(obs), answer=safety_answer(obs, action),
+                          maneuver=action, source=windows.source(int(i)))
+                  for i in safety_idx for obs in [_observation(windows, int(i), folds)]]
+        plan, rejected = [], 0
+        bar = tqdm(total=cfg.plan_per_maneuver, desc=f"plan examples {action.value}", unit="ex",
+                   disable=not progress)
+        for i in rng.permutation(np.flatnonzero(rest)):
+            if len(plan) >= cfg.plan_per_maneuver:
                 break
             fold = folds[int(windows.recording_id[i])]
-            obs = observation_at(fold.recording, int(windows.vehicle_id[i]), int(windows.frame[i]))
-            if len(plan) < cfg.plan_per_maneuver:
-                ex = _plan_example(obs, action, windows, int(i), fold, cfg, plan_fn, planner)
-                if ex is None:
-                    rejected += 1
-                    continue
-                plan.append(ex)
-            else:
-                safety.append(Example(task=LLMTask.SAFETY, messages=safety_fn(obs),
-                                      answer=safety_answer(obs, action), maneuver=action,
-                                      source=windows.source(int(i))))
+            ex = _plan_example(_observation(windows, int(i), folds), action, windows, int(i), fold, cfg,
+                               plan_fn, planner)
+            if ex is None:
+                rejected += 1
+                continue
+            plan.append(ex)
             bar.update(1)
         bar.close()
         if len(plan) < cfg.plan_per_maneuver or len(safety) < cfg.safety_per_maneuver:
@@ -269,6 +280,24 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
         examples += plan + safety
     order = rng.permutation(len(examples))
     return [examples[int(k)] for k in order], report
+
+
+def decision_windows(windows: Windows, stride_frames: int) -> np.ndarray:
+    """Mask of the windows where a maneuver begins: the vehicle's previous window (``stride_frames``
+    earlier) is missing or had another maneuver.  A lane-change label holds for every window
+    whose horizon contains the lane crossing; its first window is the moment of the decision,
+    before the lateral motion gives the answer away."""
+    same = np.zeros(len(windows), dtype=bool)
+    same[1:] = ((windows.recording_id[1:] == windows.recording_id[:-1])
+                & (windows.vehicle_id[1:] == windows.vehicle_id[:-1])
+                & (windows.frame[1:] - windows.frame[:-1] == stride_frames)
+                & (windows.maneuver[1:] == windows.maneuver[:-1]))
+    return ~same
+
+
+def _observation(windows: Windows, i: int, folds: dict[int, _Fold]) -> Observation:
+    return observation_at(folds[int(windows.recording_id[i])].recording, int(windows.vehicle_id[i]),
+                          int(windows.frame[i]))
 
 
 def _plan_example(obs: Observation, action: Action, windows: Windows, i: int, fold: _Fold, cfg: DataConfig,
@@ -282,7 +311,10 @@ def _plan_example(obs: Observation, action: Action, windows: Windows, i: int, fo
     neighbours = []
     if fold.kb is not None:
         neighbours = fold.kb.search(fold.kb.features(obs), k=cfg.neighbours, maneuver=action)
-    return Example(task=LLMTask.PLAN, messages=plan_fn(obs, action, neighbours, planner.plan_step_s, cfg.relative),
+    ref = fallback_plan(obs, action, neighbours, planner)  # what /plan puts in a guided prompt
+    messages = plan_fn(obs, action, neighbours, planner.plan_step_s, cfg.relative,
+                       reference=list(zip(ref.xs_m, ref.ys_m)))
+    return Example(task=LLMTask.PLAN, messages=messages,
                    answer=plan_answer(obs, action, dx, dy, cfg.relative), maneuver=action,
                    source=windows.source(i), neighbour_sources=tuple(nb.source for nb in neighbours),
                    future_dx_m=tuple(dx), future_dy_m=tuple(dy))

@@ -47,11 +47,11 @@ class ScriptedBackend:
 
     name = "scripted"
     model = "scripted-model"
-
     def __init__(self, answer: Callable[[LLMTask, list[ChatMessage]], str] | str | LLMError,
-                 relative: bool = True) -> None:
+                 relative: bool = True, prompt_style: str = "paper") -> None:
         self.answer = answer
         self.relative_positions = relative
+        self.prompt_style = prompt_style
         self.calls: list[tuple[LLMTask, list[ChatMessage]]] = []
 
     def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:

@@ -10,7 +10,7 @@ import pytest
 from client.models import ACTION_ORDER, Action
 from service.llm.base import LLMTask
 from service.llm.finetune.data import DataConfig, build_examples, load_examples, save_examples
-from service.llm.finetune.prompts import prompt_style
+from service.llm.prompt_styles import prompt_style
 from service.llm.prompts import to_absolute
 from service.llm.schema import GBNF, parse_plan_answer, parse_safety_answer
 from service.planner.config import PlannerConfig
@@ -130,8 +130,8 @@ def test_round_trip_jsonl(built, tmp_path) -> None:
 def test_paper_style_is_the_service_prompt(train_recordings) -> None:
     from service.llm.prompts import plan_messages, safety_messages
 
-    examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=1, safety_per_maneuver=1),
-                                 progress=False)
+    examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=1, safety_per_maneuver=1,
+                                                              prompt_style="paper"), progress=False)
     recs = {r.recording_id: r for r in train_recordings}
     for e in examples:
         rec_id, vid, frame = (int(v) for v in e.source.split("/"))
@@ -148,3 +148,43 @@ def test_config_validation() -> None:
     with pytest.raises(ValueError, match="plan_per_maneuver"):
         DataConfig(plan_per_maneuver=-1)
     assert Action.LK in ACTION_ORDER
+
+
+def test_guided_examples_carry_the_deterministic_plan(train_recordings) -> None:
+    """A guided /plan prompt ends with a reference plan (tests/service/llm/test_prompt_styles.py checks
+    that it is the deterministic plan, as /plan sends it)."""
+    examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=2, safety_per_maneuver=0,
+                                                              prompt_style="guided"), progress=False)
+    recs = {r.recording_id: r for r in train_recordings}
+    plans = [e for e in examples if e.task is LLMTask.PLAN]
+    assert len(plans) == 6
+    for e in plans:
+        rec_id, vid, frame = (int(v) for v in e.source.split("/"))
+        obs = observation_at(recs[rec_id], vid, frame)
+        user = e.messages[1]["content"]
+        assert user.startswith(f"cmd {e.maneuver.value}.") and " ref " in user and "ref none" not in user
+        ref = user.rsplit(" ref ", 1)[1].rstrip(".").split(" ")
+        xs = [float(p.split(",")[0]) for p in ref]
+        assert len(xs) == 3 and xs == sorted(xs) and xs[0] > 0  # forward, relative to the ego
+
+
+def test_safety_lane_changes_are_decision_windows(train_recordings) -> None:
+    """Lane-change safety examples are the first window of their maneuver (vehicle's previous window
+    was another maneuver or absent), not windows where the lateral motion already shows it."""
+    from service.llm.finetune.data import decision_windows
+    from service.retrieval.windows import WindowConfig, build_windows_many
+
+    examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=0, safety_per_maneuver=5),
+                                 progress=False)
+    w = build_windows_many(train_recordings, WindowConfig(), progress=False)
+    first = decision_windows(w, WindowConfig().stride_frames)
+    index = {w.source(i): i for i in range(len(w))}
+    lane_changes = [e for e in examples if e.task is LLMTask.SAFETY and e.maneuver is not Action.LK]
+    assert len(lane_changes) == 10
+    for e in lane_changes:
+        i = index[e.source]
+        assert first[i]
+        rec, vid, frame = (int(v) for v in e.source.split("/"))
+        prev = f"{rec}/{vid}/{frame - WindowConfig().stride_frames}"
+        assert prev not in index or w.maneuver[index[prev]] != w.maneuver[i]
+    assert not first.all()  # most lane-change windows follow another one of the same maneuver

@@ -98,3 +98,29 @@ def test_gguf_adapter_loads_offline_and_agrees_with_transformers(tiny_run) -> No
     finally:
         tuned.close()
         base.close()
+
+
+def test_train_llm_cli_writes_an_adapter_with_its_card(tmp_path) -> None:
+    """`highwayllm train llm` end to end (tiny): examples, adapter.gguf, and the card that tells
+    the service which prompts the adapter expects; the tuned backend then uses that style."""
+    import json
+
+    from service.cli import main
+    from service.llm.config import LLMConfig
+    from service.llm.finetune.backend import TunedLocalBackend
+
+    out = tmp_path / "run"
+    assert main(["train", "llm", "--out", str(out), "--prompt-style", "guided", "--plan-per-maneuver", "1",
+                 "--safety-per-maneuver", "1", "--steps", "1", "--examples-per-step", "1", "--lora-layers", "1",
+                 "--lora-rank", "2", "--warmup-steps", "0", "--val-examples", "0"]) == 0
+    card = json.loads((out / "adapter.json").read_text())
+    assert card["prompt_style"] == "guided" and card["relative"] is True
+    assert card["counts"] == {a: {"plan": 1, "safety": 1} for a in ("LLC", "RLC", "LK")}
+    assert len((out / "examples.jsonl").read_text().splitlines()) == 6
+    backend = TunedLocalBackend(LLMConfig(n_threads=1), lora_path=out / "adapter.gguf")
+    try:
+        assert backend.prompt_style == "guided"
+        assert TunedLocalBackend(LLMConfig(n_threads=1, prompt_style="paper"),
+                                 lora_path=out / "adapter.gguf").prompt_style == "paper"  # config wins
+    finally:
+        backend.close()

@@ -1,0 +1,183 @@
+"""Prompt styles of the LLM layer: ``paper`` (the service's default), ``compact`` and ``guided``.
+
+* ``paper``: ``service.llm.prompts``, the paper's wording (Fig. 2).
+* ``compact``: the same information as short ``key value`` fields in a fixed order,
+  about a third of the paper prompt's tokens (prompt evaluation dominates a 135M
+  model's latency on CPU, and training cost grows with the tokens).  Two derived
+  facts are stated outright because a 135M model cannot multiply reliably: the
+  constant-velocity positions ``cv`` (vx * t_k) and the target lane's centre.
+* ``guided``: compact fields for the command, the ego, its lane and the target lane,
+  the retrieved neighbours' futures aligned to the ego (as the paper prompt writes
+  them), and last the deterministic planner's proposal ``ref`` (retrieval blended
+  with a minimum-jerk lane change, ``service.planner.fallback``) in the answer's own
+  format.  The fine-tuned model learns to correct that proposal from the state (the
+  lateral speed, the distance to the target lane) instead of producing positions
+  from nothing; the shipped adapter is trained on it (``service/llm/adapters``).
+
+Every plan builder has the signature ``(obs, action, neighbours, plan_step_s,
+relative, reference=None)``; ``reference`` is the deterministic plan's three absolute
+``(x, y)`` waypoints [m] (only ``guided`` uses it, and writes ``ref none`` without).
+Positions are relative to the ego when ``relative`` is True (the local backend's
+default), absolute otherwise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+from client.models import Action, Observation, Slot
+from service.llm import prompts as paper
+from service.llm.base import ChatMessage
+from service.llm.config import PROMPT_STYLE_NAMES
+from service.llm.scene import bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
+from service.llm.schema import PLAN_POSITION_KEYS
+from service.ports import Neighbour
+
+
+#: Three absolute (x, y) waypoints [m] of the deterministic planner, at t_k = k * plan_step_s.
+Reference = Sequence[tuple[float, float]]
+
+
+class PlanMessages(Protocol):
+    def __call__(self, obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
+                 relative: bool, reference: Reference | None = None) -> list[ChatMessage]: ...
+
+
+class SafetyMessages(Protocol):
+    def __call__(self, obs: Observation) -> list[ChatMessage]: ...
+
+
+def _f(v: float) -> str:
+    return f"{v:.1f}"
+
+
+def plan_system_message(plan_step_s: float, relative: bool) -> str:
+    frame = "relative to the ego (ego at x 0, y 0)" if relative else "in absolute road coordinates"
+    keys = ", ".join(f'"{k}"' for k in PLAN_POSITION_KEYS)
+    return (f"Predict the ego vehicle's positions t1, t2, t3 = {plan_step_s:g}, {2 * plan_step_s:g}, "
+            f"{3 * plan_step_s:g} s ahead, {frame}, metres; x forward, y right (left lane = lower y). "
+            f'Answer JSON {{{keys}, "reason"}}.')
+
+
+def _vehicle(obs: Observation, slot: Slot) -> str:
+    v = obs.neighbour(slot)
+    if v is None:
+        return "none"
+    if slot in (Slot.LEFT_ALONGSIDE, Slot.RIGHT_ALONGSIDE):
+        return "yes"
+    return f"{_f(max(0.0, bumper_gap_m(obs.ego, v)))} vx {_f(v.vx_mps)}"
+
+
+_SIDE_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {  # ahead, alongside, behind
+    Action.LLC: (Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
+    Action.RLC: (Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING),
+}
+
+
+def _side(obs: Observation, action: Action) -> str:
+    if target_lane(obs, action) is None:
+        return "no lane"
+    lead, along, follow = _SIDE_SLOTS[action]
+    return f"ahead {_vehicle(obs, lead)}, alongside {_vehicle(obs, along)}, behind {_vehicle(obs, follow)}"
+
+
+def _compact_plan_user(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
+                       relative: bool, plan_step_s: float = 1.0) -> str:
+    ego, lanes = obs.ego, obs.lanes
+    x0, y0 = (0.0, 0.0) if relative else (ego.x_m, ego.y_m)
+    dy = -ego.y_m if relative else 0.0
+    sight = sight_distances(obs)
+    lane_t = target_lane(obs, action)
+    target = "none" if lane_t is None else _f(lanes.centre_y_m(lane_t) + dy)
+    cv = " ".join(_f(x0 + ego.vx_mps * k * plan_step_s) for k in range(1, 4))
+    past = "; ".join(
+        f"{nb.maneuver.value} " + " ".join(f"{_f(x0 + a)},{_f(y0 + b)}" for a, b in zip(nb.future_dx_m, nb.future_dy_m))
+        for nb in neighbours) or "none"
+    return (f"cmd {action.value}. x {_f(x0)} y {_f(y0)} vx {_f(ego.vx_mps)} vy {ego.vy_mps:.2f} "
+            f"ax {_f(ego.ax_mps2)} ay {ego.ay_mps2:.2f}. cv {cv}. "
+            f"lane {lanes.ego_lane + 1}/{lanes.n_lanes} centre y {_f(lanes.centre_y_m(lanes.ego_lane) + dy)}, "
+            f"target centre y {target}, road y {_f(lanes.markings_y_m[0] + dy)} to {_f(lanes.markings_y_m[-1] + dy)}. "
+            f"front {_f(sight.front_m)} vx {_f(sight.preceding_vx_mps)}, back {_f(sight.back_m)}. "
+            f"past {past}.")
+
+
+def compact_plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
+                          relative: bool, reference: Reference | None = None) -> list[ChatMessage]:
+    """The compact plan prompt (``reference`` is not used)."""
+    return [{"role": "system", "content": plan_system_message(plan_step_s, relative)},
+            {"role": "user", "content": _compact_plan_user(obs, action, neighbours, relative, plan_step_s)}]
+
+
+def _points(pts: Sequence[tuple[float, float]]) -> str:
+    return " ".join(f"{_f(x)},{_f(y)}" for x, y in pts)
+
+
+def _guided_plan_user(obs: Observation, action: Action, neighbours: Sequence[Neighbour], relative: bool,
+                      plan_step_s: float, reference: Reference | None) -> str:
+    ego, lanes = obs.ego, obs.lanes
+    x0, y0 = (0.0, 0.0) if relative else (ego.x_m, ego.y_m)
+    ox, oy = (ego.x_m, ego.y_m) if relative else (0.0, 0.0)  # subtracted from absolute positions
+    sight = sight_distances(obs)
+    lane_t = target_lane(obs, action)
+    target = "none" if lane_t is None else _f(lanes.centre_y_m(lane_t) - oy)
+    side = f" {'left' if action is Action.LLC else 'right'} lane: {_side(obs, action)}." \
+        if action is not Action.LK else ""
+    past = "; ".join(
+        f"{nb.maneuver.value} " + _points([(x0 + dx, y0 + dy) for dx, dy in
+                                           zip(speed_aligned_dx_m(ego, nb, plan_step_s), nb.future_dy_m)])
+        for nb in neighbours) or "none"
+    ref = "none" if reference is None else _points([(x - ox, y - oy) for x, y in reference])
+    return (f"cmd {action.value}. vx {_f(ego.vx_mps)} vy {ego.vy_mps:.2f} ax {_f(ego.ax_mps2)} "
+            f"ay {ego.ay_mps2:.2f}. lane {lanes.ego_lane + 1}/{lanes.n_lanes} centre y "
+            f"{_f(lanes.centre_y_m(lanes.ego_lane) - oy)}, target centre y {target}. "
+            f"front {_f(sight.front_m)} vx {_f(sight.preceding_vx_mps)}, back {_f(sight.back_m)}.{side} "
+            f"past {past}. ref {ref}.")
+
+
+def guided_plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
+                         relative: bool, reference: Reference | None = None) -> list[ChatMessage]:
+    """The guided plan prompt: compact state, aligned neighbours, the deterministic plan last."""
+    return [{"role": "system", "content": plan_system_message(plan_step_s, relative)},
+            {"role": "user", "content": _guided_plan_user(obs, action, neighbours, relative, plan_step_s,
+                                                          reference)}]
+
+
+def paper_plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
+                        relative: bool, reference: Reference | None = None) -> list[ChatMessage]:
+    """The paper's prompt (``service.llm.prompts``; it has no reference plan)."""
+    return paper.plan_messages(obs, action, neighbours, plan_step_s, relative)
+
+
+SAFETY_SYSTEM = ('Choose the ego vehicle\'s safe action: LLC (left lane change), RLC (right lane change) '
+                 'or LK (keep lane). Gaps in metres, speeds in m/s. Answer JSON {"action", "reason"}.')
+
+
+def safety_user_message(obs: Observation) -> str:
+    ego = obs.ego
+    sight = sight_distances(obs)
+    return (f"vx {_f(ego.vx_mps)} vy {ego.vy_mps:.2f} ax {_f(ego.ax_mps2)}. "
+            f"lane {obs.lanes.ego_lane + 1}/{obs.lanes.n_lanes}. "
+            f"front {_f(sight.front_m)} vx {_f(sight.preceding_vx_mps)}, back {_f(sight.back_m)}. "
+            f"left: {_side(obs, Action.LLC)}. right: {_side(obs, Action.RLC)}.")
+
+
+def compact_safety_messages(obs: Observation) -> list[ChatMessage]:
+    """The compact safety prompt (also the guided style's)."""
+    return [{"role": "system", "content": SAFETY_SYSTEM}, {"role": "user", "content": safety_user_message(obs)}]
+
+
+#: Prompt builders by style: (plan_messages, safety_messages).
+PROMPT_STYLES: dict[str, tuple[PlanMessages, SafetyMessages]] = {
+    "paper": (paper_plan_messages, paper.safety_messages),
+    "compact": (compact_plan_messages, compact_safety_messages),
+    "guided": (guided_plan_messages, compact_safety_messages),
+}
+
+
+def prompt_style(name: str) -> tuple[PlanMessages, SafetyMessages]:
+    """(plan_messages, safety_messages) of a style; ValueError naming the valid ones."""
+    try:
+        return PROMPT_STYLES[name]
+    except KeyError:
+        raise ValueError(f"prompt style {name!r}: choose one of {', '.join(PROMPT_STYLE_NAMES)}") from None

@@ -1,0 +1,109 @@
+"""Prompt styles: what each one writes, that the planner and the safety layer send the backend's
+style, and how the style is chosen (config, the adapter's card)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+
+from client.models import Action, Slot
+from service.llm.base import LLMTask
+from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
+from service.llm.prompt_styles import PROMPT_STYLES, guided_plan_messages, prompt_style
+from service.planner import plan_trajectory
+from service.planner.config import PlannerConfig
+from service.planner.fallback import fallback_plan
+from service.safety import safety_check
+from tests.service.llm.helpers import ScriptedBackend, car, neighbour, obs, plan_json
+
+
+def test_every_style_is_registered_and_unknown_ones_are_refused() -> None:
+    assert tuple(PROMPT_STYLES) == PROMPT_STYLE_NAMES
+    with pytest.raises(ValueError, match="choose one of paper, compact, guided"):
+        prompt_style("verbose")
+    with pytest.raises(ValueError, match="LLMConfig.prompt_style"):
+        LLMConfig(prompt_style="verbose")
+
+
+def test_guided_prompt_writes_the_reference_plan_relative_to_the_ego() -> None:
+    o = obs(lane=1, x=500.0)
+    ref = [(530.0, o.ego.y_m - 0.4), (560.0, o.ego.y_m - 1.6), (590.0, o.ego.y_m - 3.0)]
+    user = guided_plan_messages(o, Action.LLC, [neighbour(Action.LLC, dy=-3.5)], 1.0, True, reference=ref)[1]
+    assert user["content"].endswith("ref 30.0,-0.4 60.0,-1.6 90.0,-3.0.")
+    assert user["content"].startswith("cmd LLC. vx 30.0")
+    assert "past LLC 30.0,-0.7 60.0,-2.1 90.0,-3.5" in user["content"]  # speed-aligned, like the answer
+    absolute = guided_plan_messages(o, Action.LLC, [], 1.0, False, reference=ref)[1]["content"]
+    assert f"ref 530.0,{o.ego.y_m - 0.4:.1f}" in absolute and "past none" in absolute
+    assert guided_plan_messages(o, Action.LK, [], 1.0, True)[1]["content"].endswith("ref none.")
+
+
+def test_guided_prompt_names_the_target_lane_traffic() -> None:
+    left_y = 21.2
+    o = obs(lane=1, surrounding=[car(Slot.LEFT_PRECEDING, 30.0, left_y, 32.0),
+                                 car(Slot.LEFT_FOLLOWING, -25.0, left_y, 28.0)])
+    user = guided_plan_messages(o, Action.LLC, [], 1.0, True)[1]["content"]
+    assert "left lane: ahead 25.5 vx 32.0, alongside none, behind 20.5 vx 28.0." in user
+    assert "left lane" not in guided_plan_messages(o, Action.LK, [], 1.0, True)[1]["content"]
+    edge = obs(lane=0)
+    assert "left lane: no lane." in guided_plan_messages(edge, Action.LLC, [], 1.0, True)[1]["content"]
+
+
+def test_planner_sends_the_backends_style_with_the_deterministic_plan() -> None:
+    o = obs(lane=1)
+    nbs = [neighbour(Action.RLC, dy=3.8)]
+    cfg = PlannerConfig()
+    backend = ScriptedBackend(lambda task, msgs: plan_json(o, (30, 60, 90), (0.5, 1.8, 3.2), True),
+                              prompt_style="guided")
+    out = plan_trajectory(o, Action.RLC, nbs, backend, cfg)
+    assert out.source.value == "llm"
+    det = fallback_plan(o, Action.RLC, nbs, cfg)
+    task, messages = backend.calls[0]
+    assert task is LLMTask.PLAN
+    assert messages == guided_plan_messages(o, Action.RLC, nbs, cfg.plan_step_s, True,
+                                            reference=list(zip(det.xs_m, det.ys_m)))
+    paper = ScriptedBackend(lambda task, msgs: plan_json(o, (30, 60, 90), (0.5, 1.8, 3.2), True))
+    plan_trajectory(o, Action.RLC, nbs, paper, cfg)
+    assert paper.calls[0][1] == prompt_style("paper")[0](o, Action.RLC, nbs, cfg.plan_step_s, True)
+
+
+def test_safety_layer_sends_the_backends_style() -> None:
+    o = obs(lane=1)
+    backend = ScriptedBackend('{"action": "LLC", "reason": "LLC: left lane free"}', prompt_style="compact")
+    safety_check(o, Action.LLC, backend, PlannerConfig())
+    assert backend.calls[0][1] == prompt_style("compact")[1](o)
+
+
+def _adapter(folder: Path, card: object | None) -> Path:
+    """A copy of the shipped adapter in ``folder``, with ``card`` (JSON, or raw text) beside it."""
+    from service.llm.finetune.backend import default_adapter_path
+
+    folder.mkdir()
+    path = folder / "tuned.gguf"
+    path.write_bytes(default_adapter_path().read_bytes())
+    if card is not None:
+        path.with_suffix(".json").write_text(card if isinstance(card, str) else json.dumps(card))
+    return path
+
+
+def test_adapter_card_names_the_prompt_style(tmp_path: Path) -> None:
+    from service.llm.finetune.backend import adapter_prompt_style
+
+    assert adapter_prompt_style(_adapter(tmp_path / "no-card", None)) == "paper"
+    assert adapter_prompt_style(_adapter(tmp_path / "guided", {"prompt_style": "guided"})) == "guided"
+    with pytest.raises(ValueError, match="prompt_style 'verbose'"):
+        adapter_prompt_style(_adapter(tmp_path / "bad-style", {"prompt_style": "verbose"}))
+    with pytest.raises(ValueError, match="not a JSON object"):
+        adapter_prompt_style(_adapter(tmp_path / "bad-json", "[1, 2"))
+
+
+def test_settings_select_the_prompt_style(monkeypatch: pytest.MonkeyPatch) -> None:
+    from service.settings import Settings
+
+    monkeypatch.setenv("HIGHWAYLLM_LLM_PROMPT_STYLE", "guided")
+    assert Settings().llm_prompt_style == "guided"
+    monkeypatch.setenv("HIGHWAYLLM_LLM_PROMPT_STYLE", "verbose")
+    with pytest.raises(ValidationError, match="llm_prompt_style"):
+        Settings()

@@ -20,7 +20,9 @@ against the maneuver the driver took, and against the gap-acceptance rule
 else LK).
 
 Planners: constant velocity, the deterministic planner (backend none), and the local
-model base / tuned (LoRA adapter) with the paper's prompt and the compact prompt.
+model base / tuned (LoRA adapter) with a prompt style of ``service.llm.prompt_styles``
+(the guided prompt carries the deterministic plan, as /plan sends it).  Served plans are
+also compared case by case with the deterministic planner's.
 
     .venv/bin/python bench/llm_finetune.py --quick          # ~5-10 min on 2 shared cores
     .venv/bin/python bench/llm_finetune.py --adapter runs/llm/adapter.gguf
@@ -94,6 +96,15 @@ def _summary(errs: list[np.ndarray]) -> str:
     rmse = np.sqrt(np.mean(e ** 2, axis=0))
     return (f"RMSE@1/2/3 {rmse[0]:5.2f} {rmse[1]:5.2f} {rmse[2]:5.2f}  ADE {e.mean():5.2f}  "
             f"FDE {e[:, -1].mean():5.2f}  (n={len(e)})")
+
+
+def _paired(errs: list[np.ndarray], baseline: list[np.ndarray]) -> str:
+    """Per-case comparison of served plans with the deterministic planner on the same cases:
+    the median of the per-case ADE differences [m] and how many cases each one wins."""
+    d = np.array([e.mean() - b.mean() for e, b in zip(errs, baseline)])
+    return (f"vs deterministic, per case: median ADE difference {np.median(d):+.2f} m, better in "
+            f"{int(np.sum(d < -0.005))}, worse in {int(np.sum(d > 0.005))}, tied in "
+            f"{int(np.sum(np.abs(d) <= 0.005))} of {len(d)}")
 
 
 def cases_from(recordings, kb, n_per_maneuver: int, maneuvers, seed: int) -> list[Case]:
@@ -181,8 +192,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plan-per-maneuver", type=int, default=25, help="held-out LLC and RLC windows each")
     ap.add_argument("--safety-per-maneuver", type=int, default=15, help="held-out LLC, RLC, LK windows each")
     ap.add_argument("--adapter", type=Path, default=None, help="GGUF LoRA adapter (default: the shipped one)")
-    ap.add_argument("--configs", default="base:paper,tuned:compact,base:compact,tuned:paper",
-                    help="model:prompt pairs to run (default: all four)")
+    ap.add_argument("--configs", default="tuned:guided,base:guided,base:paper",
+                    help="model:prompt pairs to run, prompt in paper|compact|guided "
+                         "(default: tuned:guided,base:guided,base:paper)")
     ap.add_argument("--timeout-s", type=float, default=60.0, help="bench deadline per LLM call [s]")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
@@ -236,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'':28s} parsed {st.parsed}/{st.n}  served: {_summary(st.errors_served)}")
         print(f"{'':28s} latency p50 {np.median(lat):6.0f} ms  p90 {np.percentile(lat, 90):6.0f} ms  "
               f"> deadline {over}/{len(lat)}; failed checks {st.failed}")
+        print(f"{'':28s} {_paired(st.errors_served, det)}")
         for r in st.reasons:
             print(f"{'':28s} reason: {r}")
         safety_rows[label] = run_safety(safety_cases, b, style, cfg, args.timeout_s)

@@ -11,7 +11,7 @@ pytestmark = [pytest.mark.llm, pytest.mark.slow]
 
 def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     from service.llm.config import LLMConfig
-    from service.llm.finetune.backend import TunedLocalBackend, default_adapter_path
+    from service.llm.finetune.backend import TunedLocalBackend, adapter_prompt_style, default_adapter_path
     from service.llm.schema import parse_safety_answer
     from service.retrieval.windows import observation_at
     from sim.data.highd import read_recording
@@ -25,8 +25,9 @@ def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     obs = observation_at(rec, vid, frame)
     backend = TunedLocalBackend(LLMConfig(n_threads=1, timeout_s=120.0))
     try:
-        assert backend.prompt_style == "paper" and backend.relative_positions
-        reply = backend.generate(LLMTask.SAFETY, backend.safety_messages(obs))  # the paper prompt it learned
+        # the style its card names, the one it was trained on
+        assert backend.prompt_style == adapter_prompt_style(path) == "guided" and backend.relative_positions
+        reply = backend.generate(LLMTask.SAFETY, backend.safety_messages(obs))
         answer = parse_safety_answer(reply.text)
         assert answer.reason.startswith(f"{answer.action.value}:")  # the trained reason format
     finally:

@@ -30,17 +30,13 @@ from dataclasses import dataclass, field
 from client.models import Action, LLMUsage, Observation, PlanSource, Slot
 from service.llm.base import LLMBackend, LLMError, LLMTask
 from service.llm.prompt_styles import prompt_style
-from service.llm.scene import bumper_gap_m, target_lane
+from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from service.llm.schema import parse_safety_answer
 from service.planner import usage_of
 from service.planner.config import PlannerConfig
 
 log = logging.getLogger(__name__)
 
-_TARGET_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {  # leader, alongside, follower
-    Action.LLC: (Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
-    Action.RLC: (Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING),
-}
 
 
 @dataclass(frozen=True)
@@ -72,7 +68,7 @@ def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig) -> GapA
     if target_lane(obs, action) is None:
         return GapAcceptance(False, f"there is no lane for {action.value}")
     ego = obs.ego
-    lead_slot, along_slot, follow_slot = _TARGET_SLOTS[action]
+    lead_slot, along_slot, follow_slot = TARGET_LANE_SLOTS[action]
     if obs.neighbour(along_slot) is not None:
         return GapAcceptance(False, "a vehicle is alongside in the target lane")
     lead = obs.neighbour(lead_slot)

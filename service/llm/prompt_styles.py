@@ -30,7 +30,7 @@ from client.models import Action, Observation, Slot
 from service.llm import prompts as paper
 from service.llm.base import ChatMessage
 from service.llm.config import PROMPT_STYLE_NAMES
-from service.llm.scene import bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
+from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 from service.llm.schema import PLAN_POSITION_KEYS
 from service.ports import Neighbour
 
@@ -69,16 +69,12 @@ def _vehicle(obs: Observation, slot: Slot) -> str:
     return f"{_f(max(0.0, bumper_gap_m(obs.ego, v)))} vx {_f(v.vx_mps)}"
 
 
-_SIDE_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {  # ahead, alongside, behind
-    Action.LLC: (Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
-    Action.RLC: (Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING),
-}
 
 
 def _side(obs: Observation, action: Action) -> str:
     if target_lane(obs, action) is None:
         return "no lane"
-    lead, along, follow = _SIDE_SLOTS[action]
+    lead, along, follow = TARGET_LANE_SLOTS[action]
     return f"ahead {_vehicle(obs, lead)}, alongside {_vehicle(obs, along)}, behind {_vehicle(obs, follow)}"
 
 

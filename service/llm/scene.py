@@ -8,6 +8,13 @@ from client.models import RADAR_RANGE_M, Action, EgoState, Observation, Slot, Su
 from service.ports import Neighbour
 
 
+#: The slots of the target lane of a lane change: (leader, alongside, follower).
+TARGET_LANE_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {
+    Action.LLC: (Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
+    Action.RLC: (Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING),
+}
+
+
 def target_lane(obs: Observation, action: Action) -> int | None:
     """Index of the lane ``action`` leads to, or None when that lane does not exist."""
     lane = obs.lanes.ego_lane + {Action.LLC: -1, Action.RLC: 1, Action.LK: 0}[action]

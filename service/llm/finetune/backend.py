@@ -8,8 +8,9 @@
   ``llama_cpp.Llama(lora_path=...)`` does), at scale ``lora_scale``;
 * ``prompt_style``: the style of prompts it is sent (``service.llm.prompt_styles``):
   the argument, else ``LLMConfig.prompt_style``, else the style the adapter was
-  trained on (its JSON card, ``adapter_prompt_style``), else ``paper``;
-  ``plan_messages`` / ``safety_messages`` are that style's builders.
+  trained on (its JSON card, ``read_adapter_card``), else ``paper``;
+  ``plan_messages`` / ``safety_messages`` are that style's builders;
+* ``relative_positions`` from the card too, unless ``LLMConfig.relative_positions`` is set.
 
 ``default_adapter_path()`` is the adapter shipped in ``service/llm/adapters``.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
@@ -57,19 +59,35 @@ def attach_lora(llm: object, lora_path: Path, scale: float = 1.0) -> object:
     return adapter
 
 
-def adapter_prompt_style(lora_path: Path) -> str:
-    """The prompt style an adapter was trained on: ``prompt_style`` of the JSON card beside it
-    (``<name>.json``, written by ``highwayllm train llm``), else ``paper``; ValueError on a bad card."""
+@dataclass(frozen=True)
+class AdapterCard:
+    """What an adapter's JSON card (``<name>.json`` beside the GGUF) tells the service."""
+
+    prompt_style: str = "paper"  # the prompts it was trained on
+    relative: bool = True  # positions relative to the ego in those prompts and answers
+
+
+def read_adapter_card(lora_path: Path) -> AdapterCard:
+    """The card written by ``highwayllm train llm``; the defaults when there is none; ValueError
+    on a bad card."""
     card = lora_path.with_suffix(".json")
     if not card.is_file():
-        return "paper"
+        return AdapterCard()
     try:
-        style = json.loads(card.read_text()).get("prompt_style", "paper")
+        d = json.loads(card.read_text())
+        style, relative = d.get("prompt_style", "paper"), d.get("relative", True)
     except (json.JSONDecodeError, AttributeError) as exc:
         raise ValueError(f"adapter card {str(card)!r} is not a JSON object: {exc}") from exc
     if style not in PROMPT_STYLE_NAMES:
         raise ValueError(f"adapter card {str(card)!r}: prompt_style {style!r} is not one of {PROMPT_STYLE_NAMES}")
-    return str(style)
+    if not isinstance(relative, bool):
+        raise ValueError(f"adapter card {str(card)!r}: relative must be true or false, got {relative!r}")
+    return AdapterCard(prompt_style=str(style), relative=relative)
+
+
+def adapter_prompt_style(lora_path: Path) -> str:
+    """The prompt style an adapter was trained on (its card), else ``paper``."""
+    return read_adapter_card(lora_path).prompt_style
 
 
 class TunedLocalBackend(LocalBackend):
@@ -80,10 +98,13 @@ class TunedLocalBackend(LocalBackend):
         self.lora_path = Path(lora_path) if lora_path is not None else default_adapter_path()
         if not self.lora_path.is_file():
             raise ValueError(f"LoRA adapter {str(self.lora_path)!r}: no such file")
-        style = prompt_style or cfg.prompt_style or adapter_prompt_style(self.lora_path)
+        card = read_adapter_card(self.lora_path)
+        style = prompt_style or cfg.prompt_style or card.prompt_style
         self.plan_messages, self.safety_messages = _prompt_style(style)
         super().__init__(cfg)
         self.prompt_style = style
+        if cfg.relative_positions is None:  # the frame the adapter was trained in
+            self.relative_positions = card.relative
         for llm in self._llms.values():
             attach_lora(llm, self.lora_path, lora_scale)
         self.model = f"{self.model}+{self.lora_path.name.removesuffix('.gguf')}"

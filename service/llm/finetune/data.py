@@ -50,7 +50,7 @@ from tqdm import tqdm
 from client.models import ACTION_ORDER, Action, Observation, Slot
 from service.llm.base import ChatMessage, LLMTask
 from service.llm.prompt_styles import PROMPT_STYLE_NAMES, prompt_style
-from service.llm.scene import bumper_gap_m, target_lane
+from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from service.llm.schema import PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS
 from service.planner.config import PlannerConfig
 from service.planner.fallback import fallback_plan
@@ -63,10 +63,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-_TARGET_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {  # leader, alongside, follower
-    Action.LLC: (Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
-    Action.RLC: (Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING),
-}
 _SIDE = {Action.LLC: "left", Action.RLC: "right"}
 
 
@@ -148,7 +144,7 @@ def _gap_text(obs: Observation, slot: Slot, where: str) -> str:
 
 
 def _target_lane_text(obs: Observation, action: Action) -> str:
-    lead, along, follow = _TARGET_SLOTS[action]
+    lead, along, follow = TARGET_LANE_SLOTS[action]
     if target_lane(obs, action) is None:
         return f"no {_SIDE[action]} lane"
     alongside = ", vehicle alongside" if obs.neighbour(along) is not None else ""
@@ -170,7 +166,7 @@ def safety_reason(obs: Observation, action: Action) -> str:
     if action is Action.LK:
         sides = []
         for a in (Action.LLC, Action.RLC):
-            lead, along, follow = _TARGET_SLOTS[a]
+            lead, along, follow = TARGET_LANE_SLOTS[a]
             if target_lane(obs, a) is None:
                 sides.append(f"no {_SIDE[a]} lane")
             elif obs.neighbour(along) is not None:

@@ -99,6 +99,15 @@ def test_adapter_card_names_the_prompt_style(tmp_path: Path) -> None:
         adapter_prompt_style(_adapter(tmp_path / "bad-json", "[1, 2"))
 
 
+def test_adapter_card_names_the_frame(tmp_path: Path) -> None:
+    from service.llm.finetune.backend import AdapterCard, read_adapter_card
+
+    path = _adapter(tmp_path / "absolute", {"prompt_style": "compact", "relative": False})
+    assert read_adapter_card(path) == AdapterCard(prompt_style="compact", relative=False)
+    with pytest.raises(ValueError, match="relative must be true or false"):
+        read_adapter_card(_adapter(tmp_path / "bad-frame", {"relative": "yes"}))
+
+
 def test_settings_select_the_prompt_style(monkeypatch: pytest.MonkeyPatch) -> None:
     from service.settings import Settings
 

@@ -119,7 +119,7 @@ def test_train_llm_cli_writes_an_adapter_with_its_card(tmp_path) -> None:
     assert len((out / "examples.jsonl").read_text().splitlines()) == 6
     backend = TunedLocalBackend(LLMConfig(n_threads=1), lora_path=out / "adapter.gguf")
     try:
-        assert backend.prompt_style == "guided"
+        assert backend.prompt_style == "guided" and backend.relative_positions is True
         assert TunedLocalBackend(LLMConfig(n_threads=1, prompt_style="paper"),
                                  lora_path=out / "adapter.gguf").prompt_style == "paper"  # config wins
     finally:

@@ -18,6 +18,10 @@ base built from the training recordings only, filtered by that maneuver.
     .venv/bin/python bench/llm.py --quick --timeout-s 60 --cache-repeats 0   # answer quality without
                                                   # the deadline (a loaded machine makes every answer late)
 
+The base model against the fine-tuned one (LoRA adapter, guided prompt) on held-out
+lane changes, with the deterministic planner and constant velocity beside them, is
+bench/llm_finetune.py.
+
 Latencies are wall clock of the in-process functions (what the endpoint adds on
 top is in bench/service.py).  The machine is shared: the load average is printed
 before and after; compare rows of one run only.

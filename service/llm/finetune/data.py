@@ -250,10 +250,13 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
         safety_idx = rng.permutation(np.flatnonzero(pool))[:cfg.safety_per_maneuver]
         rest = of_action.copy()
         rest[safety_idx] = False
-        safety = [Example(task=LLMTask.SAFETY, messages=safety_fn(obs), answer=safety_answer(obs, action),
-                          maneuver=action, source=windows.source(int(i)))
-                  for i in safety_idx for obs in [_observation(windows, int(i), folds)]]
-        plan, rejected = [], 0
+        safety: list[Example] = []
+        for i in safety_idx:
+            obs = _observation(windows, int(i), folds)
+            safety.append(Example(task=LLMTask.SAFETY, messages=safety_fn(obs), answer=safety_answer(obs, action),
+                                  maneuver=action, source=windows.source(int(i))))
+        plan: list[Example] = []
+        rejected = 0
         bar = tqdm(total=cfg.plan_per_maneuver, desc=f"plan examples {action.value}", unit="ex",
                    disable=not progress)
         for i in rng.permutation(np.flatnonzero(rest)):

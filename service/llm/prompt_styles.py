@@ -48,6 +48,10 @@ class SafetyMessages(Protocol):
     def __call__(self, obs: Observation) -> list[ChatMessage]: ...
 
 
+def _chat(system: str, user: str) -> list[ChatMessage]:
+    return [{"role": "system", "content": system}, {"role": "user", "content": user}]
+
+
 def _f(v: float) -> str:
     return f"{v:.1f}"
 
@@ -101,8 +105,8 @@ def _compact_plan_user(obs: Observation, action: Action, neighbours: Sequence[Ne
 def compact_plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
                           relative: bool, reference: Reference | None = None) -> list[ChatMessage]:
     """The compact plan prompt (``reference`` is not used)."""
-    return [{"role": "system", "content": plan_system_message(plan_step_s, relative)},
-            {"role": "user", "content": _compact_plan_user(obs, action, neighbours, relative, plan_step_s)}]
+    return _chat(plan_system_message(plan_step_s, relative),
+                 _compact_plan_user(obs, action, neighbours, relative, plan_step_s))
 
 
 def _points(pts: Sequence[tuple[float, float]]) -> str:
@@ -134,9 +138,8 @@ def _guided_plan_user(obs: Observation, action: Action, neighbours: Sequence[Nei
 def guided_plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
                          relative: bool, reference: Reference | None = None) -> list[ChatMessage]:
     """The guided plan prompt: compact state, aligned neighbours, the deterministic plan last."""
-    return [{"role": "system", "content": plan_system_message(plan_step_s, relative)},
-            {"role": "user", "content": _guided_plan_user(obs, action, neighbours, relative, plan_step_s,
-                                                          reference)}]
+    return _chat(plan_system_message(plan_step_s, relative),
+                 _guided_plan_user(obs, action, neighbours, relative, plan_step_s, reference))
 
 
 def paper_plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
@@ -160,7 +163,7 @@ def safety_user_message(obs: Observation) -> str:
 
 def compact_safety_messages(obs: Observation) -> list[ChatMessage]:
     """The compact safety prompt (also the guided style's)."""
-    return [{"role": "system", "content": SAFETY_SYSTEM}, {"role": "user", "content": safety_user_message(obs)}]
+    return _chat(SAFETY_SYSTEM, safety_user_message(obs))
 
 
 #: Prompt builders by style: (plan_messages, safety_messages).

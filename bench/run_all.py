@@ -32,6 +32,7 @@ BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
     "service": ("service.py", ["--quick"], []),
     "load": ("load.py", ["--quick"], []),
     "llm": ("llm.py", ["--quick"], []),
+    "llm_quant": ("llm_quant.py", ["--repeats", "1"], []),
 }
 
 

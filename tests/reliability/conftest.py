@@ -108,30 +108,7 @@ class PasswordRedis(RedisServer):
     """A redis-server of our own that needs a password (``requirepass``)."""
 
     def __init__(self, workdir: Path, password: str) -> None:
-        super().__init__(workdir)
-        self.password = password
-
-    @property
-    def url(self) -> str:
-        return f"redis://:{self.password}@127.0.0.1:{self.port}/0"
-
-    def start(self) -> None:
-        import redis
-
-        self.proc = subprocess.Popen(
-            [self.binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
-             "--requirepass", self.password, "--dir", str(self.workdir),
-             "--logfile", str(self.workdir / "redis.log")], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        client = redis.Redis(port=self.port, password=self.password, socket_timeout=0.2, socket_connect_timeout=0.2)
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
-            try:
-                if client.ping():
-                    client.close()
-                    return
-            except redis.RedisError:
-                time.sleep(0.02)
-        raise RuntimeError(f"redis-server on port {self.port} did not start; see {self.workdir / 'redis.log'}")
+        super().__init__(workdir, password=password)
 
 
 # --- a fake OpenAI-compatible LLM server -------------------------------------------------------
@@ -249,8 +226,9 @@ class FakeLLMServer:
         self._thread.join(timeout=10)
 
 
-@pytest.fixture
-def fake_llm() -> Iterator[FakeLLMServer]:
+@pytest.fixture(scope="module")
+def llm_server() -> Iterator[FakeLLMServer]:
+    """A fake LLM server shared by a module's tests (and the service process they start)."""
     server = FakeLLMServer()
     try:
         yield server

@@ -195,15 +195,6 @@ def test_redis_outage_mid_run(own_redis: RedisServer, kb_dir: Path, tmp_path: Pa
 
 
 @pytest.fixture(scope="module")
-def llm_server() -> Iterator[FakeLLMServer]:
-    server = FakeLLMServer()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
-@pytest.fixture(scope="module")
 def llm_service(llm_server: FakeLLMServer, kb_dir: Path,
                 tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServiceProcess]:
     service = ServiceProcess(tmp_path_factory.mktemp("llm-faults"), {

@@ -49,15 +49,6 @@ Body = dict[str, Any]
 
 
 @pytest.fixture(scope="module")
-def llm_server() -> Iterator[FakeLLMServer]:
-    server = FakeLLMServer()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
-@pytest.fixture(scope="module")
 def service(llm_server: FakeLLMServer, kb_dir: Path,
             tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServiceProcess]:
     proc = ServiceProcess(tmp_path_factory.mktemp("security"), {

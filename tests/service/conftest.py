@@ -41,25 +41,28 @@ def free_port() -> int:
 class RedisServer:
     """A redis-server of our own on a free port, which a test may stop and restart."""
 
-    def __init__(self, workdir: Path) -> None:
+    def __init__(self, workdir: Path, password: str | None = None) -> None:
         binary = shutil.which("redis-server")
         if binary is None:
             pytest.fail("redis-server is not installed (scripts/redis.sh installs Debian's redis-server)")
         self.binary = binary
         self.port = free_port()
         self.workdir = workdir
+        self.password = password  # requirepass when set
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
     def url(self) -> str:
-        return f"redis://127.0.0.1:{self.port}/0"
+        auth = f":{self.password}@" if self.password else ""
+        return f"redis://{auth}127.0.0.1:{self.port}/0"
 
     def start(self) -> None:
+        auth = ["--requirepass", self.password] if self.password else []
         self.proc = subprocess.Popen(
             [self.binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "", "--appendonly", "no",
-             "--dir", str(self.workdir), "--logfile", str(self.workdir / "redis.log")],
+             *auth, "--dir", str(self.workdir), "--logfile", str(self.workdir / "redis.log")],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        client = redis.Redis(port=self.port, socket_timeout=0.2, socket_connect_timeout=0.2)
+        client = redis.Redis(port=self.port, password=self.password, socket_timeout=0.2, socket_connect_timeout=0.2)
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
             try:

@@ -20,6 +20,8 @@ from urllib.parse import urlsplit
 from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from service.llm.config import PromptStyle
+
 log = logging.getLogger(__name__)
 
 ENV_PREFIX = "HIGHWAYLLM_"
@@ -66,7 +68,7 @@ class Settings(BaseSettings):
     llm_lora_path: Path | None = Field(
         default=None, description="GGUF LoRA adapter on top of the local model (the fine-tuned planner: "
                                   "service/llm/adapters/smollm2-135m-highway-lora.gguf); None = base model.")
-    llm_prompt_style: Literal["paper", "compact", "guided"] | None = Field(
+    llm_prompt_style: PromptStyle | None = Field(
         default=None, description="Prompt style (service.llm.prompt_styles); None = the LoRA adapter's own "
                                   "(its JSON card), else paper.")
     llm_threads: int = Field(default=1, ge=1, le=64, description="llama.cpp threads.")
@@ -166,6 +168,11 @@ class Settings(BaseSettings):
         if self.llm_lora_path is not None and self.llm_backend != "local":
             raise ValueError(f"HIGHWAYLLM_LLM_LORA_PATH needs HIGHWAYLLM_LLM_BACKEND=local, not {self.llm_backend!r}")
         return self
+
+    @property
+    def llm_deadline_s(self) -> float:
+        """How long a route waits for LLM work before the fallback answers [s]."""
+        return self.llm_timeout_s + self.llm_deadline_margin_s
 
     def check_artifacts(self) -> None:
         """Fail fast, naming the path and the command that builds it, when an artefact is missing."""

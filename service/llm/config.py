@@ -5,12 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 BACKENDS: tuple[str, ...] = ("local", "openai", "none")
 #: Prompt styles (``service.llm.prompt_styles``): the paper's wording, compact fields, compact
 #: fields + the deterministic plan (what the shipped LoRA adapter was trained on).
-PROMPT_STYLE_NAMES: tuple[str, ...] = ("paper", "compact", "guided")
+PromptStyle = Literal["paper", "compact", "guided"]
+PROMPT_STYLE_NAMES: tuple[str, ...] = get_args(PromptStyle)
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,7 @@ class LLMConfig:
     lora_path: Path | None = None
     #: Prompt style of plan and safety prompts; None = the LoRA adapter's own (its JSON card
     #: beside the GGUF names the style it was trained on), else ``paper``.
-    prompt_style: str | None = None
+    prompt_style: PromptStyle | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:

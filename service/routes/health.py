@@ -25,7 +25,8 @@ class ReadyResponse(BaseModel):
     status: Literal["ready", "degraded"] = Field(description="degraded when any enabled part is down.")
     parts: dict[str, PartState] = Field(description="State of redis, llm, kb and policy.")
     down: list[str] = Field(description="The parts that are down.")
-    versions: dict[str, str] = Field(description="Policy and knowledge-base versions, LLM backend, model and prompt style.")
+    versions: dict[str, str] = Field(
+        description="Policy and knowledge-base versions, LLM backend, model and prompt style.")
 
 
 @router.get("/", include_in_schema=False)

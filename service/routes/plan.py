@@ -109,8 +109,7 @@ async def plan(request: Annotated[PlanRequest, Body(openapi_examples=openapi_exa
         t = time.perf_counter()
         # The LLM in its own pool, under a hard deadline (service.routes.deadline).
         outcome, _ = await with_llm_deadline(
-            services.llm_pool, services.settings.llm_timeout_s + services.settings.llm_deadline_margin_s,
-            services.backend, _planner(services, obs, result))
+            services.llm_pool, services.settings.llm_deadline_s, services.backend, _planner(services, obs, result))
         result.stages_ms["planner"] = elapsed_ms(t)
     for name, ms in outcome.timings_ms.items():
         result.stages_ms[f"planner.{name}"] = float(ms)

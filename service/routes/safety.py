@@ -43,8 +43,7 @@ async def safety_check(
         t = time.perf_counter()
         # The LLM in its own pool, under a hard deadline (service.routes.deadline).
         outcome, _ = await with_llm_deadline(
-            services.llm_pool, services.settings.llm_timeout_s + services.settings.llm_deadline_margin_s,
-            services.backend, work)
+            services.llm_pool, services.settings.llm_deadline_s, services.backend, work)
         safety_ms = elapsed_ms(t)
     m = services.metrics
     m.actions.labels("/safety-check", outcome.executed_action.value).inc()

@@ -124,7 +124,7 @@ def test_health_and_readiness(client: TestClient) -> None:
     body = r.json()
     assert body["status"] == "ready" and body["down"] == []
     assert body["parts"] == {"redis": "ok", "llm": "ok", "kb": "ok", "policy": "ok"}
-    assert body["versions"]["llm_backend"] == "none"
+    assert body["versions"]["llm_backend"] == "none" and body["versions"]["llm_prompt_style"] == "paper"
 
 
 def test_openapi_examples_work_when_sent(client: TestClient) -> None:

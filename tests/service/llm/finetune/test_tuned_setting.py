@@ -22,6 +22,8 @@ def test_lora_path_selects_the_tuned_backend() -> None:
     try:
         assert "+" not in base.model
         assert tuned.model == f"{base.model}+{adapter.stem}"
+        # the shipped adapter's card selects the prompts it was trained on
+        assert (base.prompt_style, tuned.prompt_style) == ("paper", "guided")
     finally:
         base.close()
         tuned.close()

@@ -53,5 +53,5 @@ def speed_aligned_dx_m(ego: EgoState, nb: Neighbour, plan_step_s: float) -> tupl
     neighbour's speed is its stored state ``vx_mps``, else its first-step mean speed.
     """
     v_nb = float(nb.state.get("vx_mps", 0.0)) or (nb.future_dx_m[0] / plan_step_s if nb.future_dx_m else 0.0)
-    return tuple(ego.vx_mps * t + (dx - v_nb * t)
-                 for t, dx in ((k * plan_step_s, dx) for k, dx in enumerate(nb.future_dx_m, start=1)))
+    ts = (k * plan_step_s for k in range(1, len(nb.future_dx_m) + 1))
+    return tuple(ego.vx_mps * t + (dx - v_nb * t) for t, dx in zip(ts, nb.future_dx_m))

@@ -3,8 +3,9 @@
 Each schema exists twice, kept in step by construction here: as a JSON schema (the
 OpenAI ``tools`` parameters, or ``response_format``) and as a GBNF grammar for
 llama.cpp.  The grammar is stricter than the JSON schema: fixed key order, numbers
-with at most 5 integer digits and 2 decimals, a bounded reason in plain prose; that keeps a small
-model's answer short (fewer generated tokens = lower latency) and always parseable.
+with at most 5 integer digits and 2 decimals, a bounded reason in plain prose; that
+keeps a small model's answer short (fewer generated tokens = lower latency) and always
+parseable.
 """
 
 from __future__ import annotations

@@ -108,6 +108,11 @@ class LaneGeometry(_Strict):
         """Lateral position of a lane's centre line [m]."""
         return (self.markings_y_m[lane] + self.markings_y_m[lane + 1]) / 2.0
 
+    def target_lane(self, action: Action) -> int | None:
+        """Index of the lane ``action`` leads to from the ego lane, or None when it does not exist."""
+        lane = self.ego_lane + {Action.LLC: -1, Action.RLC: 1, Action.LK: 0}[action]
+        return lane if 0 <= lane < self.n_lanes else None
+
 
 class Observation(_Strict):
     """What the ego's sensors report at one decision tick."""

@@ -17,8 +17,7 @@ TARGET_LANE_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {
 
 def target_lane(obs: Observation, action: Action) -> int | None:
     """Index of the lane ``action`` leads to, or None when that lane does not exist."""
-    lane = obs.lanes.ego_lane + {Action.LLC: -1, Action.RLC: 1, Action.LK: 0}[action]
-    return lane if 0 <= lane < obs.lanes.n_lanes else None
+    return obs.lanes.target_lane(action)
 
 
 def bumper_gap_m(ego: EgoState, other: SurroundingVehicle) -> float:

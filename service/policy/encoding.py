@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from client.models import ACTION_ORDER, RADAR_RANGE_M, Action, Observation, Slot, SurroundingVehicle
+from client.models import ACTION_ORDER, RADAR_RANGE_M, Observation, Slot, SurroundingVehicle
 
 OBS_VERSION = "obs-v1"
 """Identifier of the layout and scales below; stored in every checkpoint."""
@@ -122,9 +122,7 @@ def encode(obs: Observation, norm: Normalisation = NORMALISATION) -> np.ndarray:
 
 def action_mask(obs: Observation) -> np.ndarray:
     """Boolean mask over ``ACTION_ORDER``: False where the target lane does not exist."""
-    lane = obs.lanes.ego_lane
-    valid = {Action.LLC: lane > 0, Action.RLC: lane < obs.lanes.n_lanes - 1, Action.LK: True}
-    return np.array([valid[a] for a in ACTION_ORDER], dtype=bool)
+    return np.array([obs.lanes.target_lane(a) is not None for a in ACTION_ORDER], dtype=bool)
 
 
 def normalisation_config(norm: Normalisation = NORMALISATION) -> dict[str, float]:

@@ -88,15 +88,6 @@ class Decision:
 Driver = Callable[[Observation, Action | None], Decision]
 
 
-def feasible(obs: Observation, action: Action) -> bool:
-    """Whether the lane ``action`` leads to exists (LK always does)."""
-    if action is Action.LLC:
-        return obs.lanes.ego_lane > 0
-    if action is Action.RLC:
-        return obs.lanes.ego_lane < obs.lanes.n_lanes - 1
-    return True
-
-
 def _timed(fn: Callable[[], T]) -> tuple[T, float]:
     """``fn()`` and its wall-clock duration [ms]."""
     t0 = time.perf_counter()
@@ -115,7 +106,7 @@ def service_driver(mode: Mode, client: HighwayClient) -> Driver:
         # The paper plans explicitly only for lane changes (LK keeps IDM + PID); while a
         # change is under way and the DQN says LK, the LLM keeps planning that change.
         plan_action = d.action if d.action is not Action.LK else changing
-        if plan_action is not None and not feasible(obs, plan_action):
+        if plan_action is not None and obs.lanes.target_lane(plan_action) is None:
             # The ego's centre has already crossed into the outermost lane (or the policy
             # asked for a lane that does not exist): nothing to plan, IDM + PID keep the lane.
             log.debug("t=%.1f s: no plan for %s from lane %d of %d", obs.time_s, plan_action.value,

@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from conditions import cpu_name  # bench/ is sys.path[0] when run as a script
+
 BENCH_DIR = Path(__file__).resolve().parent
 ROOT = BENCH_DIR.parent
 
@@ -37,14 +39,7 @@ BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
 
 
 def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     mem = ""
     try:
         kb = int(Path("/proc/meminfo").read_text().split()[1])

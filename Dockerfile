@@ -41,7 +41,7 @@ ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 \
     PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \
     HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 \
-    HIGHWAYLLM_KB_DIR=/opt/highwayllm/kb
+    HIGHWAYLLM_KB_DIR=/opt/highwayllm/kb HIGHWAYLLM_MODEL_CACHE=/opt/highwayllm/model-cache
 # libgomp1: OpenMP runtime of llama.cpp, FAISS and torch.
 # hadolint ignore=DL3008
 RUN apt-get update \
@@ -61,13 +61,16 @@ RUN mkdir -p /opt/highwayllm/models \
  && test -s /opt/highwayllm/models/smollm2.gguf
 
 RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin highwayllm \
- && mkdir -p /opt/highwayllm/kb /data/out \
- && chown -R highwayllm:highwayllm /opt/highwayllm/kb /data/out
+ && mkdir -p /opt/highwayllm/kb /opt/highwayllm/model-cache /data/out \
+ && chown -R highwayllm:highwayllm /opt/highwayllm/kb /opt/highwayllm/model-cache /data/out
 USER 10001:10001
 WORKDIR /home/highwayllm
 # Fails the build loudly when the shipped sample is missing from the wheel.
+# The fine-tuned model (the shipped adapter merged into the base, Q8_0) is built into the image,
+# so that no container merges it at start-up.
 RUN highwayllm data info \
- && highwayllm kb build --out "$HIGHWAYLLM_KB_DIR"
+ && highwayllm kb build --out "$HIGHWAYLLM_KB_DIR" \
+ && highwayllm llm merge
 
 EXPOSE 8000
 HEALTHCHECK --interval=15s --timeout=3s --start-period=60s --retries=3 \

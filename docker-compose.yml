@@ -23,7 +23,7 @@ x-planner-env: &planner-env
   HIGHWAYLLM_CACHE_ENABLED: ${HIGHWAYLLM_CACHE_ENABLED:-true}
   HIGHWAYLLM_CACHE_TTL_S: ${HIGHWAYLLM_CACHE_TTL_S:-3600}
   HIGHWAYLLM_LLM_TIMEOUT_S: ${HIGHWAYLLM_LLM_TIMEOUT_S:-2.5}
-  HIGHWAYLLM_LLM_THREADS: ${HIGHWAYLLM_LLM_THREADS:-1}
+  HIGHWAYLLM_LLM_THREADS: ${HIGHWAYLLM_LLM_THREADS:-2}
   HIGHWAYLLM_WORKER_THREADS: ${HIGHWAYLLM_WORKER_THREADS:-2}
   HIGHWAYLLM_TORCH_THREADS: ${HIGHWAYLLM_TORCH_THREADS:-1}
   HIGHWAYLLM_FAISS_THREADS: ${HIGHWAYLLM_FAISS_THREADS:-1}
@@ -62,9 +62,10 @@ services:
     # service.llm.llama_server is llama_cpp.server with the load settings this project
     # needs (AMX extra buffers off: they crash on CPUs that advertise AMX without enabling
     # it); forced tool calling works with the GGUF's own chat template. One batch thread:
-    # two made decoding crawl under contention.
-    command: ["python", "-m", "service.llm.llama_server",
-              "--model", "/opt/highwayllm/models/smollm2.gguf", "--model_alias", "${LLM_SERVER_MODEL:-smollm2}",
+    # two made decoding crawl under contention. Without --model it serves the fine-tuned
+    # model (the shipped adapter merged into the base, built into the image's model cache),
+    # which planner-openai prompts in the style it was trained on.
+    command: ["python", "-m", "service.llm.llama_server", "--model_alias", "${LLM_SERVER_MODEL:-smollm2}",
               "--n_threads", "${LLM_SERVER_THREADS:-1}", "--n_threads_batch", "${LLM_SERVER_THREADS:-1}",
               "--n_ctx", "${LLM_SERVER_CTX:-2048}",
               "--host", "0.0.0.0", "--port", "8080"]
@@ -93,6 +94,7 @@ services:
       HIGHWAYLLM_LLM_BACKEND: openai
       HIGHWAYLLM_OPENAI_BASE_URL: http://llm-server:8080/v1
       HIGHWAYLLM_OPENAI_MODEL: ${LLM_SERVER_MODEL:-smollm2}
+      HIGHWAYLLM_LLM_PROMPT_STYLE: fast
       # A second planner beside `planner`: its own cache namespace.
       HIGHWAYLLM_CACHE_PREFIX: highwayllm-openai
     ports:

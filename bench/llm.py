@@ -55,9 +55,8 @@ from client.models import ACTION_ORDER, Action, Observation, PlanSource  # noqa:
 from service.llm import LLMConfig, LLMError, LLMReply, LLMTask, create_backend  # noqa: E402
 from service.llm.base import ChatMessage, LLMBackend  # noqa: E402
 from service.llm.local import default_model_path  # noqa: E402
-from service.llm.prompts import safety_messages, to_absolute  # noqa: E402
+from service.llm.prompt_styles import plan_spec, prompt_style  # noqa: E402
 from service.llm.scene import speed_aligned_dx_m  # noqa: E402
-from service.llm.schema import parse_plan_answer  # noqa: E402
 from service.planner import PlannerConfig, plan_trajectory  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
 from service.planner.validation import validate_waypoints  # noqa: E402
@@ -69,6 +68,17 @@ from sim.data.highd import read_folder  # noqa: E402
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS  # noqa: E402
 
 log = logging.getLogger("bench.llm")
+
+#: Backends the bench can run, with their labels.
+BACKENDS: dict[str, str] = {
+    "none": "none (deterministic)",
+    "base": "local base, paper prompt",
+    "guided": "local, previous adapter, guided (Q4_1+LoRA)",
+    "tuned": "local tuned, fast (default)",
+    "openai": "openai -> llama_cpp.server, tuned",
+    "openai-base": "openai -> llama_cpp.server, base",
+}
+GUIDED_ADAPTER = Path(__file__).resolve().parents[1] / "service/llm/adapters/smollm2-135m-highway-lora-guided.gguf"
 
 
 from conditions import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
@@ -100,11 +110,13 @@ class RecordingBackend:
     def __init__(self, inner: LLMBackend) -> None:
         self.inner = inner
         self.name, self.model, self.relative_positions = inner.name, inner.model, inner.relative_positions
+        self.prompt_style, self.adapter = inner.prompt_style, getattr(inner, "adapter", None)
         self.replies: list[LLMReply | None] = []
 
-    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:
+    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None,
+                 answer: object = None) -> LLMReply:
         try:
-            reply = self.inner.generate(task, messages, timeout_s)
+            reply = self.inner.generate(task, messages, timeout_s, answer)
         except LLMError as exc:
             self.replies.append(exc.reply)
             raise
@@ -211,8 +223,9 @@ def run_backend(label: str, backend: LLMBackend, queries: list[Query], cfg: Plan
         raw = None
         if reply is not None and reply.text:
             try:
-                a = parse_plan_answer(reply.text)
-                xs, ys = to_absolute(q.obs, a.xs_m, a.ys_m, backend.relative_positions)
+                fb = fallback_plan(q.obs, q.action, q.neighbours, cfg)
+                xs, ys, _ = plan_spec(backend.prompt_style).waypoints(
+                    reply.text, q.obs, list(zip(fb.xs_m, fb.ys_m)), backend.relative_positions)
                 if np.all(np.isfinite([*xs, *ys])):
                     raw = np.stack([xs, ys], axis=-1)
                     res.raw_valid.append(not validate_waypoints(q.obs, q.action, xs, ys, cfg))
@@ -235,30 +248,35 @@ def run_backend(label: str, backend: LLMBackend, queries: list[Query], cfg: Plan
     return res
 
 
-def prefix_cache_savings(backend, queries: list[Query], repeats: int) -> str:
-    """Cold (context reset: whole prompt evaluated) vs warm (system message reused) generate() times."""
+def prefix_cache_savings(backend, queries: list[Query], repeats: int, cfg: PlannerConfig) -> str:
+    """Cold (context reset: whole prompt evaluated) vs warm (system message reused) generate() times,
+    with the backend's own prompt style and answer format."""
+    spec = plan_spec(backend.prompt_style)
+    _, safety_fn = prompt_style(backend.prompt_style)
+
+    def call(task: LLMTask, q: Query) -> None:
+        if task is LLMTask.SAFETY:
+            backend.generate(task, safety_fn(q.obs), timeout_s=600)
+            return
+        fb = fallback_plan(q.obs, q.action, q.neighbours, cfg)
+        backend.generate(task, spec.messages(q.obs, q.action, q.neighbours, cfg.plan_step_s,
+                                             backend.relative_positions, reference=list(zip(fb.xs_m, fb.ys_m))),
+                         timeout_s=600, answer=spec.answer_format)
+
     lines = []
     for task in (LLMTask.SAFETY, LLMTask.PLAN):
         llm = backend._llms[task]
         cold, warm = [], []
         for i in range(repeats):
             q = queries[i % len(queries)]
-            if task is LLMTask.SAFETY:
-                msgs = safety_messages(q.obs)
-            else:
-                from service.llm.prompts import plan_messages
-                msgs = plan_messages(q.obs, q.action, q.neighbours, 1.0, backend.relative_positions)
             for bucket, reset in ((cold, True), (warm, False)):
                 if reset:
                     llm.reset()
                 else:  # make the context hold another request's prompt, sharing only the prefix
-                    other = queries[(i + 1) % len(queries)]
-                    backend.generate(task, safety_messages(other.obs) if task is LLMTask.SAFETY else
-                                     plan_messages(other.obs, other.action, other.neighbours, 1.0,
-                                                   backend.relative_positions), timeout_s=600)
+                    call(task, queries[(i + 1) % len(queries)])
                 t0 = time.perf_counter()
                 try:
-                    backend.generate(task, msgs, timeout_s=600)
+                    call(task, q)
                 except LLMError:
                     pass
                 bucket.append((time.perf_counter() - t0) * 1e3)
@@ -285,10 +303,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_llama_server(threads: int) -> tuple[subprocess.Popen, str, Path]:
+def start_llama_server(threads: int, model: Path) -> tuple[subprocess.Popen, str, Path]:
     port = free_port()
     log_path = Path(tempfile.mkdtemp(prefix="llama_server_")) / "server.log"
-    cmd = [sys.executable, "-m", "service.llm.llama_server", "--model", str(default_model_path()), "--host",
+    cmd = [sys.executable, "-m", "service.llm.llama_server", "--model", str(model), "--host",
            "127.0.0.1", "--port", str(port), "--n_threads", str(threads), "--n_threads_batch", str(threads),
            "--n_ctx", "2048", "--model_alias", "smollm2", "--verbose", "False"]
     proc = subprocess.Popen(cmd, stdout=log_path.open("wb"), stderr=subprocess.STDOUT,
@@ -312,9 +330,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="few queries (a few minutes)")
     p.add_argument("--queries", type=int, default=None, help="held-out lane-change queries (default 40; quick 8)")
-    p.add_argument("--backends", default="none,local,local-abs,openai,openai-rel",
-                   help="comma list of none, local (relative positions), local-abs, openai (absolute), openai-rel")
-    p.add_argument("--threads", type=int, default=1, help="llama.cpp threads")
+    p.add_argument("--backends", default=",".join(BACKENDS),
+                   help="comma list of " + "; ".join(f"{k} ({v})" for k, v in BACKENDS.items()))
+    p.add_argument("--threads", type=int, default=2, help="llama.cpp threads (the service's default: 2)")
     p.add_argument("--timeout-s", type=float, default=2.5, help="per-request LLM deadline [s]")
     p.add_argument("--cache-repeats", type=int, default=None,
                    help="cold/warm pairs for the prefix measurement (0 = skip it)")
@@ -332,9 +350,9 @@ def main(argv: list[str] | None = None) -> int:
         args.cache_repeats = 3 if args.quick else 6
     logging.basicConfig(level=logging.WARNING)
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
-    unknown = set(backends) - {"none", "local", "local-abs", "openai", "openai-rel"}
+    unknown = set(backends) - set(BACKENDS)
     if unknown:
-        p.error(f"unknown backends {sorted(unknown)}")
+        p.error(f"--backends: unknown {sorted(unknown)}; choose from {', '.join(BACKENDS)}")
 
     load_before = load_avg()
     print(f"# bench/llm.py  {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M UTC}")
@@ -367,20 +385,27 @@ def main(argv: list[str] | None = None) -> int:
         for name in backends:
             if name == "none":
                 b = create_backend(LLMConfig(backend="none"))
-            elif name in ("local", "local-abs"):
+            elif name == "base":
                 b = create_backend(LLMConfig(backend="local", n_threads=args.threads, timeout_s=args.timeout_s,
-                                             relative_positions=(name == "local")))
-            else:
-                server, url, _ = start_llama_server(args.threads)
+                                             use_adapter=False))
+            elif name == "guided":
+                from service.llm.tuned import TunedLocalBackend
+                b = TunedLocalBackend(LLMConfig(n_threads=args.threads, timeout_s=args.timeout_s, lora_merge="off"),
+                                      lora_path=GUIDED_ADAPTER)
+            elif name == "tuned":
+                b = create_backend(LLMConfig(backend="local", n_threads=args.threads, timeout_s=args.timeout_s))
+            else:  # the OpenAI-compatible backend against llama.cpp's server, tuned or base weights
+                from service.llm.merge import merged_model
+                from service.llm.tuned import default_adapter_path
+                tuned = name == "openai"
+                model = merged_model(default_model_path(), default_adapter_path()) if tuned else default_model_path()
+                server, url, _ = start_llama_server(args.threads, model)
                 b = create_backend(LLMConfig(backend="openai", openai_base_url=url, openai_model="smollm2",
-                                             timeout_s=args.timeout_s, relative_positions=(name == "openai-rel")))
-            label = {"none": "none (deterministic)", "local": "local, relative positions",
-                     "local-abs": "local, absolute positions",
-                     "openai": "openai -> llama_cpp.server, absolute",
-                     "openai-rel": "openai -> llama_cpp.server, relative"}[name]
+                                             timeout_s=args.timeout_s, prompt_style="fast" if tuned else None))
+            label = BACKENDS[name]
             results.append(run_backend(label, b, queries, cfg))
-            if name == "local" and args.cache_repeats > 0:
-                cache_text = prefix_cache_savings(b, queries, args.cache_repeats)
+            if name in ("base", "tuned") and args.cache_repeats > 0:
+                cache_text += f"  {label}\n" + prefix_cache_savings(b, queries, args.cache_repeats, cfg) + "\n"
             b.close()
             if server is not None:
                 server.terminate()
@@ -392,13 +417,14 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"\n## Latency per call [ms] (wall clock, in-process; n = {len(queries)} each; load average after "
           f"{load_avg()})")
-    print(f"  {'backend':<38s}{'plan p50':>9s}{'p95':>8s}{'safety p50':>11s}{'p95':>8s}{'fast p50':>9s}"
+    print(f"  {'backend':<38s}{'plan p50':>9s}{'p90':>8s}{'p95':>8s}{'safety p50':>11s}{'p95':>8s}{'fast p50':>9s}"
           f"{'p95':>7s}{'1st plan':>9s}  {'plan tok in/out':>15s}  {'safety tok':>10s}")
     for r in results:
         tok = (f"{np.mean(r.prompt_tokens):.0f}/{np.mean(r.completion_tokens):.0f}" if r.prompt_tokens else "-")
         stok = (f"{np.mean(r.safety_prompt_tokens):.0f}/{np.mean(r.safety_completion_tokens):.0f}"
                 if r.safety_prompt_tokens else "-")
-        print(f"  {r.label:<38s}{pct(r.plan_ms, 50):9.1f}{pct(r.plan_ms, 95):8.1f}{pct(r.safety_llm_ms, 50):11.1f}"
+        print(f"  {r.label:<38s}{pct(r.plan_ms, 50):9.1f}{pct(r.plan_ms, 90):8.1f}{pct(r.plan_ms, 95):8.1f}"
+              f"{pct(r.safety_llm_ms, 50):11.1f}"
               f"{pct(r.safety_llm_ms, 95):8.1f}{pct(r.safety_fast_ms, 50):9.3f}{pct(r.safety_fast_ms, 95):7.3f}"
               f"{r.first_call_ms:9.0f}  {tok:>15s}  {stok:>10s}")
     print("  safety p50/p95: a lane change proposed (LLM consulted, unless backend none); fast: LK proposed, "
@@ -437,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\nsample reasons ({r.label}): " + " | ".join(repr(s) for s in r.reasons))
     if args.json:
         args.json.write_text(json.dumps({r.label: {
-            "plan_p50_ms": pct(r.plan_ms, 50), "plan_p95_ms": pct(r.plan_ms, 95),
+            "plan_p50_ms": pct(r.plan_ms, 50), "plan_p90_ms": pct(r.plan_ms, 90), "plan_p95_ms": pct(r.plan_ms, 95),
             "safety_p50_ms": pct(r.safety_llm_ms, 50), "safety_p95_ms": pct(r.safety_llm_ms, 95),
             "fast_p50_ms": pct(r.safety_fast_ms, 50), "sources": dict(r.sources), "failed": dict(r.failed)}
             for r in results}, indent=2))

@@ -212,9 +212,11 @@ class Validation(_Strict):
 
 
 class LLMUsage(_Strict):
-    model: str
+    model: str = Field(description="The model that answered (for the fine-tuned one: base+adapter).")
     prompt_tokens: int = 0
     completion_tokens: int = 0
+    adapter: str | None = Field(default=None, description="The LoRA adapter of the model, if any.")
+    prompt_style: str | None = Field(default=None, description="The prompt style it was sent.")
 
 
 class PlanRequest(_Strict):

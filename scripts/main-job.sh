@@ -18,8 +18,12 @@ bash scripts/setup.sh
 HW=.venv/bin/highwayllm
 export OMP_NUM_THREADS=1 HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 SDL_VIDEODRIVER=dummy
 
-step "2/5 knowledge base"
+step "2/5 knowledge base and the fine-tuned LLM"
 if [ -f "$KB/manifest.json" ]; then echo "using $KB"; else $HW kb build --out "$KB"; fi
+if [ "${HIGHWAYLLM_LLM_BACKEND:-local}" = local ] && [ "${HIGHWAYLLM_LLM_ADAPTER:-true}" != false ]; then
+  # The shipped LoRA adapter merged into the base and requantised (once; cached): the model /plan uses.
+  echo "fine-tuned model: $($HW llm merge)"
+fi
 
 step "3/5 Redis"
 STARTED_REDIS=0

@@ -91,7 +91,9 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
         openai_model=settings.openai_model,
         openai_api_key=settings.openai_api_key.get_secret_value() if settings.openai_api_key else None,
         timeout_s=settings.llm_timeout_s, relative_positions=settings.llm_relative_positions,
-        lora_path=settings.llm_lora_path, prompt_style=settings.llm_prompt_style))
+        use_adapter=settings.llm_adapter and settings.llm_backend == "local", lora_path=settings.llm_lora_path,
+        lora_merge=settings.llm_lora_merge, model_cache_dir=settings.model_cache,
+        prompt_style=settings.llm_prompt_style))
     cache = RetrievalCache(CacheConfig(
         url=settings.redis_url, enabled=settings.cache_enabled, ttl_s=settings.cache_ttl_s,
         quantum=settings.cache_quantum, prefix=settings.cache_prefix, timeout_s=settings.redis_timeout_s,

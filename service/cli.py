@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "service.retrieval.cli",  # kb build / kb query
     "service.policy.cli",  # train dqn / train evaluate
     "service.llm.finetune.cli",  # train llm / finetune export (after service.policy.cli: joins `train`)
+    "service.llm.cli",  # llm merge
     "service.serve",  # serve
     "sim.experiment.cli",  # experiment
 )

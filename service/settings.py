@@ -20,7 +20,7 @@ from urllib.parse import urlsplit
 from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from service.llm.config import PromptStyle
+from service.llm.config import MergeWeights, PromptStyle
 
 log = logging.getLogger(__name__)
 
@@ -65,13 +65,24 @@ class Settings(BaseSettings):
                                      "none = the deterministic retrieval planner only.")
     llm_model_path: Path | None = Field(default=None,
                                         description="GGUF of the local backend; None = SmolLM2-135M-Instruct.")
+    llm_adapter: bool = Field(
+        default=True, description="Local backend: serve the fine-tuned model (the base + the LoRA adapter "
+                                  "llm_lora_path); false = the base model alone.")
     llm_lora_path: Path | None = Field(
-        default=None, description="GGUF LoRA adapter on top of the local model (the fine-tuned planner: "
-                                  "service/llm/adapters/smollm2-135m-highway-lora.gguf); None = base model.")
+        default=None, description="GGUF LoRA adapter of the fine-tuned local model; None = the shipped one "
+                                  "(service/llm/adapters/smollm2-135m-highway-lora.gguf).")
+    llm_lora_merge: MergeWeights = Field(
+        default="q8_0", description="How the adapter is applied: merged into the base and requantised (q8_0 "
+                                    "or f16, built once into HIGHWAYLLM_MODEL_CACHE or ~/.cache/highwayllm), "
+                                    "or off = at run time on the base's Q4_1 weights (slower).")
+    model_cache: Path | None = Field(
+        default=None, description="Folder of the merged fine-tuned model (built on first start); None = "
+                                  "$XDG_CACHE_HOME/highwayllm or ~/.cache/highwayllm.")
     llm_prompt_style: PromptStyle | None = Field(
         default=None, description="Prompt style (service.llm.prompt_styles); None = the LoRA adapter's own "
                                   "(its JSON card), else paper.")
-    llm_threads: int = Field(default=1, ge=1, le=64, description="llama.cpp threads.")
+    llm_threads: int = Field(default=2, ge=1, le=64,
+                             description="llama.cpp threads (2: measured fastest on 2 cores, bench/llm.py).")
     llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")
     llm_seed: int = Field(default=0, ge=0, description="Sampling seed.")
     llm_timeout_s: float = Field(default=2.5, gt=0.0, le=120.0, description="Deadline of every LLM call [s].")
@@ -167,6 +178,8 @@ class Settings(BaseSettings):
             raise ValueError("llm_backend 'openai' needs HIGHWAYLLM_OPENAI_BASE_URL and HIGHWAYLLM_OPENAI_MODEL")
         if self.llm_lora_path is not None and self.llm_backend != "local":
             raise ValueError(f"HIGHWAYLLM_LLM_LORA_PATH needs HIGHWAYLLM_LLM_BACKEND=local, not {self.llm_backend!r}")
+        if self.llm_lora_path is not None and not self.llm_adapter:
+            raise ValueError("HIGHWAYLLM_LLM_LORA_PATH is set but HIGHWAYLLM_LLM_ADAPTER is false: choose one")
         return self
 
     @property

@@ -11,6 +11,15 @@ import pytest
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+
+@pytest.fixture(scope="session", autouse=True)
+def model_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Merged models (service.llm.merge) go to a folder of this test session, not the user's cache;
+    the services the tests start inherit it, so the shipped adapter is merged once per session."""
+    folder = tmp_path_factory.mktemp("model-cache")
+    os.environ["HIGHWAYLLM_MODEL_CACHE"] = str(folder)
+    return folder
+
 FIXTURES = Path(__file__).parent / "sim" / "fixtures"
 
 

@@ -201,7 +201,9 @@ def test_raw_compose_shape() -> None:
     images = {raw["services"][n]["image"] for n in ("planner", "planner-openai", "llm-server", "experiment")}
     assert images == {"${IMAGE:-highwayllm:latest}"}
     assert raw["services"]["llm-server"]["command"][:3] == ["python", "-m", "service.llm.llama_server"]
-    assert "/opt/highwayllm/models/smollm2.gguf" in raw["services"]["llm-server"]["command"]
+    # no --model: the server's default, the fine-tuned model, which planner-openai prompts in its style
+    assert "--model" not in raw["services"]["llm-server"]["command"]
+    assert raw["services"]["planner-openai"]["environment"]["HIGHWAYLLM_LLM_PROMPT_STYLE"] == "fast"
 
 
 # --------------------------------------------------------------------- Dockerfile

@@ -1,6 +1,7 @@
 """The LLM layer: backends (local llama.cpp, OpenAI-compatible HTTP, none) behind one interface.
 
-``create_backend`` loads a model once (the app calls it in its lifespan); nothing
+``create_backend`` loads a model once (for ``local``, the fine-tuned model unless
+``LLMConfig.use_adapter`` is False) (the app calls it in its lifespan); nothing
 heavy happens at import time.
 """
 
@@ -25,8 +26,8 @@ def create_backend(cfg: LLMConfig) -> LLMBackend:
     if cfg.backend == "none":
         from service.llm.none import NoneBackend
         return NoneBackend()
-    if cfg.backend == "local" and cfg.lora_path is not None:
-        from service.llm.finetune.backend import TunedLocalBackend
+    if cfg.backend == "local" and cfg.use_adapter:
+        from service.llm.tuned import TunedLocalBackend
         return TunedLocalBackend(cfg, lora_path=cfg.lora_path)
     if cfg.backend == "local":
         from service.llm.local import LocalBackend

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+if TYPE_CHECKING:
+    from service.llm.schema import AnswerFormat
 
 #: A chat message as OpenAI-compatible APIs take it: {"role": ..., "content": ...}.
 ChatMessage = dict[str, str]
@@ -61,8 +64,9 @@ class LLMReply:
     text: str  # the JSON object as text (function arguments or constrained content)
     model: str
     prompt_tokens: int
-    completion_tokens: int
+    completion_tokens: int  # answer tokens, generated and forced
     elapsed_ms: float  # wall-clock time of the call [ms]
+    forced_tokens: int = 0  # answer tokens the format fixed, fed as a batch (jump-forward decoding)
 
 
 @runtime_checkable
@@ -74,8 +78,10 @@ class LLMBackend(Protocol):
     relative_positions: bool  # prompts and answers use positions relative to the ego
     prompt_style: str  # the prompts it is sent (service.llm.prompt_styles): paper, compact or guided
 
-    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:
-        """Answer ``messages`` with one JSON object of ``task``'s schema within ``timeout_s`` [s]
+    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None,
+                 answer: AnswerFormat | None = None) -> LLMReply:
+        """Answer ``messages`` with one JSON object of the format ``answer`` (None = the task's
+        default, ``service.llm.schema.DEFAULT_FORMATS``) within ``timeout_s`` [s]
         (None = the configured ``LLMConfig.timeout_s``).
 
         Raises an ``LLMError`` subclass on failure (timeout, unreachable, malformed).

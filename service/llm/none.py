@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from service.llm.base import ChatMessage, LLMReply, LLMTask, LLMUnavailableError
+
+if TYPE_CHECKING:
+    from service.llm.schema import AnswerFormat
 
 
 class NoneBackend:
@@ -13,7 +18,8 @@ class NoneBackend:
     relative_positions = False
     prompt_style = "paper"  # no prompt is ever sent
 
-    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:
+    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None,
+                 answer: AnswerFormat | None = None) -> LLMReply:
         # The planner never calls this for backend "none"; reaching it is a wiring bug.
         raise LLMUnavailableError("backend 'none' has no LLM; the deterministic planner answers")
 

@@ -25,7 +25,7 @@ from service.llm.base import (
     ChatMessage, LLMMalformedError, LLMReply, LLMTask, LLMTimeoutError, LLMUnavailableError,
 )
 from service.llm.config import LLMConfig
-from service.llm.schema import TOOLS
+from service.llm.schema import DEFAULT_FORMATS, AnswerFormat
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +63,8 @@ class OpenAIBackend:
         """The structured-output mode in use ("tools", "json_schema" or "json_object")."""
         return MODES[self._mode_index]
 
-    def _body(self, task: LLMTask, messages: list[ChatMessage], mode: str) -> dict[str, Any]:
-        tool = TOOLS[task]
+    def _body(self, task: LLMTask, messages: list[ChatMessage], mode: str, fmt: AnswerFormat) -> dict[str, Any]:
+        tool = fmt.tool
         fn = tool["function"]
         body: dict[str, Any] = {"model": self.model, "messages": messages, "temperature": self.cfg.temperature,
                                 "max_tokens": self._max_tokens[task], "seed": self.cfg.seed}
@@ -85,7 +85,7 @@ class OpenAIBackend:
         text = resp.text.lower()
         return any(w in text for w in _UNSUPPORTED_WORDS)
 
-    def _extract(self, payload: Any, mode: str, task: LLMTask) -> str:
+    def _extract(self, payload: Any, mode: str, fmt: AnswerFormat) -> str:
         try:
             message = payload["choices"][0]["message"]
         except (KeyError, IndexError, TypeError) as exc:
@@ -94,9 +94,8 @@ class OpenAIBackend:
             calls = message.get("tool_calls") or []
             if calls:
                 fn = calls[0].get("function") or {}
-                if fn.get("name") != TOOLS[task]["function"]["name"]:
-                    raise LLMMalformedError(f"the server called {fn.get('name')!r}, "
-                                            f"not {TOOLS[task]['function']['name']!r}")
+                if fn.get("name") != fmt.function_name:
+                    raise LLMMalformedError(f"the server called {fn.get('name')!r}, not {fmt.function_name!r}")
                 args = fn.get("arguments")
                 self.tool_call_answers += 1
                 return args if isinstance(args, str) else json.dumps(args)
@@ -106,7 +105,11 @@ class OpenAIBackend:
             raise LLMMalformedError(f"response carries neither a tool call nor content (mode {mode})")
         return content
 
-    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:
+    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None,
+                 answer: AnswerFormat | None = None) -> LLMReply:
+        fmt = answer or DEFAULT_FORMATS[task]
+        if fmt.task is not task:
+            raise ValueError(f"answer format {fmt.name!r} is for task {fmt.task.value!r}, not {task.value!r}")
         timeout = self.cfg.timeout_s if timeout_s is None else timeout_s
         t0 = time.monotonic()
         while True:
@@ -116,7 +119,7 @@ class OpenAIBackend:
             if remaining <= 0:
                 raise LLMTimeoutError(f"no answer within the {timeout:g} s deadline")
             try:
-                resp = self._client.post("chat/completions", json=self._body(task, messages, mode),
+                resp = self._client.post("chat/completions", json=self._body(task, messages, mode, fmt),
                                          timeout=remaining)
             except httpx.TimeoutException as exc:
                 raise LLMTimeoutError(f"no answer within the {timeout:g} s deadline ({type(exc).__name__})") from exc
@@ -142,7 +145,7 @@ class OpenAIBackend:
                          else self.model, prompt_tokens=int(usage.get("prompt_tokens") or 0),
                          completion_tokens=int(usage.get("completion_tokens") or 0), elapsed_ms=elapsed * 1e3)
         try:
-            text = self._extract(payload, mode, task)
+            text = self._extract(payload, mode, fmt)
         except LLMMalformedError as exc:
             exc.reply = reply
             raise

@@ -1,4 +1,4 @@
-"""Prompt styles of the LLM layer: ``paper`` (the service's default), ``compact`` and ``guided``.
+"""Prompt styles of the LLM layer: ``paper``, ``compact``, ``guided`` and ``fast``.
 
 * ``paper``: ``service.llm.prompts``, the paper's wording (Fig. 2).
 * ``compact``: the same information as short ``key value`` fields in a fixed order,
@@ -12,7 +12,15 @@
   with a minimum-jerk lane change, ``service.planner.fallback``) in the answer's own
   format.  The fine-tuned model learns to correct that proposal from the state (the
   lateral speed, the distance to the target lane) instead of producing positions
-  from nothing; the shipped adapter is trained on it (``service/llm/adapters``).
+  from nothing; the previous adapter was trained on it.
+* ``fast``: the guided prompt's content in the fewest tokens, for the fine-tuned model
+  that serves by default (``service/llm/adapters``): positions (the neighbours'
+  speed-aligned futures, ``ref``) as integer decimetres relative to the ego (a number
+  is a token per digit: no decimal point, no ``.0``), the lateral distance to the goal
+  lane's centre instead of two lane centres, gaps in whole metres.  Its answer is the
+  ``positions_dm`` format of ``service.llm.schema`` with a short reason, decoded
+  jump-forward by the local backend.  About 60 % of the guided prompt's tokens and 40 %
+  of its answer's.
 
 Every plan builder has the signature ``(obs, action, neighbours, plan_step_s,
 relative, reference=None)``; ``reference`` is the deterministic plan's three absolute
@@ -24,6 +32,7 @@ default), absolute otherwise.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 from client.models import Action, Observation, Slot
@@ -31,7 +40,10 @@ from service.llm import prompts as paper
 from service.llm.base import ChatMessage
 from service.llm.config import PROMPT_STYLE_NAMES
 from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
-from service.llm.schema import PLAN_POSITION_KEYS
+from service.llm.prompts import to_absolute
+from service.llm.schema import (
+    PLAN_DM, PLAN_POSITION_KEYS, PLAN_POSITIONS, AnswerFormat, parse_dm_answer, parse_plan_answer,
+)
 from service.ports import Neighbour
 
 
@@ -166,12 +178,98 @@ def compact_safety_messages(obs: Observation) -> list[ChatMessage]:
     return _chat(SAFETY_SYSTEM, safety_user_message(obs))
 
 
+FAST_SYSTEM = ("Predict the ego vehicle's positions at t = 1, 2, 3 s in dm relative to the ego, x forward, "
+               "y right (left lane = lower y). nb = similar past trajectories aligned to the ego, ref = a "
+               'reference plan. Answer JSON {"p": [x1, y1, x2, y2, x3, y3], "r": reason}.')
+
+
+def _dm(v_m: float) -> int:
+    """Metres as integer decimetres (never -0)."""
+    return int(round(v_m * 10.0)) or 0
+
+
+def _g(v: float, decimals: int = 1) -> str:
+    """A number with ``decimals`` decimals, never ``-0.0`` (a sign that carries no information costs a token)."""
+    text = f"{v:.{decimals}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0.0 else text
+
+
+def _fast_side(obs: Observation, action: Action) -> str:
+    if target_lane(obs, action) is None:
+        return "no lane"
+
+    def one(slot: Slot) -> str:
+        v = obs.neighbour(slot)
+        return "none" if v is None else f"{max(0.0, bumper_gap_m(obs.ego, v)):.0f} {_g(v.vx_mps)}"
+
+    lead, along, follow = TARGET_LANE_SLOTS[action]
+    return f"ahead {one(lead)}, {'alongside, ' if obs.neighbour(along) is not None else ''}behind {one(follow)}"
+
+
+def _dm_points(pts: Sequence[tuple[float, float]]) -> str:
+    return " ".join(f"{_dm(x)} {_dm(y)}" for x, y in pts)
+
+
+def _fast_plan_user(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
+                    reference: Reference) -> str:
+    ego, lanes = obs.ego, obs.lanes
+    sight = sight_distances(obs)
+    goal = target_lane(obs, action)
+    goal = lanes.ego_lane if goal is None else goal
+    side = f" {'left' if action is Action.LLC else 'right'} {_fast_side(obs, action)}." \
+        if action is not Action.LK else ""
+    nbs = "; ".join(_dm_points(list(zip(speed_aligned_dx_m(ego, nb, plan_step_s), nb.future_dy_m)))
+                    for nb in neighbours) or "none"
+    ref = _dm_points([(x - ego.x_m, y - ego.y_m) for x, y in reference])
+    return (f"{action.value}. vx {_g(ego.vx_mps)} vy {_g(ego.vy_mps, 2)} ax {_g(ego.ax_mps2)} "
+            f"ay {_g(ego.ay_mps2, 2)}. lane dy {_dm(lanes.centre_y_m(goal) - ego.y_m)}. front {sight.front_m:.0f} "
+            f"{_g(sight.preceding_vx_mps)}, back {sight.back_m:.0f}.{side} nb {nbs}. ref {ref}.")
+
+
+def fast_plan_messages(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
+                       relative: bool, reference: Reference | None = None) -> list[ChatMessage]:
+    """The fast plan prompt (module docstring); positions are always ego-relative (``relative`` is implied).
+
+    ValueError without ``reference``: the fine-tuned model corrects it.
+    """
+    if reference is None or len(reference) != 3:
+        raise ValueError("the fast prompt needs the deterministic plan's three waypoints (reference)")
+    return _chat(FAST_SYSTEM, _fast_plan_user(obs, action, neighbours, plan_step_s, reference))
+
+
+@dataclass(frozen=True)
+class PlanSpec:
+    """What a prompt style asks for and how its answer becomes waypoints."""
+
+    style: str
+    messages: PlanMessages
+    answer_format: AnswerFormat
+
+    def waypoints(self, text: str, obs: Observation, reference: Reference, relative: bool
+                  ) -> tuple[tuple[float, ...], tuple[float, ...], str]:
+        """(xs, ys) absolute [m] and the reason of an answer; ``LLMMalformedError`` when it does not parse."""
+        if self.answer_format.name == PLAN_DM.name:
+            a, relative = parse_dm_answer(text), True  # decimetres, always relative to the ego
+        else:
+            a = parse_plan_answer(text)
+        xs, ys = to_absolute(obs, a.xs_m, a.ys_m, relative)
+        return xs, ys, a.reason
+
+
 #: Prompt builders by style: (plan_messages, safety_messages).
 PROMPT_STYLES: dict[str, tuple[PlanMessages, SafetyMessages]] = {
     "paper": (paper_plan_messages, paper.safety_messages),
     "compact": (compact_plan_messages, compact_safety_messages),
     "guided": (guided_plan_messages, compact_safety_messages),
+    "fast": (fast_plan_messages, compact_safety_messages),
 }
+_PLAN_FORMATS: dict[str, AnswerFormat] = {"fast": PLAN_DM}
+
+
+def plan_spec(name: str) -> PlanSpec:
+    """The plan side of a style (prompt, answer format, decoding); ValueError naming the valid styles."""
+    plan_messages, _ = prompt_style(name)
+    return PlanSpec(style=name, messages=plan_messages, answer_format=_PLAN_FORMATS.get(name, PLAN_POSITIONS))
 
 
 def prompt_style(name: str) -> tuple[PlanMessages, SafetyMessages]:

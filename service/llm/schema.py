@@ -1,11 +1,19 @@
-"""The answer schemas: the function ``predict_next_states`` and the safety action.
+"""The answer formats: the function ``predict_next_states`` (two encodings) and the safety action.
 
-Each schema exists twice, kept in step by construction here: as a JSON schema (the
-OpenAI ``tools`` parameters, or ``response_format``) and as a GBNF grammar for
-llama.cpp.  The grammar is stricter than the JSON schema: fixed key order, numbers
-with at most 5 integer digits and 2 decimals, a bounded reason in plain prose; that
-keeps a small model's answer short (fewer generated tokens = lower latency) and always
-parseable.
+Each format (``AnswerFormat``) exists as a JSON schema (the OpenAI ``tools``
+parameters, or ``response_format``) and as a GBNF grammar for llama.cpp, kept in step
+by construction here.  The grammar is stricter than the JSON schema: fixed key order,
+bounded numbers, a bounded reason in plain prose; that keeps a small model's answer
+short (fewer generated tokens = lower latency) and always parseable.
+
+* ``positions`` (``PLAN_POSITIONS``): the paper's six coordinates ``t1_x`` ... ``t3_y``
+  [m] and a reason (~105 tokens for a small model: a token per digit, every key generated);
+* ``positions_dm`` (``PLAN_DM``): ``{"p": [x1, y1, x2, y2, x3, y3], "r": reason}``, the
+  same positions relative to the ego as integer decimetres (one token per digit, no
+  decimal point) and a reason of at most ``DM_REASON_MAX_CHARS``.  It has a template
+  (``service.llm.template``): the local backend feeds its fixed text as a batch and
+  generates the slots only, ~40 tokens;
+* ``SAFETY``: ``{"action": "LLC|RLC|LK", "reason": ...}``.
 """
 
 from __future__ import annotations
@@ -16,6 +24,8 @@ from typing import Any
 
 from client.models import Action
 from service.llm.base import LLMMalformedError, LLMTask
+from service.llm.template import Int, Lit, Template, Text
+from service.llm.template import gbnf as template_gbnf
 
 PLAN_FUNCTION_NAME = "predict_next_states"
 SAFETY_FUNCTION_NAME = "choose_action"
@@ -91,6 +101,60 @@ def safety_gbnf() -> str:
 
 GBNF: dict[LLMTask, str] = {LLMTask.PLAN: plan_gbnf(), LLMTask.SAFETY: safety_gbnf()}
 
+#: Positions of the ``positions_dm`` format are integers of at most this many digits [dm] (|p| < 1 km).
+DM_MAX_DIGITS = 4
+DM_REASON_MAX_CHARS = 48
+DM_TEMPLATE: Template = (
+    Lit('{"p":['),
+    *[p for k in range(2 * N_WAYPOINTS) for p in ((Int(DM_MAX_DIGITS),) + ((Lit(","),) if k < 5 else ()))],
+    Lit('],"r":"'), Text(DM_REASON_MAX_CHARS), Lit('"}'),
+)
+DM_PARAMETERS: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "p": {"type": "array", "items": {"type": "integer", "minimum": -9999, "maximum": 9999},
+              "minItems": 2 * N_WAYPOINTS, "maxItems": 2 * N_WAYPOINTS,
+              "description": "Ego positions [dm] relative to the ego at t1, t2, t3: x1, y1, x2, y2, x3, y3."},
+        "r": {"type": "string", "maxLength": DM_REASON_MAX_CHARS,
+              "description": "Brief reason for the predicted states."},
+    },
+    "required": ["p", "r"],
+    "additionalProperties": False,
+}
+
+
+@dataclass(frozen=True)
+class AnswerFormat:
+    """What a backend is asked to return: one JSON object, as a tool and as a grammar.
+
+    ``template``: the same format as literal text and typed slots, for jump-forward
+    decoding (``service.llm.template``); None when the format has none.
+    """
+
+    name: str
+    task: LLMTask
+    tool: dict[str, Any]  # OpenAI tool: {"type": "function", "function": {name, description, parameters}}
+    grammar: str  # GBNF
+    template: Template | None = None
+
+    @property
+    def function_name(self) -> str:
+        return str(self.tool["function"]["name"])
+
+
+PLAN_POSITIONS = AnswerFormat("positions", LLMTask.PLAN, TOOLS[LLMTask.PLAN], GBNF[LLMTask.PLAN])
+PLAN_DM = AnswerFormat(
+    "positions_dm", LLMTask.PLAN,
+    {"type": "function", "function": {
+        "name": PLAN_FUNCTION_NAME,
+        "description": "Predict the x,y positions of the ego-vehicle for the next three states, in decimetres "
+                       "relative to the ego, with a reason.",
+        "parameters": DM_PARAMETERS}},
+    template_gbnf(DM_TEMPLATE), DM_TEMPLATE)
+SAFETY = AnswerFormat("safety", LLMTask.SAFETY, TOOLS[LLMTask.SAFETY], GBNF[LLMTask.SAFETY])
+#: The format of each task when the caller names none.
+DEFAULT_FORMATS: dict[LLMTask, AnswerFormat] = {LLMTask.PLAN: PLAN_POSITIONS, LLMTask.SAFETY: SAFETY}
+
 
 @dataclass(frozen=True)
 class PlanAnswer:
@@ -148,3 +212,26 @@ def parse_safety_answer(text: str) -> SafetyAnswer:
     if not isinstance(reason, str):
         raise LLMMalformedError(f"field 'reason' must be a string, got {reason!r}")
     return SafetyAnswer(action=action, reason=reason.strip())
+
+
+def dm_values(text: str) -> list[int | str]:
+    """The template's slot values of a ``positions_dm`` answer (six integers [dm], the reason)."""
+    obj = _load_object(text)
+    p = obj.get("p")
+    if not isinstance(p, list) or len(p) != 2 * N_WAYPOINTS:
+        raise LLMMalformedError(f"field 'p' must be a list of {2 * N_WAYPOINTS} integers, got {p!r}")
+    for v in p:
+        if isinstance(v, bool) or not isinstance(v, int) or abs(v) >= 10 ** DM_MAX_DIGITS:
+            raise LLMMalformedError(f"field 'p' must hold integers [dm] with |p| < {10 ** DM_MAX_DIGITS}, got {v!r}")
+    reason = obj.get("r", "")
+    if not isinstance(reason, str):
+        raise LLMMalformedError(f"field 'r' must be a string, got {reason!r}")
+    return [*p, reason]
+
+
+def parse_dm_answer(text: str) -> PlanAnswer:
+    """Parse a ``positions_dm`` answer into positions [m] relative to the ego; raises
+    LLMMalformedError naming the bad field."""
+    values = dm_values(text)
+    p = [float(v) / 10.0 for v in values[:-1]]
+    return PlanAnswer(xs_m=tuple(p[0::2]), ys_m=tuple(p[1::2]), reason=str(values[-1]).strip())

@@ -14,9 +14,7 @@ from dataclasses import dataclass, field
 
 from client.models import Action, LLMUsage, Observation, PlanSource, Validation, Waypoint
 from service.llm.base import LLMBackend, LLMError, LLMReply, LLMTask
-from service.llm.prompt_styles import prompt_style
-from service.llm.prompts import to_absolute
-from service.llm.schema import parse_plan_answer
+from service.llm.prompt_styles import plan_spec
 from service.planner.config import PlannerConfig
 from service.planner.fallback import FallbackPlan, fallback_plan
 from service.planner.validation import CHECKS, validate_waypoints
@@ -48,11 +46,15 @@ def _waypoints(xs: Sequence[float], ys: Sequence[float], dt: float) -> tuple[Way
 
 
 def usage_of(backend: LLMBackend, reply: LLMReply | None) -> LLMUsage:
-    """Token counts of a reply (zero when none arrived)."""
+    """Model, adapter, prompt style and token counts of a reply (zero tokens when none arrived).
+
+    ``adapter`` is an optional backend attribute (the fine-tuned local backend has one).
+    """
+    named = dict(adapter=getattr(backend, "adapter", None), prompt_style=backend.prompt_style)
     if reply is None:
-        return LLMUsage(model=backend.model)
+        return LLMUsage(model=backend.model, **named)
     return LLMUsage(model=reply.model or backend.model, prompt_tokens=reply.prompt_tokens,
-                    completion_tokens=reply.completion_tokens)
+                    completion_tokens=reply.completion_tokens, **named)
 
 
 def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
@@ -81,14 +83,15 @@ def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neigh
 
     relative = bool(backend.relative_positions)
     t0 = time.perf_counter()
-    plan_messages, _ = prompt_style(backend.prompt_style)
-    messages = plan_messages(obs, action, neighbours, dt, relative, reference=list(zip(plan.xs_m, plan.ys_m)))
+    spec = plan_spec(backend.prompt_style)
+    reference = list(zip(plan.xs_m, plan.ys_m))
+    messages = spec.messages(obs, action, neighbours, dt, relative, reference=reference)
     timings["prompt"] = _ms(t0)
 
     t0 = time.perf_counter()
     try:
-        reply = backend.generate(LLMTask.PLAN, messages)
-        answer = parse_plan_answer(reply.text)
+        reply = backend.generate(LLMTask.PLAN, messages, answer=spec.answer_format)
+        xs, ys, reason = spec.waypoints(reply.text, obs, reference, relative)
     except LLMError as exc:
         timings["llm"] = _ms(t0)
         log.info("plan: LLM failed (%s): %s", exc.check, exc)
@@ -101,13 +104,12 @@ def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neigh
     usage = usage_of(backend, reply)
 
     t0 = time.perf_counter()
-    xs, ys = to_absolute(obs, answer.xs_m, answer.ys_m, relative)
     failed = validate_waypoints(obs, action, xs, ys, cfg)
     timings["validate"] = _ms(t0)
     if failed:
         log.info("plan: LLM answer failed %s", failed)
         return fallback(PlanSource.FALLBACK, failed, usage)
     timings["total"] = _ms(t_total)
-    return PlanOutcome(waypoints=_waypoints(xs, ys, dt), reason=answer.reason or "(no reason given)",
+    return PlanOutcome(waypoints=_waypoints(xs, ys, dt), reason=reason or "(no reason given)",
                        source=PlanSource.LLM, validation=Validation(passed=True), llm=usage,
                        timings_ms=timings)

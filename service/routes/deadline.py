@@ -19,6 +19,7 @@ from typing import TypeVar
 from service.deps import WorkerPool
 from service.errors import Unavailable
 from service.llm.base import LLMBackend, LLMError, LLMReply, LLMTask
+from service.llm.schema import AnswerFormat
 
 T = TypeVar("T")
 
@@ -43,9 +44,11 @@ class FailingBackend:
         self.model = backend.model
         self.relative_positions = backend.relative_positions
         self.prompt_style = backend.prompt_style
+        self.adapter = getattr(backend, "adapter", None)
         self._error = error
 
-    def generate(self, task: LLMTask, messages: list[dict[str, str]], timeout_s: float | None = None) -> LLMReply:
+    def generate(self, task: LLMTask, messages: list[dict[str, str]], timeout_s: float | None = None,
+                 answer: AnswerFormat | None = None) -> LLMReply:
         raise self._error
 
     def healthy(self) -> bool:

@@ -26,7 +26,7 @@ class ReadyResponse(BaseModel):
     parts: dict[str, PartState] = Field(description="State of redis, llm, kb and policy.")
     down: list[str] = Field(description="The parts that are down.")
     versions: dict[str, str] = Field(
-        description="Policy and knowledge-base versions, LLM backend, model and prompt style.")
+        description="Policy and knowledge-base versions; LLM backend, model, adapter, weights and prompt style.")
 
 
 @router.get("/", include_in_schema=False)
@@ -70,7 +70,9 @@ async def readyz(services: ServicesDep) -> JSONResponse:
     body = ReadyResponse(status="degraded" if down else "ready", parts=parts, down=down,
                          versions={"policy": policy.version, "kb": retriever.version,
                                    "llm_backend": backend.name, "llm_model": backend.model,
-                                   "llm_prompt_style": backend.prompt_style})
+                                   "llm_prompt_style": backend.prompt_style,
+                                   "llm_adapter": getattr(backend, "adapter", None) or "none",
+                                   "llm_weights": getattr(backend, "weights", None) or "n/a"})
     return JSONResponse(body.model_dump(), status_code=503 if down else 200)
 
 

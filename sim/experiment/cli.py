@@ -77,11 +77,17 @@ def _run(args: argparse.Namespace) -> int:
                               episode=EpisodeConfig(max_time_s=args.max_time_s), figures=not args.no_figures)
     console = Console(width=160)  # Table I has six columns; a pipe gets 80 otherwise
     client = None
+    llm = "none (no mode asked the service)"
     try:
         if any(m.uses_service for m in modes):
             client = HighwayClient(args.service_url, api_key=args.api_key, timeout=args.timeout_s)
             ready = client.readyz()
             console.print(f"service {args.service_url}: {'ready' if ready.ready else 'DEGRADED'} {ready.body}")
+            v = ready.body.get("versions", {})
+            # Which LLM drove: the report says it beside the figures it produced.
+            llm = (f"backend {v.get('llm_backend', '?')}, model {v.get('llm_model', '?')}, adapter "
+                   f"{v.get('llm_adapter', 'none')}, weights {v.get('llm_weights', 'n/a')}, prompt style "
+                   f"{v.get('llm_prompt_style', '?')}")
         results = run_experiment(recordings, config, client)
     except HighwayError as exc:
         raise ExperimentError(f"planning service at {args.service_url}: {exc} (start it with `highwayllm serve` "
@@ -104,7 +110,7 @@ def _run(args: argparse.Namespace) -> int:
             console.print(f"{s.mode.paper_label}: " + ", ".join(
                 f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in s.rates.items()))
     report = write_report(results, summaries, recordings, args.out, figures=not args.no_figures,
-                          meta={"service_url": args.service_url, "seed": args.seed,
+                          meta={"service_url": args.service_url, "llm": llm, "seed": args.seed,
                                 "modes": [m.value for m in modes if isinstance(m, Mode)]})
     console.print(f"report: {report}")
     return 0

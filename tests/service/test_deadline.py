@@ -29,7 +29,7 @@ class StuckBackend:
         self.release = threading.Event()
 
     def generate(self, task: LLMTask, messages: Sequence[dict[str, str]],
-                 timeout_s: float | None = None) -> LLMReply:
+                 timeout_s: float | None = None, answer: object = None) -> LLMReply:
         self.calls += 1
         self.release.wait(self.stuck_s)
         raise RuntimeError("never reached in time")

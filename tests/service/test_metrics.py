@@ -71,7 +71,8 @@ class TimingOutBackend:
     relative_positions = True
     prompt_style = "paper"
 
-    def generate(self, task: LLMTask, messages: Sequence[dict[str, str]]) -> None:
+    def generate(self, task: LLMTask, messages: Sequence[dict[str, str]], timeout_s: float | None = None,
+                 answer: object = None) -> None:
         raise LLMTimeoutError("no answer within 2.5 s")
 
     def healthy(self) -> bool:

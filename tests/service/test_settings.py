@@ -23,7 +23,8 @@ def test_defaults_suit_a_two_core_machine() -> None:
     s = Settings()
     assert s.redis_url == "redis://127.0.0.1:6379/0"
     assert s.retrieval_k == 3 and s.worker_threads == 2
-    assert s.torch_threads == 1 and s.faiss_threads == 1 and s.llm_threads == 1
+    # llama.cpp reads prompts ~2x faster with both cores (bench/llm.py); torch and FAISS stay on one
+    assert s.torch_threads == 1 and s.faiss_threads == 1 and s.llm_threads == 2
     assert s.api_key is None and s.cors_origins == [] and s.cache_enabled
     assert 0 < s.redis_timeout_s <= 0.1
 

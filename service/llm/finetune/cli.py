@@ -69,7 +69,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _train_llm(args: argparse.Namespace) -> int:
-    from service.llm.finetune.backend import ADAPTER_DIR, DEFAULT_ADAPTER_NAME
+    from service.llm.tuned import ADAPTER_DIR, DEFAULT_ADAPTER_NAME
     from service.llm.finetune.data import build_examples, save_examples
     from service.llm.finetune.export import export_gguf_adapter
     from service.llm.finetune.train import train_lora

@@ -29,6 +29,10 @@ Selection rules (documented, seeded):
   taught an answer the service would reject;
 * the answer is written exactly as the grammar of ``service.llm.schema`` accepts it.
 
+The ``fast`` style's target is the human's positions relative to the ego in integer
+decimetres (``service.llm.schema.PLAN_DM``) and a short reason (``short_plan_reason``:
+the command and the gaps that matter for it, at most 48 characters, ~13 tokens).
+
 Reason rules: ``<cmd>: `` then, for a lane change, the gaps [m] and relative speeds
 [m/s] (other minus ego) to the new leader and follower in the target lane; for lane
 keeping, the gap and relative speed to the leader; finally the lateral motion
@@ -51,7 +55,10 @@ from client.models import ACTION_ORDER, Action, Observation, Slot
 from service.llm.base import ChatMessage, LLMTask
 from service.llm.prompt_styles import PROMPT_STYLE_NAMES, prompt_style
 from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
-from service.llm.schema import PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS
+from service.llm.schema import (
+    DM_MAX_DIGITS, DM_REASON_MAX_CHARS, PLAN_DM, PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS,
+)
+from service.llm.template import clean_text, render
 from service.planner.config import PlannerConfig
 from service.planner.fallback import fallback_plan
 from service.planner.validation import validate_waypoints
@@ -76,8 +83,8 @@ class DataConfig:
     """/safety-check examples per maneuver (LLC, RLC, LK)."""
     data_seed: int = 0
     """Seed of the window selection."""
-    prompt_style: str = "guided"
-    """Prompt style the examples use: paper, compact or guided (service.llm.prompt_styles)."""
+    prompt_style: str = "fast"
+    """Prompt style the examples use: paper, compact, guided or fast (service.llm.prompt_styles)."""
     relative: bool = True
     """Positions relative to the ego in prompts and answers (the local backend's default)."""
     neighbours: int = 3
@@ -107,6 +114,7 @@ class Example:
     neighbour_sources: tuple[str, ...] = ()  # sources of the retrieved neighbours (/plan)
     future_dx_m: tuple[float, ...] = ()  # the human's future offsets [m] (for evaluation)
     future_dy_m: tuple[float, ...] = ()
+    answer_format: str = ""  # "positions_dm" when the answer is that template's (tokenised as it decodes)
 
     @property
     def recording_id(self) -> int:
@@ -122,7 +130,8 @@ class Example:
         return cls(task=LLMTask(d["task"]), messages=list(d["messages"]), answer=str(d["answer"]),
                    maneuver=Action(d["maneuver"]), source=str(d["source"]),
                    neighbour_sources=tuple(d.get("neighbour_sources", ())),
-                   future_dx_m=tuple(d.get("future_dx_m", ())), future_dy_m=tuple(d.get("future_dy_m", ())))
+                   future_dx_m=tuple(d.get("future_dx_m", ())), future_dy_m=tuple(d.get("future_dy_m", ())),
+                   answer_format=str(d.get("answer_format", "")))
 
 
 def _num(v: float) -> float:
@@ -185,6 +194,32 @@ def plan_answer(obs: Observation, action: Action, dx_m: Sequence[float], dy_m: S
     obj: dict[str, Any] = dict(zip(PLAN_POSITION_KEYS, values))
     obj["reason"] = plan_reason(obs, action, float(dy_m[-1]))
     return json.dumps(obj)
+
+
+def short_plan_reason(obs: Observation, action: Action) -> str:
+    """The ``fast`` style's target reason: the command and its gaps [m], at most 48 characters."""
+    def gap(slot: Slot) -> str:
+        v = obs.neighbour(slot)
+        return "free" if v is None else f"{max(0.0, bumper_gap_m(obs.ego, v)):.0f} m"
+
+    if action is Action.LK:
+        lead = obs.neighbour(Slot.PRECEDING)
+        text = ("LK: lane free ahead" if lead is None else
+                f"LK: leader {gap(Slot.PRECEDING)}, {lead.vx_mps - obs.ego.vx_mps:+.1f} m/s")
+    elif target_lane(obs, action) is None:
+        text = f"{action.value}: no {_SIDE[action]} lane"
+    else:
+        ahead, _, behind = TARGET_LANE_SLOTS[action]
+        text = f"{action.value}: {_SIDE[action]} gap ahead {gap(ahead)}, behind {gap(behind)}"
+    return clean_text(text, DM_REASON_MAX_CHARS)
+
+
+def dm_answer(obs: Observation, action: Action, dx_m: Sequence[float], dy_m: Sequence[float]) -> str | None:
+    """The ``fast`` target: the human's offsets [dm]; None when one does not fit the format."""
+    p = [int(round(v * 10.0)) or 0 for a, b in zip(dx_m, dy_m) for v in (a, b)]
+    if any(abs(v) >= 10 ** DM_MAX_DIGITS for v in p):
+        return None
+    return render(PLAN_DM.template or (), [*p, short_plan_reason(obs, action)])
 
 
 def safety_answer(obs: Observation, action: Action) -> str:
@@ -310,13 +345,18 @@ def _plan_example(obs: Observation, action: Action, windows: Windows, i: int, fo
     neighbours = []
     if fold.kb is not None:
         neighbours = fold.kb.search(fold.kb.features(obs), k=cfg.neighbours, maneuver=action)
-    ref = fallback_plan(obs, action, neighbours, planner)  # what /plan puts in a guided prompt
-    messages = plan_fn(obs, action, neighbours, planner.plan_step_s, cfg.relative,
-                       reference=list(zip(ref.xs_m, ref.ys_m)))
-    return Example(task=LLMTask.PLAN, messages=messages,
-                   answer=plan_answer(obs, action, dx, dy, cfg.relative), maneuver=action,
+    ref = fallback_plan(obs, action, neighbours, planner)  # what /plan puts in a guided or fast prompt
+    reference = list(zip(ref.xs_m, ref.ys_m))
+    messages = plan_fn(obs, action, neighbours, planner.plan_step_s, cfg.relative, reference=reference)
+    if cfg.prompt_style == "fast":
+        answer, fmt = dm_answer(obs, action, dx, dy), PLAN_DM.name
+        if answer is None:
+            return None
+    else:
+        answer, fmt = plan_answer(obs, action, dx, dy, cfg.relative), ""
+    return Example(task=LLMTask.PLAN, messages=messages, answer=answer, maneuver=action,
                    source=windows.source(i), neighbour_sources=tuple(nb.source for nb in neighbours),
-                   future_dx_m=tuple(dx), future_dy_m=tuple(dy))
+                   future_dx_m=tuple(dx), future_dy_m=tuple(dy), answer_format=fmt)
 
 
 def save_examples(examples: Sequence[Example], path: Path | str) -> Path:

@@ -53,9 +53,12 @@ class ScriptedBackend:
         self.relative_positions = relative
         self.prompt_style = prompt_style
         self.calls: list[tuple[LLMTask, list[ChatMessage]]] = []
+        self.answers: list[object] = []  # the answer format of each call
 
-    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None) -> LLMReply:
+    def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None,
+                 answer: object = None) -> LLMReply:
         self.calls.append((task, messages))
+        self.answers.append(answer)
         if isinstance(self.answer, LLMError):
             raise self.answer
         text = self.answer(task, messages) if callable(self.answer) else self.answer

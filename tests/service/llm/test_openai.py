@@ -168,18 +168,17 @@ def test_server_gone_is_llm_unavailable():
 
 # --- the real llama-cpp-python server ---------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def llama_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+def _serve(tmp_path_factory: pytest.TempPathFactory, model_args: list[str]) -> Iterator[str]:
     port = _free_port()
     log_path = tmp_path_factory.mktemp("llama_server") / "server.log"  # a file: a full pipe would block it
-    cmd = [sys.executable, "-m", "service.llm.llama_server", "--model", str(default_model_path()),
+    cmd = [sys.executable, "-m", "service.llm.llama_server", *model_args,
            "--host", "127.0.0.1", "--port", str(port), "--n_threads", "1", "--n_threads_batch", "1",
            "--n_ctx", "2048", "--model_alias", "smollm2", "--verbose", "False"]
     log_file = log_path.open("wb")
     proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}/v1"
     try:
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + 150  # the tuned model is merged on first use (~10 s)
         while True:
             if proc.poll() is not None:
                 pytest.fail(f"llama_cpp.server exited with {proc.returncode}: {log_path.read_text()[-2000:]}")
@@ -189,7 +188,7 @@ def llama_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
             except httpx.HTTPError:
                 pass
             if time.monotonic() > deadline:
-                pytest.fail("llama_cpp.server did not answer /v1/models within 90 s")
+                pytest.fail("llama_cpp.server did not answer /v1/models within 150 s")
             time.sleep(0.5)
         yield url
     finally:
@@ -200,6 +199,18 @@ def llama_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
             proc.kill()
             proc.wait()
         log_file.close()
+
+
+@pytest.fixture(scope="module")
+def llama_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """llama_cpp.server with the base model."""
+    yield from _serve(tmp_path_factory, ["--model", str(default_model_path())])
+
+
+@pytest.fixture(scope="module")
+def tuned_llama_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """llama_cpp.server with its default model: the fine-tuned one, merged (service.llm.llama_server)."""
+    yield from _serve(tmp_path_factory, [])
 
 
 @pytest.mark.llm
@@ -225,3 +236,17 @@ def test_real_server_safety_check(llama_server):
     assert out.source is PlanSource.LLM and out.llm_action in set(Action)
     assert backend.mode == "tools" and backend.tool_call_answers == 1
     assert out.executed_action is (Action.RLC if out.llm_action is Action.RLC else Action.LK)
+
+
+@pytest.mark.llm
+@pytest.mark.slow
+def test_real_server_plans_with_the_tuned_model_and_the_decimetre_format(tuned_llama_server):
+    """The OpenAI-compatible backend sends the tuned model the fast prompt and gets the decimetre
+    answer back as a forced tool call (the JSON schema of service.llm.schema.PLAN_DM)."""
+    backend = create_backend(LLMConfig(backend="openai", openai_base_url=tuned_llama_server,
+                                       openai_model="smollm2", timeout_s=90.0, prompt_style="fast"))
+    out = plan_trajectory(obs(), Action.LLC, [neighbour(Action.LLC, dy=-3.4)], backend, CFG)
+    assert backend.mode == "tools" and backend.tool_call_answers == 1
+    assert out.source is PlanSource.LLM, out.validation.failed_checks
+    assert out.llm is not None and out.llm.prompt_style == "fast"
+    assert out.reason.startswith("LLC:"), out.reason  # the trained reason format

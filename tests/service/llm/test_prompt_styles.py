@@ -78,7 +78,7 @@ def test_safety_layer_sends_the_backends_style() -> None:
 
 def _adapter(folder: Path, card: object | None) -> Path:
     """A copy of the shipped adapter in ``folder``, with ``card`` (JSON, or raw text) beside it."""
-    from service.llm.finetune.backend import default_adapter_path
+    from service.llm.tuned import default_adapter_path
 
     folder.mkdir()
     path = folder / "tuned.gguf"
@@ -89,7 +89,7 @@ def _adapter(folder: Path, card: object | None) -> Path:
 
 
 def test_adapter_card_names_the_prompt_style(tmp_path: Path) -> None:
-    from service.llm.finetune.backend import adapter_prompt_style
+    from service.llm.tuned import adapter_prompt_style
 
     assert adapter_prompt_style(_adapter(tmp_path / "no-card", None)) == "paper"
     assert adapter_prompt_style(_adapter(tmp_path / "guided", {"prompt_style": "guided"})) == "guided"
@@ -100,7 +100,7 @@ def test_adapter_card_names_the_prompt_style(tmp_path: Path) -> None:
 
 
 def test_adapter_card_names_the_frame(tmp_path: Path) -> None:
-    from service.llm.finetune.backend import AdapterCard, read_adapter_card
+    from service.llm.tuned import AdapterCard, read_adapter_card
 
     path = _adapter(tmp_path / "absolute", {"prompt_style": "compact", "relative": False})
     assert read_adapter_card(path) == AdapterCard(prompt_style="compact", relative=False)
@@ -116,3 +116,38 @@ def test_settings_select_the_prompt_style(monkeypatch: pytest.MonkeyPatch) -> No
     monkeypatch.setenv("HIGHWAYLLM_LLM_PROMPT_STYLE", "verbose")
     with pytest.raises(ValidationError, match="llm_prompt_style"):
         Settings()
+
+
+def test_fast_prompt_writes_the_neighbours_and_the_plan_in_decimetres() -> None:
+    o = obs(lane=1)
+    ref = [(o.ego.x_m + 30.0, o.ego.y_m - 0.5), (o.ego.x_m + 60.0, o.ego.y_m - 1.9),
+           (o.ego.x_m + 90.0, o.ego.y_m - 3.5)]
+    system, user = (m["content"] for m in prompt_style("fast")[0](
+        o, Action.LLC, [neighbour(Action.LLC, dy=-3.5)], 1.0, True, reference=ref))
+    assert '"p"' in system and "dm" in system
+    assert user.startswith("LLC. vx 30.0 vy 0.00 ax 0.0 ay 0.00. lane dy -")
+    # the neighbour, speed-aligned: 30 m/s for 1, 2, 3 s, y -0.7, -2.1, -3.5 m
+    assert user.endswith(" nb 300 -7 600 -21 900 -35. ref 300 -5 600 -19 900 -35.")
+    assert "-0.0" not in user
+    with pytest.raises(ValueError, match="needs the deterministic plan"):
+        prompt_style("fast")[0](o, Action.LLC, [], 1.0, True)
+
+
+def test_the_planner_reads_a_decimetre_answer_relative_to_the_ego() -> None:
+    from service.llm.schema import PLAN_DM
+
+    o = obs(lane=1)
+    nbs = [neighbour(Action.LLC, dy=-3.8)]
+    cfg = PlannerConfig()
+    backend = ScriptedBackend('{"p":[301,-6,602,-19,903,-35],"r":"LLC: left gap ahead free, behind free"}',
+                              prompt_style="fast", relative=False)  # the format is relative whatever the flag
+    out = plan_trajectory(o, Action.LLC, nbs, backend, cfg)
+    assert out.source.value == "llm", out.validation.failed_checks
+    assert [w.x_m for w in out.waypoints] == pytest.approx([o.ego.x_m + d for d in (30.1, 60.2, 90.3)])
+    assert [w.y_m for w in out.waypoints] == pytest.approx([o.ego.y_m + d for d in (-0.6, -1.9, -3.5)])
+    assert out.reason == "LLC: left gap ahead free, behind free"
+    assert out.llm is not None and out.llm.prompt_style == "fast"
+    assert backend.answers[0] is PLAN_DM  # the backend was asked for the decimetre format
+    bad = ScriptedBackend('{"p":[1,2,3],"r":"short"}', prompt_style="fast")
+    out = plan_trajectory(o, Action.LLC, nbs, bad, cfg)
+    assert out.source.value == "fallback" and out.validation.failed_checks == ["schema"]

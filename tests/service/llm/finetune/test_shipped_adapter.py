@@ -11,7 +11,8 @@ pytestmark = [pytest.mark.llm, pytest.mark.slow]
 
 def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     from service.llm.config import LLMConfig
-    from service.llm.finetune.backend import TunedLocalBackend, adapter_prompt_style, default_adapter_path
+    from service.llm.tuned import TunedLocalBackend, adapter_prompt_style, default_adapter_path
+    from service.llm.prompt_styles import prompt_style
     from service.llm.schema import parse_safety_answer
     from service.retrieval.windows import observation_at
     from sim.data.highd import read_recording
@@ -26,8 +27,9 @@ def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     backend = TunedLocalBackend(LLMConfig(n_threads=1, timeout_s=120.0))
     try:
         # the style its card names, the one it was trained on
-        assert backend.prompt_style == adapter_prompt_style(path) == "guided" and backend.relative_positions
-        reply = backend.generate(LLMTask.SAFETY, backend.safety_messages(obs))
+        assert backend.prompt_style == adapter_prompt_style(path) == "fast"
+        _, safety_messages = prompt_style(backend.prompt_style)
+        reply = backend.generate(LLMTask.SAFETY, safety_messages(obs))
         answer = parse_safety_answer(reply.text)
         assert answer.reason.startswith(f"{answer.action.value}:")  # the trained reason format
     finally:
@@ -36,7 +38,7 @@ def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
 
 def test_missing_adapter_is_a_clear_error(tmp_path) -> None:
     from service.llm.config import LLMConfig
-    from service.llm.finetune.backend import TunedLocalBackend
+    from service.llm.tuned import TunedLocalBackend
 
     with pytest.raises(ValueError, match="no such file"):
         TunedLocalBackend(LLMConfig(), lora_path=tmp_path / "missing.gguf")

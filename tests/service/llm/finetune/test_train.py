@@ -3,6 +3,8 @@ offline through the local backend with the same effect transformers measures."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import math
 
 import numpy as np
@@ -74,29 +76,36 @@ def test_training_changes_the_adapter(tiny_run) -> None:
 
 def test_gguf_adapter_loads_offline_and_agrees_with_transformers(tiny_run) -> None:
     from service.llm.config import LLMConfig
-    from service.llm.finetune.backend import TunedLocalBackend
+    from service.llm.tuned import TunedLocalBackend
     from service.llm.finetune.export import export_gguf_adapter
     from service.llm.local import LocalBackend
     from service.llm.schema import parse_safety_answer
 
     out, result, p_ids, a_ids = tiny_run
     gguf_path = export_gguf_adapter(out, out / "adapter.gguf")
-    cfg = LLMConfig(n_threads=1, timeout_s=60.0)
+    cfg = LLMConfig(n_threads=1, timeout_s=60.0, lora_merge="off")
     tuned = TunedLocalBackend(cfg, lora_path=gguf_path, prompt_style="compact")
+    merged = TunedLocalBackend(replace(cfg, lora_merge="q8_0"), lora_path=gguf_path, prompt_style="compact")
     base = LocalBackend(cfg)
     try:
         nll_tuned = _llama_nll(tuned._llms[LLMTask.SAFETY], p_ids, a_ids)
+        nll_merged = _llama_nll(merged._llms[LLMTask.SAFETY], p_ids, a_ids)
         nll_base = _llama_nll(base._llms[LLMTask.SAFETY], p_ids, a_ids)
         # transformers measured the same answer's loss before and after the steps: the
         # adapter applied by llama.cpp (Q4_1 base) must move it the same way, by about as much.
         drop_hf = result.history[0]["loss"] - result.history[-1]["loss"]
         drop_cpp = nll_base - nll_tuned
         assert drop_cpp > 0.5 * drop_hf > 0
+        # Merged into the base and requantised to Q8_0 (service.llm.merge), it is the same model:
+        # the loss moves by far less than the adapter moved it.
+        assert abs(nll_merged - nll_tuned) < 0.1 * drop_cpp
+        assert merged.weights == "merged Q8_0" and tuned.weights.startswith("base + LoRA at run time")
         reply = tuned.generate(LLMTask.SAFETY, _examples()[0].messages)
         assert parse_safety_answer(reply.text).action is Action.RLC
         assert "+" in tuned.model
     finally:
         tuned.close()
+        merged.close()
         base.close()
 
 
@@ -107,7 +116,7 @@ def test_train_llm_cli_writes_an_adapter_with_its_card(tmp_path) -> None:
 
     from service.cli import main
     from service.llm.config import LLMConfig
-    from service.llm.finetune.backend import TunedLocalBackend
+    from service.llm.tuned import TunedLocalBackend
 
     out = tmp_path / "run"
     assert main(["train", "llm", "--out", str(out), "--prompt-style", "guided", "--plan-per-maneuver", "1",
@@ -117,10 +126,10 @@ def test_train_llm_cli_writes_an_adapter_with_its_card(tmp_path) -> None:
     assert card["prompt_style"] == "guided" and card["relative"] is True
     assert card["counts"] == {a: {"plan": 1, "safety": 1} for a in ("LLC", "RLC", "LK")}
     assert len((out / "examples.jsonl").read_text().splitlines()) == 6
-    backend = TunedLocalBackend(LLMConfig(n_threads=1), lora_path=out / "adapter.gguf")
+    backend = TunedLocalBackend(LLMConfig(n_threads=1, lora_merge="off"), lora_path=out / "adapter.gguf")
     try:
         assert backend.prompt_style == "guided" and backend.relative_positions is True
-        assert TunedLocalBackend(LLMConfig(n_threads=1, prompt_style="paper"),
+        assert TunedLocalBackend(LLMConfig(n_threads=1, prompt_style="paper", lora_merge="off"),
                                  lora_path=out / "adapter.gguf").prompt_style == "paper"  # config wins
     finally:
         backend.close()

@@ -9,24 +9,34 @@ from pydantic import ValidationError
 
 from service.llm import create_backend
 from service.llm.config import LLMConfig
-from service.llm.finetune.backend import default_adapter_path
+from service.llm.tuned import default_adapter_path
 from service.settings import Settings
 
 pytestmark = pytest.mark.llm
 
 
-def test_lora_path_selects_the_tuned_backend() -> None:
+def test_the_tuned_model_is_the_default_and_the_base_one_setting_away(monkeypatch: pytest.MonkeyPatch,
+                                                                         tmp_path: Path) -> None:
     adapter = default_adapter_path()
-    base = create_backend(LLMConfig(backend="local"))
-    tuned = create_backend(LLMConfig(backend="local", lora_path=adapter))
+    monkeypatch.setenv("HIGHWAYLLM_MODEL_CACHE", str(tmp_path / "cache"))
+    base = create_backend(LLMConfig(backend="local", use_adapter=False))
+    tuned = create_backend(LLMConfig(backend="local"))
     try:
-        assert "+" not in base.model
-        assert tuned.model == f"{base.model}+{adapter.stem}"
+        assert "+" not in base.model and base.adapter is None
+        assert tuned.model == f"{base.model}+{adapter.stem}" and tuned.adapter == adapter.stem
+        assert tuned.weights == "merged Q8_0"  # merged into the base and requantised, cached
+        assert [p.name for p in (tmp_path / "cache").iterdir()] == [tuned.path.name]
         # the shipped adapter's card selects the prompts it was trained on
-        assert (base.prompt_style, tuned.prompt_style) == ("paper", "guided")
+        assert (base.prompt_style, tuned.prompt_style) == ("paper", "fast")
     finally:
         base.close()
         tuned.close()
+    assert Settings().llm_adapter is True
+    monkeypatch.setenv("HIGHWAYLLM_LLM_ADAPTER", "false")
+    assert Settings().llm_adapter is False
+    monkeypatch.setenv("HIGHWAYLLM_LLM_LORA_PATH", str(adapter))
+    with pytest.raises(ValidationError, match="HIGHWAYLLM_LLM_ADAPTER is false"):
+        Settings()
 
 
 def test_lora_path_is_validated(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

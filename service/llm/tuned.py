@@ -1,16 +1,18 @@
-"""The local backend with the fine-tuned LoRA adapter applied by llama.cpp, and its prompt style.
+"""The local backend with the fine-tuned LoRA adapter (the service's default model), and its prompt style.
 
 ``TunedLocalBackend(cfg, lora_path, prompt_style)`` is ``service.llm.local.LocalBackend``
-(same model loading, grammars, deadline, locking) plus:
+(same model loading, decoding, deadline, locking) plus:
 
-* the GGUF LoRA adapter attached to each of its llama.cpp contexts
-  (``llama_adapter_lora_init`` + ``llama_set_adapters_lora``, exactly what
-  ``llama_cpp.Llama(lora_path=...)`` does), at scale ``lora_scale``;
+* the GGUF LoRA adapter, by default merged into the base and requantised
+  (``LLMConfig.lora_merge``, ``service.llm.merge``: Q8_0 reads prompts ~2x faster than
+  the package's Q4_1); with ``lora_merge="off"`` (or a ``lora_scale`` other than 1)
+  attached to each llama.cpp context at run time instead (``llama_adapter_lora_init``
+  + ``llama_set_adapters_lora``, exactly what ``llama_cpp.Llama(lora_path=...)`` does);
 * ``prompt_style``: the style of prompts it is sent (``service.llm.prompt_styles``):
   the argument, else ``LLMConfig.prompt_style``, else the style the adapter was
   trained on (its JSON card, ``read_adapter_card``), else ``paper``;
-  ``plan_messages`` / ``safety_messages`` are that style's builders;
-* ``relative_positions`` from the card too, unless ``LLMConfig.relative_positions`` is set.
+* ``relative_positions`` from the card too, unless ``LLMConfig.relative_positions`` is set;
+* ``model`` = base + adapter names, ``adapter`` and ``weights`` (what /readyz reports).
 
 ``default_adapter_path()`` is the adapter shipped in ``service/llm/adapters``.
 """
@@ -20,16 +22,17 @@ from __future__ import annotations
 import ctypes
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
+from service.llm.local import LocalBackend, check_gguf, default_model_path
+from service.llm.merge import merged_model
 from service.llm.prompt_styles import prompt_style as _prompt_style
-from service.llm.local import LocalBackend
 
 log = logging.getLogger(__name__)
 
-ADAPTER_DIR = Path(__file__).resolve().parent.parent / "adapters"
+ADAPTER_DIR = Path(__file__).resolve().parent / "adapters"
 DEFAULT_ADAPTER_NAME = "smollm2-135m-highway-lora.gguf"
 
 
@@ -100,12 +103,23 @@ class TunedLocalBackend(LocalBackend):
             raise ValueError(f"LoRA adapter {str(self.lora_path)!r}: no such file")
         card = read_adapter_card(self.lora_path)
         style = prompt_style or cfg.prompt_style or card.prompt_style
-        self.plan_messages, self.safety_messages = _prompt_style(style)
-        super().__init__(cfg)
+        _prompt_style(style)  # ValueError naming the valid styles
+        base = Path(cfg.model_path) if cfg.model_path is not None else default_model_path()
+        check_gguf(base)  # a clear error before merging
+        adapter = self.lora_path.name.removesuffix(".gguf")
+        if cfg.lora_merge != "off" and lora_scale == 1.0:
+            # One file with the update merged in and requantised: faster than applying it at run time.
+            merged = merged_model(base, self.lora_path, cfg.lora_merge, cfg.model_cache_dir)
+            super().__init__(replace(cfg, model_path=merged))
+            self.weights = f"merged {cfg.lora_merge.upper()}"
+        else:
+            super().__init__(replace(cfg, model_path=base))
+            for llm in self._llms.values():
+                attach_lora(llm, self.lora_path, lora_scale)
+            self.weights = f"base + LoRA at run time (scale {lora_scale:g})"
+        self.model = f"{base.name.removesuffix('.gguf')}+{adapter}"
+        self.adapter = adapter
         self.prompt_style = style
         if cfg.relative_positions is None:  # the frame the adapter was trained in
             self.relative_positions = card.relative
-        for llm in self._llms.values():
-            attach_lora(llm, self.lora_path, lora_scale)
-        self.model = f"{self.model}+{self.lora_path.name.removesuffix('.gguf')}"
-        log.info("LoRA adapter %s applied (scale %g, prompt style %s)", self.lora_path.name, lora_scale, style)
+        log.info("LoRA adapter %s: %s, prompt style %s", self.lora_path.name, self.weights, style)

@@ -1,0 +1,124 @@
+"""End to end: the fine-tuned local LLM's own waypoints drive, through real uvicorn and real Redis.
+
+The service runs as ``highwayllm serve`` on its defaults (backend ``local`` = the
+shipped LoRA adapter merged into SmolLM2-135M, the ``fast`` prompt, jump-forward
+decoding) with a knowledge base built from the shipped sample's training recordings
+and a Redis namespace of its own.  The deadline is raised from 2.5 s to 10 s so that a
+loaded CI machine does not turn answers into fallbacks; the test is about *whether*
+the LLM answers and drives, the latency is measured in ``bench/llm.py``.
+
+Unlike ``test_closed_loop.py`` this fails when the LLM does not answer: a backend
+whose ``generate()`` always raises makes every plan the fallback's, and the share of
+``source: llm`` plans falls to 0.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from client.http import HighwayClient
+from client.models import Action, CacheStatus, PlanSource
+from service.cli import main as cli_main
+from service.retrieval.windows import MANEUVER_CODES, WindowConfig, build_windows_many, observation_at
+from service.llm.tuned import DEFAULT_ADAPTER_NAME
+from sim.data.highd import read_folder
+from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
+from sim.episode import EpisodeConfig
+from sim.experiment.modes import Mode
+from sim.experiment.runner import ExperimentConfig, run_experiment
+from tests.e2e.test_closed_loop import _free_port
+
+pytestmark = [pytest.mark.slow, pytest.mark.llm, pytest.mark.redis]
+
+
+@pytest.fixture(scope="module")
+def tuned_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    kb = tmp_path_factory.mktemp("kb-tuned")
+    assert cli_main(["kb", "build", "--out", str(kb)]) == 0
+    port = _free_port()
+    env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb), "HIGHWAYLLM_REDIS_URL": "redis://127.0.0.1:6379/0",
+           "HIGHWAYLLM_CACHE_PREFIX": f"e2e-tuned-{uuid.uuid4().hex[:8]}", "HIGHWAYLLM_LLM_TIMEOUT_S": "10",
+           "OMP_NUM_THREADS": "1"}
+    for name in ("HIGHWAYLLM_LLM_BACKEND", "HIGHWAYLLM_LLM_ADAPTER", "HIGHWAYLLM_LLM_PROMPT_STYLE"):
+        env.pop(name, None)  # the defaults are what is tested
+    log = (kb / "service.log").open("wb")
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port),
+                             "--no-access-log"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 240  # the first start merges the adapter into the base (~10 s)
+        with HighwayClient(url, timeout=2.0) as c:
+            while True:
+                if proc.poll() is not None:
+                    pytest.fail(f"service exited {proc.returncode}: {(kb / 'service.log').read_text()[-2000:]}")
+                try:
+                    if c.readyz().ready:
+                        break
+                except Exception:  # noqa: BLE001 - not up yet
+                    pass
+                if time.monotonic() > deadline:
+                    pytest.fail("service not ready within 240 s")
+                time.sleep(0.5)
+        yield url
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+        log.close()
+
+
+def _held_out_lane_changes(n_per_direction: int) -> list[tuple[object, Action]]:
+    recordings = read_folder(SAMPLE_DIR, list(HELDOUT_IDS))
+    by_id = {r.recording_id: r for r in recordings}
+    w = build_windows_many(recordings, WindowConfig(), progress=False)
+    rng = np.random.default_rng(0)
+    out = []
+    for action in (Action.LLC, Action.RLC):
+        for i in rng.permutation(np.flatnonzero(w.maneuver == MANEUVER_CODES[action]))[:n_per_direction]:
+            out.append((observation_at(by_id[int(w.recording_id[i])], int(w.vehicle_id[i]), int(w.frame[i])),
+                        action))
+    return out
+
+
+def test_readyz_names_the_tuned_model(tuned_service: str) -> None:
+    with HighwayClient(tuned_service) as c:
+        versions = c.readyz().body["versions"]
+    assert versions["llm_backend"] == "local"
+    assert versions["llm_adapter"] == DEFAULT_ADAPTER_NAME.removesuffix(".gguf")
+    assert versions["llm_prompt_style"] == "fast"
+    assert versions["llm_weights"] == "merged Q8_0"
+
+
+def test_the_llm_plans_held_out_lane_changes_and_the_cache_serves_repeats(tuned_service: str) -> None:
+    cases = _held_out_lane_changes(5)
+    with HighwayClient(tuned_service, timeout=30.0) as c:
+        plans = [c.plan(obs, action) for obs, action in cases]  # type: ignore[arg-type]
+        again = c.plan(*cases[0])  # type: ignore[arg-type]
+    sources = [p.source for p in plans]
+    assert sources.count(PlanSource.LLM) >= 8, [(p.source, p.validation.failed_checks) for p in plans]
+    for p in plans:
+        assert p.llm is not None and p.llm.adapter == DEFAULT_ADAPTER_NAME.removesuffix(".gguf")
+        assert p.llm.prompt_style == "fast" and p.llm.completion_tokens > 0
+        if p.source is PlanSource.LLM:
+            assert p.validation.passed and p.reason.startswith(p.action.value), p.reason
+    assert again.cache is CacheStatus.HIT  # the same state again: retrieval came from Redis
+    assert again.source is PlanSource.LLM and again.waypoints == plans[0].waypoints  # greedy: reproducible
+
+
+def test_in_the_closed_loop_the_llm_waypoints_drive(tuned_service: str) -> None:
+    recordings = read_folder(SAMPLE_DIR, list(HELDOUT_IDS))
+    config = ExperimentConfig(modes=(Mode.RL_LLM_TRAJECTORY,), episodes=4, seed=0,
+                              episode=EpisodeConfig(max_time_s=30.0), figures=False)
+    with HighwayClient(tuned_service, timeout=30.0) as client:
+        results = run_experiment(recordings, config, client)
+    plans = [call for r in results for call in r.calls if call.endpoint == "plan"]
+    assert len(plans) >= 3, "the DQN made no lane change in these episodes: pick another seed"
+    llm = [p for p in plans if p.source is PlanSource.LLM and p.valid]
+    assert len(llm) / len(plans) >= 0.8, [(p.source, p.failed_checks) for p in plans]

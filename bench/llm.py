@@ -261,7 +261,7 @@ def prefix_cache_savings(backend, queries: list[Query], repeats: int, cfg: Plann
         fb = fallback_plan(q.obs, q.action, q.neighbours, cfg)
         backend.generate(task, spec.messages(q.obs, q.action, q.neighbours, cfg.plan_step_s,
                                              backend.relative_positions, reference=list(zip(fb.xs_m, fb.ys_m))),
-                         timeout_s=600, answer=spec.answer_format)
+                         timeout_s=600, answer=spec.answer_for(q.action, cfg.min_lane_change_dy_m))
 
     lines = []
     for task in (LLMTask.SAFETY, LLMTask.PLAN):

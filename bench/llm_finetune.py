@@ -129,11 +129,11 @@ def cases_from(recordings, kb, n_per_maneuver: int, maneuvers, seed: int) -> lis
 
 
 def run_plan(cases: list[Case], backend, style: str, cfg: PlannerConfig, timeout_s: float,
-             grammar: bool = False) -> PlanStats:
-    """``grammar``: decode the style's answer format with llama.cpp's grammar, not jump-forward."""
+             grammar: bool = False, bounded: bool = True) -> PlanStats:
+    """``grammar``: decode the style's answer format with llama.cpp's grammar, not jump-forward;
+    ``bounded=False``: without the lane change's bound on the last lateral position."""
     spec = plan_spec(style)
-    if grammar:
-        spec = replace(spec, answer_format=replace(spec.answer_format, template=None))
+
     st = PlanStats()
     relative = bool(backend.relative_positions)
     for c in cases:
@@ -144,7 +144,10 @@ def run_plan(cases: list[Case], backend, style: str, cfg: PlannerConfig, timeout
         t0 = time.perf_counter()
         try:
             messages = spec.messages(c.obs, c.action, c.neighbours, cfg.plan_step_s, relative, reference=reference)
-            reply = backend.generate(LLMTask.PLAN, messages, timeout_s=timeout_s, answer=spec.answer_format)
+            fmt = spec.answer_for(c.action, cfg.min_lane_change_dy_m) if bounded else spec.answer_format
+            if grammar:  # the same format without its template: llama.cpp's grammar sampling decodes it
+                fmt = replace(fmt, template=None)
+            reply = backend.generate(LLMTask.PLAN, messages, timeout_s=timeout_s, answer=fmt)
             st.latency_ms.append((time.perf_counter() - t0) * 1e3)
             st.prompt_tokens.append(reply.prompt_tokens)
             st.answer_tokens.append(reply.completion_tokens)
@@ -196,11 +199,11 @@ def run_safety(cases: list[Case], backend, style: str, cfg: PlannerConfig, timeo
 MODELS = ("base", "tuned", "guided-adapter")
 #: Options after "+": grammar = llama.cpp's grammar sampling instead of jump-forward decoding;
 #: runtime = the adapter applied at run time on the Q4_1 base instead of merged into Q8_0;
-#: t1 / t2 = llama.cpp threads.
-OPTIONS = ("grammar", "runtime", "t1", "t2")
+#: unbounded = no bound on a lane change's last lateral position; t1 / t2 = llama.cpp threads.
+OPTIONS = ("grammar", "runtime", "unbounded", "t1", "t2")
 #: Today's configuration, then one lever at a time towards the new default, and the base model.
 LEVERS = ("guided-adapter:guided+t1,guided-adapter:guided+t2,tuned:fast+runtime+grammar+t2,"
-          "tuned:fast+runtime+t2,tuned:fast+t2,tuned:fast+t1,base:paper+t2")
+          "tuned:fast+runtime+t2,tuned:fast+unbounded+t2,tuned:fast+t2,tuned:fast+t1,base:paper+t2")
 
 
 @dataclass(frozen=True)
@@ -210,10 +213,12 @@ class Config:
     grammar: bool
     runtime: bool
     threads: int
+    unbounded: bool = False
 
     @property
     def label(self) -> str:
-        extra = [o for o, on in (("grammar", self.grammar), ("runtime LoRA", self.runtime)) if on]
+        extra = [o for o, on in (("grammar", self.grammar), ("runtime LoRA", self.runtime),
+                                 ("unbounded", self.unbounded)) if on]
         return f"{self.model}, {self.style}, {self.threads}t" + (f" ({', '.join(extra)})" if extra else "")
 
 
@@ -227,7 +232,7 @@ def parse_configs(text: str, default_threads: int) -> list[Config]:
             raise ValueError(f"{item!r} is not MODEL:PROMPT[+OPTION...] with MODEL in {', '.join(MODELS)}, "
                              f"PROMPT in {', '.join(PROMPT_STYLE_NAMES)}, OPTION in {', '.join(OPTIONS)}")
         threads = 1 if "t1" in opts else 2 if "t2" in opts else default_threads
-        out.append(Config(model, style, "grammar" in opts, "runtime" in opts, threads))
+        out.append(Config(model, style, "grammar" in opts, "runtime" in opts, threads, "unbounded" in opts))
     return out
 
 
@@ -322,10 +327,9 @@ def main(argv: list[str] | None = None) -> int:
         for conf in configs:
             backend = _backend(conf, args.model, adapter)
             try:
-                if conf.grammar and plan_spec(conf.style).answer_format.template is not None:
-                    st = run_plan(cases, backend, conf.style, cfg, args.timeout_s, grammar=True)
-                else:
-                    st = run_plan(cases, backend, conf.style, cfg, args.timeout_s)
+                grammar = conf.grammar and plan_spec(conf.style).answer_format.template is not None
+                st = run_plan(cases, backend, conf.style, cfg, args.timeout_s, grammar=grammar,
+                              bounded=not conf.unbounded)
             finally:
                 backend.close()
             lat = np.asarray(st.latency_ms)
@@ -344,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
         done = set()
         for conf in configs:
             key = (conf.model, conf.style, conf.threads)
-            if key in done or conf.runtime or conf.grammar:
+            if key in done or conf.runtime or conf.grammar or conf.unbounded:
                 continue
             done.add(key)
             backend = _backend(conf, args.model, adapter)

@@ -10,7 +10,8 @@ first literal):
 * a slot is generated one token per forward pass, greedily (or sampled at
   ``temperature`` > 0) among the tokens the slot allows: ``-`` and single digits for
   an ``Int`` (no leading zero, at most ``max_digits``), tokens made only of
-  ``TEXT_CHARS`` for a ``Text`` (at most ``max_chars`` in all), and the first token of
+  ``TEXT_CHARS`` for a ``Text`` (at most ``max_chars`` in all), digits that can still
+  end inside an ``Int``'s bounds, and the first token of
   the following literal, which ends the slot;
 * where only one token is allowed (a digit limit reached, a leading ``0``) it is taken
   without a forward pass;
@@ -139,14 +140,14 @@ class TemplateDecoder:
 
     def _allowed(self, part: Int | Text, chars: list[str], end: int) -> np.ndarray:
         if isinstance(part, Int):
-            digits = [c for c in chars if c != "-"]
-            if not chars:
-                return np.asarray([*self._digit_ids.values(), self._minus_id])
-            if not digits:  # after "-"
-                return np.asarray(list(self._digit_ids.values()))
-            if digits == ["0"] or len(digits) >= part.max_digits:
-                return np.asarray([end])
-            return np.asarray([*self._digit_ids.values(), end])
+            prefix = "".join(chars)
+            ids = [t for c, t in (*self._digit_ids.items(), ("-", self._minus_id))
+                   if (c != "-" or not chars) and part.reachable(prefix + c)]
+            if prefix not in ("", "-") and part.admits(int(prefix)):
+                ids.append(end)
+            if not ids:
+                raise RuntimeError(f"template decoder: no integer of {part} starts with {prefix!r}")
+            return np.asarray(ids)
         remaining = part.max_chars - sum(len(c) for c in chars)
         ids = self._text_ids[self._text_len <= remaining]
         return np.append(ids, end)

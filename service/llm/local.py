@@ -124,8 +124,8 @@ class LocalBackend:
         meta = self._llms[LLMTask.PLAN].metadata
         self.model = self.path.name.removesuffix(".gguf")
         self._grammar_of = lambda text: LlamaGrammar.from_string(text, verbose=False)
-        # By answer format name; the defaults now (a bad grammar fails at start-up), others on first use.
-        self._grammars: dict[str, Any] = {f.name: self._grammar_of(f.grammar) for f in DEFAULT_FORMATS.values()}
+        # By grammar text; the defaults now (a bad grammar fails at start-up), others on first use.
+        self._grammars: dict[str, Any] = {f.grammar: self._grammar_of(f.grammar) for f in DEFAULT_FORMATS.values()}
         # Per context; the plan context's now (it reads the vocabulary once, ~0.2 s), others on first use.
         self._decoders: dict[LLMTask, TemplateDecoder] = {
             LLMTask.PLAN: TemplateDecoder(self._llms[LLMTask.PLAN], cfg.temperature, cfg.seed)}
@@ -191,9 +191,9 @@ class LocalBackend:
         from llama_cpp import StoppingCriteriaList
 
         llm = self._llms[task]
-        grammar = self._grammars.get(fmt.name)
+        grammar = self._grammars.get(fmt.grammar)
         if grammar is None:
-            grammar = self._grammars[fmt.name] = self._grammar_of(fmt.grammar)
+            grammar = self._grammars[fmt.grammar] = self._grammar_of(fmt.grammar)
         past_deadline = StoppingCriteriaList([lambda _ids, _logits: time.monotonic() > deadline])
         try:
             out = llm.create_completion(

@@ -31,6 +31,7 @@ default), absolute otherwise.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -42,7 +43,7 @@ from service.llm.config import PROMPT_STYLE_NAMES
 from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 from service.llm.prompts import to_absolute
 from service.llm.schema import (
-    PLAN_DM, PLAN_POSITION_KEYS, PLAN_POSITIONS, AnswerFormat, parse_dm_answer, parse_plan_answer,
+    PLAN_DM, PLAN_POSITION_KEYS, PLAN_POSITIONS, AnswerFormat, parse_dm_answer, parse_plan_answer, plan_dm_for,
 )
 from service.ports import Neighbour
 
@@ -244,6 +245,13 @@ class PlanSpec:
     style: str
     messages: PlanMessages
     answer_format: AnswerFormat
+
+    def answer_for(self, action: Action, min_lane_change_dy_m: float) -> AnswerFormat:
+        """The answer format to ask for ``action``: for ``positions_dm``, a lane change's last
+        lateral position bounded to the validation's minimum motion (+1 dm for rounding)."""
+        if self.answer_format.name != PLAN_DM.name:
+            return self.answer_format
+        return plan_dm_for(action, math.ceil(min_lane_change_dy_m * 10.0) + 1)
 
     def waypoints(self, text: str, obs: Observation, reference: Reference, relative: bool
                   ) -> tuple[tuple[float, ...], tuple[float, ...], str]:

@@ -18,6 +18,8 @@ short (fewer generated tokens = lower latency) and always parseable.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 from dataclasses import dataclass
 from typing import Any
@@ -104,11 +106,16 @@ GBNF: dict[LLMTask, str] = {LLMTask.PLAN: plan_gbnf(), LLMTask.SAFETY: safety_gb
 #: Positions of the ``positions_dm`` format are integers of at most this many digits [dm] (|p| < 1 km).
 DM_MAX_DIGITS = 4
 DM_REASON_MAX_CHARS = 48
-DM_TEMPLATE: Template = (
-    Lit('{"p":['),
-    *[p for k in range(2 * N_WAYPOINTS) for p in ((Int(DM_MAX_DIGITS),) + ((Lit(","),) if k < 5 else ()))],
-    Lit('],"r":"'), Text(DM_REASON_MAX_CHARS), Lit('"}'),
-)
+
+
+def dm_template(y3_lo_dm: int | None = None, y3_hi_dm: int | None = None) -> Template:
+    """The ``positions_dm`` template; the last lateral position may be bounded [dm]."""
+    ints = [Int(DM_MAX_DIGITS)] * (2 * N_WAYPOINTS - 1) + [Int(DM_MAX_DIGITS, lo=y3_lo_dm, hi=y3_hi_dm)]
+    return (Lit('{"p":['), *[p for k, i in enumerate(ints) for p in ((i,) + ((Lit(","),) if k < 5 else ()))],
+            Lit('],"r":"'), Text(DM_REASON_MAX_CHARS), Lit('"}'))
+
+
+DM_TEMPLATE: Template = dm_template()
 DM_PARAMETERS: dict[str, Any] = {
     "type": "object",
     "properties": {
@@ -152,6 +159,18 @@ PLAN_DM = AnswerFormat(
         "parameters": DM_PARAMETERS}},
     template_gbnf(DM_TEMPLATE), DM_TEMPLATE)
 SAFETY = AnswerFormat("safety", LLMTask.SAFETY, TOOLS[LLMTask.SAFETY], GBNF[LLMTask.SAFETY])
+
+
+@functools.lru_cache(maxsize=32)
+def plan_dm_for(action: Action, min_lateral_dm: int) -> AnswerFormat:
+    """``PLAN_DM`` for ``action``: a lane change's last lateral position is bounded to at least
+    ``min_lateral_dm`` towards the target lane (what validation's ``maneuver`` check asks), so
+    that the jump-forward decoder cannot write a lane change that hardly moves."""
+    if action is Action.LK:
+        return PLAN_DM
+    bounds = (None, -min_lateral_dm) if action is Action.LLC else (min_lateral_dm, None)
+    template = dm_template(*bounds)
+    return dataclasses.replace(PLAN_DM, template=template, grammar=template_gbnf(template))
 #: The format of each task when the caller names none.
 DEFAULT_FORMATS: dict[LLMTask, AnswerFormat] = {LLMTask.PLAN: PLAN_POSITIONS, LLMTask.SAFETY: SAFETY}
 

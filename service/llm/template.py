@@ -3,7 +3,8 @@
 A template is a sequence of parts:
 
 * ``Lit``: text the format fixes (keys, brackets, separators);
-* ``Int``: a JSON integer of at most ``max_digits`` digits, optionally negative;
+* ``Int``: a JSON integer of at most ``max_digits`` digits, optionally negative, optionally
+  bounded to [``lo``, ``hi``] (a format can carry part of what validation checks);
 * ``Text``: a string body of at most ``max_chars`` characters from ``TEXT_CHARS``
   (no quotes or backslashes, so it never needs escaping).
 
@@ -43,7 +44,36 @@ class Lit:
 
 @dataclass(frozen=True)
 class Int:
+    """An integer of at most ``max_digits`` digits, within [``lo``, ``hi``] when they are set."""
+
     max_digits: int = 3
+    lo: int | None = None
+    hi: int | None = None
+
+    def admits(self, value: int) -> bool:
+        return (len(str(abs(value))) <= self.max_digits and (self.lo is None or value >= self.lo)
+                and (self.hi is None or value <= self.hi))
+
+    def reachable(self, prefix: str) -> bool:
+        """Whether some integer this slot admits starts with ``prefix`` ("", "-", "-1", "12", ...)."""
+        negative = prefix.startswith("-")
+        digits = prefix[1:] if negative else prefix
+        if len(digits) > self.max_digits or (len(digits) > 1 and digits[0] == "0"):
+            return False
+        lo = -(10 ** self.max_digits) + 1 if self.lo is None else self.lo
+        hi = 10 ** self.max_digits - 1 if self.hi is None else self.hi
+        if not digits:  # any magnitude still possible: is there an admitted value of that sign?
+            return lo <= -1 if negative else hi >= 0
+        v = int(digits)
+        for extra in range(self.max_digits - len(digits) + 1):
+            if v == 0 and extra:
+                break  # no digits after a leading 0
+            low, high = v * 10 ** extra, v * 10 ** extra + (10 ** extra - 1)
+            if negative:
+                low, high = -high, -low
+            if low <= hi and high >= lo:
+                return True
+        return False
 
 
 @dataclass(frozen=True)
@@ -74,8 +104,9 @@ def clean_text(text: str, max_chars: int) -> str:
 
 def _check_value(part: Int | Text, value: Value) -> str:
     if isinstance(part, Int):
-        if isinstance(value, bool) or not isinstance(value, int) or len(str(abs(value))) > part.max_digits:
-            raise ValueError(f"template value {value!r} is not an integer of at most {part.max_digits} digits")
+        if isinstance(value, bool) or not isinstance(value, int) or not part.admits(value):
+            raise ValueError(f"template value {value!r} is not an integer of at most {part.max_digits} digits"
+                             + (f" in [{part.lo}, {part.hi}]" if part.lo is not None or part.hi is not None else ""))
         return str(value)
     if not isinstance(value, str) or clean_text(value, part.max_chars) != value:
         raise ValueError(f"template value {value!r} is not a text of at most {part.max_chars} allowed characters")
@@ -123,8 +154,12 @@ def gbnf(template: Template) -> str:
         if isinstance(part, Lit):
             body.append(_gbnf_literal(part.text))
         elif isinstance(part, Int):
-            name = f"int{part.max_digits}"
-            rules[name] = f'{name} ::= "-"? [0-9]' + " [0-9]?" * (part.max_digits - 1)
+            # The grammar carries a bound's sign only (lo > 0: no "-"; hi < 0: "-"); magnitudes are
+            # enforced by the jump-forward decoder.
+            sign = '"-" ' if part.hi is not None and part.hi < 0 else "" if part.lo is not None and part.lo >= 0 \
+                else '"-"? '
+            name = f"int{part.max_digits}" + ("n" if sign == '"-" ' else "p" if not sign else "")
+            rules[name] = f'{name} ::= {sign}[0-9]' + " [0-9]?" * (part.max_digits - 1)
             body.append(name)
         else:
             name = f"text{part.max_chars}"

@@ -90,7 +90,7 @@ def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neigh
 
     t0 = time.perf_counter()
     try:
-        reply = backend.generate(LLMTask.PLAN, messages, answer=spec.answer_format)
+        reply = backend.generate(LLMTask.PLAN, messages, answer=spec.answer_for(action, cfg.min_lane_change_dy_m))
         xs, ys, reason = spec.waypoints(reply.text, obs, reference, relative)
     except LLMError as exc:
         timings["llm"] = _ms(t0)

@@ -13,6 +13,7 @@ from client.models import Action, Slot
 from service.llm.base import LLMTask
 from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
 from service.llm.prompt_styles import PROMPT_STYLES, guided_plan_messages, prompt_style
+from service.llm.template import Int
 from service.planner import plan_trajectory
 from service.planner.config import PlannerConfig
 from service.planner.fallback import fallback_plan
@@ -134,7 +135,7 @@ def test_fast_prompt_writes_the_neighbours_and_the_plan_in_decimetres() -> None:
 
 
 def test_the_planner_reads_a_decimetre_answer_relative_to_the_ego() -> None:
-    from service.llm.schema import PLAN_DM
+    from service.llm.schema import PLAN_DM, plan_dm_for
 
     o = obs(lane=1)
     nbs = [neighbour(Action.LLC, dy=-3.8)]
@@ -147,7 +148,11 @@ def test_the_planner_reads_a_decimetre_answer_relative_to_the_ego() -> None:
     assert [w.y_m for w in out.waypoints] == pytest.approx([o.ego.y_m + d for d in (-0.6, -1.9, -3.5)])
     assert out.reason == "LLC: left gap ahead free, behind free"
     assert out.llm is not None and out.llm.prompt_style == "fast"
-    assert backend.answers[0] is PLAN_DM  # the backend was asked for the decimetre format
+    # the decimetre format, its last lateral position bounded to validation's 0.5 m (+1 dm) to the left
+    assert backend.answers[0] is plan_dm_for(Action.LLC, 6) and backend.answers[0].name == PLAN_DM.name
+    assert backend.answers[0].template[-4] == Int(4, hi=-6)
+    plan_trajectory(o, Action.LK, nbs, backend, cfg)
+    assert backend.answers[1] is PLAN_DM
     bad = ScriptedBackend('{"p":[1,2,3],"r":"short"}', prompt_style="fast")
     out = plan_trajectory(o, Action.LLC, nbs, bad, cfg)
     assert out.source.value == "fallback" and out.validation.failed_checks == ["schema"]

@@ -85,3 +85,19 @@ def test_slot_limits_hold_and_the_deadline_is_checked(llm) -> None:
         assert not re.fullmatch(r"-?0\d+", number)  # no leading zeros (JSON would refuse them)
     with pytest.raises(LLMTimeoutError):
         dec.decode(template, [prompt[-1]], time.monotonic() - 1.0)
+    # Bounds: whatever the model prefers, the value lands inside them.
+    bounded = (Lit("n="), Int(3, hi=-25), Lit(";m="), Int(2, lo=7), Lit("."))
+    out = dec.decode(bounded, [prompt[-1]], time.monotonic() + 60)
+    n, m_ = (int(v) for v in re.fullmatch(r"n=(-?\d+);m=(-?\d+)\.", out.text).groups())
+    assert -999 <= n <= -25 and 7 <= m_ <= 99, out.text
+
+
+def test_bounded_integers_know_which_prefixes_can_still_fit() -> None:
+    left = Int(4, hi=-6)
+    assert left.reachable("-") and left.reachable("-6") and left.reachable("-1")  # -1x fits
+    assert not left.reachable("1") and not left.reachable("-0") and not left.reachable("-99999")
+    assert left.admits(-6) and not left.admits(-5) and not left.admits(5)
+    free = Int(2)
+    assert free.reachable("-0") and not free.reachable("05") and not free.reachable("123")
+    with pytest.raises(ValueError, match=r"in \[None, -6\]"):
+        render((Int(4, hi=-6), Lit(".")), [-5])

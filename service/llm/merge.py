@@ -134,14 +134,18 @@ def merged_model(base: Path, adapter: Path, weights: str = "q8_0", folder: Path 
     path = merged_path(base, adapter, weights, folder)
     if path.is_file():
         return path
-    path.parent.mkdir(parents=True, exist_ok=True)
     log.info("merging %s into %s and quantising to %s (once; cached as %s)", adapter.name, base.name, weights, path)
-    with tempfile.TemporaryDirectory(dir=path.parent, prefix=".merge-") as tmp:
-        f32 = Path(tmp) / "merged-f32.gguf"
-        n = merge_lora(base, adapter, f32)
-        part = Path(tmp) / path.name
-        quantize(f32, part, weights)
-        os.replace(part, path)  # atomic: a concurrent start sees the whole file or none
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=path.parent, prefix=".merge-") as tmp:
+            f32 = Path(tmp) / "merged-f32.gguf"
+            n = merge_lora(base, adapter, f32)
+            part = Path(tmp) / path.name
+            quantize(f32, part, weights)
+            os.replace(part, path)  # atomic: a concurrent start sees the whole file or none
+    except OSError as exc:
+        raise ValueError(f"cannot write the merged model to {path.parent} ({exc.strerror or exc}): set "
+                         "HIGHWAYLLM_MODEL_CACHE to a writable folder, or HIGHWAYLLM_LLM_LORA_MERGE=off") from exc
     log.info("merged %d tensors into %s (%.0f MB)", n, path.name, path.stat().st_size / 1e6)
     return path
 

@@ -37,3 +37,10 @@ def test_the_merge_command_names_a_missing_file(tmp_path: Path, capsys: pytest.C
     assert main(["llm", "merge", "--adapter", str(tmp_path / "missing.gguf")]) == 2
     err = capsys.readouterr().err
     assert "--adapter" in err and "missing.gguf" in err
+
+
+def test_an_unwritable_cache_names_the_settings_that_fix_it(tmp_path: Path) -> None:
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    with pytest.raises(ValueError, match="HIGHWAYLLM_MODEL_CACHE.*HIGHWAYLLM_LLM_LORA_MERGE=off"):
+        merged_model(default_model_path(), default_adapter_path(), "q8_0", blocked / "cache")

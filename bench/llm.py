@@ -1,8 +1,10 @@
 """LLM-layer benchmark: latency, tokens and validity per backend; trajectory accuracy at lane changes.
 
-Per backend (local llama.cpp with relative or absolute positions, the OpenAI-compatible
-backend against llama-cpp-python's own server on loopback serving the same GGUF, and
-none): p50/p95 latency of plan_trajectory and safety_check (LLM consulted, and the LK
+Per backend (``BACKENDS``: the deterministic planner; the local base model with the
+paper prompt; the previous adapter with its guided prompt, as it served; the fine-tuned
+default, fast prompt; the OpenAI-compatible backend against llama-cpp-python's own
+server on loopback serving the fine-tuned or the base model): p50/p90/p95 latency of
+plan_trajectory (the whole /plan pipeline in-process, under the service's deadline) and safety_check (LLM consulted, and the LK
 fast path), prompt and generated tokens, the share of LLM answers that pass
 validation (and which checks fail), and, on HELD-OUT recordings at lane changes,
 the error of the LLM's waypoints vs the fallback planner vs the raw nearest
@@ -18,9 +20,8 @@ base built from the training recordings only, filtered by that maneuver.
     .venv/bin/python bench/llm.py --quick --timeout-s 60 --cache-repeats 0   # answer quality without
                                                   # the deadline (a loaded machine makes every answer late)
 
-The base model against the fine-tuned one (LoRA adapter, guided prompt) on held-out
-lane changes, with the deterministic planner and constant velocity beside them, is
-bench/llm_finetune.py.
+Each latency lever one at a time, and more held-out cases without the deadline, is
+bench/llm_finetune.py --levers.
 
 Latencies are wall clock of the in-process functions (what the endpoint adds on
 top is in bench/service.py).  The machine is shared: the load average is printed

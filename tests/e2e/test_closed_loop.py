@@ -8,65 +8,28 @@ drives one short held-out episode of each mode through ``client.http``.
 from __future__ import annotations
 
 import math
-import os
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
 from client.http import HighwayClient
 from client.models import Action, PlanSource
-from service.cli import main as cli_main
 from sim.data.highd import read_folder
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
 from sim.episode import Episode, EpisodeConfig
 from sim.experiment.modes import Mode
 from sim.experiment.runner import ExperimentConfig, run_experiment
 from sim.experiment.table import summarise
+from tests.e2e.service import running_service
 
 pytestmark = [pytest.mark.slow, pytest.mark.llm, pytest.mark.redis]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture(scope="module")
 def service_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    kb = tmp_path_factory.mktemp("kb")
-    assert cli_main(["kb", "build", "--out", str(kb)]) == 0
-    port = _free_port()
-    env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb), "HIGHWAYLLM_LLM_BACKEND": "local",
-           "HIGHWAYLLM_REDIS_URL": "redis://127.0.0.1:6379/0", "OMP_NUM_THREADS": "1"}
-    log = (kb / "service.log").open("wb")
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port),
-                             "--no-access-log"], env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 120
-        with HighwayClient(url, timeout=2.0) as c:
-            while True:
-                if proc.poll() is not None:
-                    pytest.fail(f"service exited {proc.returncode}: {(kb / 'service.log').read_text()[-2000:]}")
-                try:
-                    if c.readyz().ready:
-                        break
-                except Exception:  # noqa: BLE001 - not up yet
-                    pass
-                if time.monotonic() > deadline:
-                    pytest.fail("service not ready within 120 s")
-                time.sleep(0.5)
+    with running_service(tmp_path_factory.mktemp("kb"), {"HIGHWAYLLM_LLM_BACKEND": "local",
+                                                         "HIGHWAYLLM_REDIS_URL": "redis://127.0.0.1:6379/0"}) as url:
         yield url
-    finally:
-        proc.terminate()
-        proc.wait(timeout=20)
-        log.close()
 
 
 def test_every_mode_drives_an_episode_through_the_service(service_url: str) -> None:

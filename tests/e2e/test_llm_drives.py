@@ -14,10 +14,6 @@ whose ``generate()`` always raises makes every plan the fallback's, and the shar
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import time
 import uuid
 from collections.abc import Iterator
 
@@ -26,7 +22,6 @@ import pytest
 
 from client.http import HighwayClient
 from client.models import Action, CacheStatus, PlanSource
-from service.cli import main as cli_main
 from service.retrieval.windows import MANEUVER_CODES, WindowConfig, build_windows_many, observation_at
 from service.llm.tuned import DEFAULT_ADAPTER_NAME
 from sim.data.highd import read_folder
@@ -34,44 +29,20 @@ from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
 from sim.episode import EpisodeConfig
 from sim.experiment.modes import Mode
 from sim.experiment.runner import ExperimentConfig, run_experiment
-from tests.e2e.test_closed_loop import _free_port
+from tests.e2e.service import running_service
 
 pytestmark = [pytest.mark.slow, pytest.mark.llm, pytest.mark.redis]
 
 
 @pytest.fixture(scope="module")
 def tuned_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    kb = tmp_path_factory.mktemp("kb-tuned")
-    assert cli_main(["kb", "build", "--out", str(kb)]) == 0
-    port = _free_port()
-    env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb), "HIGHWAYLLM_REDIS_URL": "redis://127.0.0.1:6379/0",
-           "HIGHWAYLLM_CACHE_PREFIX": f"e2e-tuned-{uuid.uuid4().hex[:8]}", "HIGHWAYLLM_LLM_TIMEOUT_S": "10",
-           "OMP_NUM_THREADS": "1"}
-    for name in ("HIGHWAYLLM_LLM_BACKEND", "HIGHWAYLLM_LLM_ADAPTER", "HIGHWAYLLM_LLM_PROMPT_STYLE"):
-        env.pop(name, None)  # the defaults are what is tested
-    log = (kb / "service.log").open("wb")
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port),
-                             "--no-access-log"], env=env, stdout=log, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 240  # the first start merges the adapter into the base (~10 s)
-        with HighwayClient(url, timeout=2.0) as c:
-            while True:
-                if proc.poll() is not None:
-                    pytest.fail(f"service exited {proc.returncode}: {(kb / 'service.log').read_text()[-2000:]}")
-                try:
-                    if c.readyz().ready:
-                        break
-                except Exception:  # noqa: BLE001 - not up yet
-                    pass
-                if time.monotonic() > deadline:
-                    pytest.fail("service not ready within 240 s")
-                time.sleep(0.5)
+    env = {"HIGHWAYLLM_REDIS_URL": "redis://127.0.0.1:6379/0",
+           "HIGHWAYLLM_CACHE_PREFIX": f"e2e-tuned-{uuid.uuid4().hex[:8]}", "HIGHWAYLLM_LLM_TIMEOUT_S": "10"}
+    # the defaults are what is tested; the first start merges the adapter into the base (~10 s)
+    with running_service(tmp_path_factory.mktemp("kb-tuned"), env, ready_within_s=240.0,
+                         unset=("HIGHWAYLLM_LLM_BACKEND", "HIGHWAYLLM_LLM_ADAPTER",
+                                "HIGHWAYLLM_LLM_PROMPT_STYLE")) as url:
         yield url
-    finally:
-        proc.terminate()
-        proc.wait(timeout=20)
-        log.close()
 
 
 def _held_out_lane_changes(n_per_direction: int) -> list[tuple[object, Action]]:

@@ -33,6 +33,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -78,15 +79,59 @@ def encode_neighbours(neighbours: list[Neighbour]) -> bytes:
     return json.dumps(rows, separators=(",", ":")).encode()
 
 
-def decode_neighbours(raw: bytes) -> list[Neighbour]:
-    """Inverse of :func:`encode_neighbours`; ValueError when the bytes are not such a value."""
+#: Bytes one cached neighbour may take (a real one is ~150: 3+3 floats, a source, a few state values).
+MAX_ENTRY_BYTES_PER_NEIGHBOUR = 2048
+_MAX_STATE_KEYS = 32
+_MAX_TEXT = 128
+
+
+def _finite(v: object, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{what} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _text(v: object, what: str) -> str:
+    if not isinstance(v, str) or len(v) > _MAX_TEXT:
+        raise ValueError(f"{what} must be a string of at most {_MAX_TEXT} characters")
+    return v
+
+
+def _neighbour(row: object, n_future: int) -> Neighbour:
+    if not isinstance(row, list) or len(row) != 6:
+        raise ValueError("a neighbour must be a list of 6 fields")
+    d, m, dx, dy, src, state = row
+    futures = []
+    for name, values in (("future_dx_m", dx), ("future_dy_m", dy)):
+        if not isinstance(values, list) or len(values) != n_future:
+            raise ValueError(f"{name} must hold {n_future} numbers")
+        futures.append(tuple(_finite(v, name) for v in values))
+    if not isinstance(state, dict) or len(state) > _MAX_STATE_KEYS:
+        raise ValueError(f"state must be an object of at most {_MAX_STATE_KEYS} numbers")
+    distance = _finite(d, "distance")
+    if distance < 0.0:
+        raise ValueError(f"distance must be >= 0, got {distance}")
+    return Neighbour(distance=distance, maneuver=Action(m), future_dx_m=futures[0], future_dy_m=futures[1],
+                     source=_text(src, "source"),
+                     state={_text(k, "state key"): _finite(v, f"state {k!r}") for k, v in state.items()})
+
+
+def decode_neighbours(raw: bytes, k: int, n_future: int) -> list[Neighbour]:
+    """Inverse of :func:`encode_neighbours`; ValueError when the bytes are not such a value for a
+    search of ``k`` neighbours with ``n_future`` future positions each.
+
+    Nothing read from Redis is trusted: another version of the service, or anyone who can write
+    to an unauthenticated Redis, may have put it there.  So the size, the count, the lengths and
+    the finiteness of every number are checked, and a deeply nested value is refused.
+    """
+    if len(raw) > MAX_ENTRY_BYTES_PER_NEIGHBOUR * max(1, k):
+        raise ValueError(f"malformed cache value: {len(raw)} bytes for at most {k} neighbours")
     try:
         rows = json.loads(raw)
-        return [Neighbour(distance=float(d), maneuver=Action(m), future_dx_m=tuple(float(v) for v in dx),
-                          future_dy_m=tuple(float(v) for v in dy), source=str(src),
-                          state={str(k): float(v) for k, v in state.items()})
-                for d, m, dx, dy, src, state in rows]
-    except (TypeError, ValueError, AttributeError) as exc:
+        if not isinstance(rows, list) or len(rows) > k:
+            raise ValueError(f"expected a list of at most {k} neighbours")
+        return [_neighbour(row, n_future) for row in rows]
+    except (TypeError, ValueError, AttributeError, RecursionError) as exc:
         raise ValueError(f"malformed cache value: {exc}") from exc
 
 
@@ -155,8 +200,11 @@ class RetrievalCache:
         return f"{self.cfg.prefix}:ret:{kb_version}:k{k}:{m}:q{self.cfg.quantum:g}:{digest}"
 
     def lookup(self, features: np.ndarray, kb_version: str, k: int, maneuver: Action | None,
-               search: Callable[[], list[Neighbour]]) -> tuple[list[Neighbour], CacheStatus]:
-        """Cached neighbours, or ``search()`` stored for next time; never raises on Redis errors."""
+               search: Callable[[], list[Neighbour]], n_future: int = 3) -> tuple[list[Neighbour], CacheStatus]:
+        """Cached neighbours, or ``search()`` stored for next time; never raises on Redis errors.
+
+        A cached value that is not ``k`` or fewer neighbours of ``n_future`` positions each
+        (``decode_neighbours``) is dropped and replaced by a fresh search."""
         client = self._client
         if client is None or self._clock() < self._down_until:
             return search(), CacheStatus.BYPASS
@@ -169,7 +217,7 @@ class RetrievalCache:
         self._succeeded()
         if raw is not None:
             try:
-                return decode_neighbours(raw), CacheStatus.HIT
+                return decode_neighbours(raw, k, n_future), CacheStatus.HIT
             except ValueError as exc:
                 log.warning("dropping malformed cache entry %s: %s", key, exc)
         neighbours = search()

@@ -53,6 +53,7 @@ class Retriever(Protocol):
 
     version: str  # knowledge-base version (config hash); part of every cache key
     plan_step_s: float  # spacing of the stored future positions [s]
+    horizon_steps: int  # future positions per neighbour
 
     def features(self, obs: Observation) -> np.ndarray:
         """Normalised float32 feature vector of shape (dim,)."""

@@ -120,6 +120,7 @@ class KnowledgeBase:
         self.meta = meta
         self.version = version
         self.plan_step_s = config.window.plan_step_s
+        self.horizon_steps = config.window.horizon_steps
         self.manifest = manifest or {}
         self._embedder = None
         if config.embedding == "text":

@@ -62,7 +62,8 @@ def _retrieve(services: Services, obs: Observation, action: Action | None) -> _P
         return found
 
     t = time.perf_counter()
-    neighbours, status = services.cache.lookup(features, retriever.version, k, action, search)
+    neighbours, status = services.cache.lookup(features, retriever.version, k, action, search,
+                                               n_future=retriever.horizon_steps)
     stages["cache"] = elapsed_ms(t) - search_ms
     if status is not CacheStatus.HIT:
         stages["retrieval"] = search_ms

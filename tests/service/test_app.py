@@ -288,6 +288,7 @@ def test_plan_without_any_neighbour_still_answers(make_settings: MakeSettings, e
     class EmptyKB:
         def __init__(self, kb: KnowledgeBase) -> None:
             self.version, self.plan_step_s, self.features = kb.version + "-empty", kb.plan_step_s, kb.features
+            self.horizon_steps = kb.horizon_steps
 
         def search(self, features: Any, k: int = 3, maneuver: Action | None = None) -> list[Any]:
             return []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
@@ -39,9 +40,9 @@ def make_cache(url: str, prefix: str, **kw: Any) -> RetrievalCache:
 def test_value_roundtrip_is_exact_and_compact() -> None:
     raw = encode_neighbours(NEIGHBOURS)
     assert b" " not in raw
-    assert decode_neighbours(raw) == NEIGHBOURS
+    assert decode_neighbours(raw, 2, 3) == NEIGHBOURS
     with pytest.raises(ValueError, match="malformed"):
-        decode_neighbours(b'[[1, "XX"]]')
+        decode_neighbours(b'[[1, "XX"]]', 2, 3)
 
 
 def test_key_depends_on_cell_version_k_and_maneuver(closed_port_url: str) -> None:
@@ -89,6 +90,48 @@ def test_malformed_entry_is_a_miss_and_is_replaced(redis_6379: str, cache_prefix
     assert cache.lookup(f, "kbv", 2, None, search)[1] is CacheStatus.MISS
     assert cache.lookup(f, "kbv", 2, None, search)[1] is CacheStatus.HIT
     client.close()
+
+
+def _row(**change: Any) -> list[Any]:
+    row = {"d": 0.1, "m": "LLC", "dx": [30.0, 60.0, 90.0], "dy": [-0.4, -1.9, -3.6], "src": "1/2/3",
+           "state": {"vx_mps": 30.0}, **change}
+    return [row["d"], row["m"], row["dx"], row["dy"], row["src"], row["state"]]
+
+
+POISON: dict[str, bytes] = {
+    # futures the planner cannot use (it made /plan answer 500 with an IndexError)
+    "one future": json.dumps([_row(dx=[30.0], dy=[-0.4])]).encode(),
+    "no future": json.dumps([_row(dx=[], dy=[])]).encode(),
+    "two futures": json.dumps([_row(dx=[30.0, 60.0], dy=[-0.4, -1.9])]).encode(),
+    # non-finite numbers (they made every waypoint null with validation passed)
+    "NaN distance": json.dumps([_row(d=float("nan"))]).encode(),
+    "infinite future": json.dumps([_row(dx=[30.0, float("inf"), 90.0])]).encode(),
+    "infinite state": json.dumps([_row(state={"vx_mps": float("-inf")})]).encode(),
+    "negative distance": json.dumps([_row(d=-1.0)]).encode(),
+    "bool as a number": json.dumps([_row(dy=[True, -1.9, -3.6])]).encode(),
+    # more than k (it was served whole), too large, too deep (RecursionError: a 500)
+    "more than k": json.dumps([_row()] * 3).encode(),
+    "20,000 neighbours": json.dumps([_row()] * 20_000).encode(),
+    "100k-deep nesting": b"[" * 100_000 + b"]" * 100_000,
+    "huge source": json.dumps([_row(src="x" * 10_000)]).encode(),
+}
+
+
+@pytest.mark.parametrize("name", list(POISON))
+def test_a_poisoned_entry_is_refused_as_a_miss_and_replaced(redis_6379: str, cache_prefix: str, name: str) -> None:
+    cache = make_cache(redis_6379, cache_prefix)
+    f = np.ones(4, dtype=np.float32)
+    client = redis.Redis.from_url(redis_6379)
+    try:
+        client.set(cache.key(f, "kbv", 2, Action.LLC), POISON[name], ex=60)
+        with pytest.raises(ValueError, match="malformed cache value"):
+            decode_neighbours(POISON[name], 2, 3)
+        search = CountingSearch(NEIGHBOURS)
+        assert cache.lookup(f, "kbv", 2, Action.LLC, search) == (NEIGHBOURS, CacheStatus.MISS)
+        assert cache.lookup(f, "kbv", 2, Action.LLC, search) == (NEIGHBOURS, CacheStatus.HIT)  # replaced
+        assert search.calls == 1
+    finally:
+        client.close()
 
 
 def test_disabled_cache_bypasses_without_redis() -> None:

@@ -79,10 +79,22 @@ def error_response(status_code: int, detail: str | list[dict[str, Any]], code: s
     return JSONResponse(error_body(detail, code), status_code=status_code, headers=headers)
 
 
+#: A 422 names at most this many errors, and a field name at most this many characters: a body of
+#: thousands of unknown keys (or one 60 KB key) must not buy a response of hundreds of KB.
+MAX_VALIDATION_ITEMS = 20
+MAX_FIELD_CHARS = 120
+
+
+def _short(text: str) -> str:
+    return text if len(text) <= MAX_FIELD_CHARS else text[:MAX_FIELD_CHARS - 1] + "…"
+
+
 def validation_items(errors: Sequence[Any]) -> list[dict[str, Any]]:
-    """pydantic errors -> ``[{field, reason, type}]`` with the ``body`` prefix dropped."""
+    """pydantic errors -> ``[{field, reason, type}]`` with the ``body`` prefix dropped; at most
+    ``MAX_VALIDATION_ITEMS`` of them (then one item that counts the rest), field names shortened
+    to ``MAX_FIELD_CHARS``."""
     items = []
-    for err in errors:
+    for err in errors[:MAX_VALIDATION_ITEMS]:
         loc = [str(p) for p in err.get("loc", ())]
         if loc and loc[0] in ("body", "query", "path", "header"):
             where = loc[0]
@@ -96,7 +108,11 @@ def validation_items(errors: Sequence[Any]) -> list[dict[str, Any]]:
             why = (err.get("ctx") or {}).get("error")
             reason = f"the body is not valid JSON{at}" + (f": {why}" if why else "")
             loc = []
-        items.append({"field": ".".join(loc) or where, "reason": reason, "type": str(err.get("type", "value_error"))})
+        items.append({"field": _short(".".join(loc) or where), "reason": _short(reason),
+                      "type": str(err.get("type", "value_error"))})
+    if len(errors) > MAX_VALIDATION_ITEMS:
+        items.append({"field": "body", "reason": f"and {len(errors) - MAX_VALIDATION_ITEMS} more errors",
+                      "type": "too_many_errors"})
     return items
 
 

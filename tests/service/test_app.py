@@ -250,6 +250,24 @@ def test_non_finite_numbers_are_rejected(client: TestClient, example_body: Body,
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "observation.ego.vx_mps"
 
 
+def test_a_422_stays_small_however_many_errors_the_body_has(client: TestClient, example_body: Body) -> None:
+    from service.errors import MAX_FIELD_CHARS, MAX_VALIDATION_ITEMS
+
+    many = {**example_body, "observation": {**example_body["observation"],
+                                            **{f"k{i}": 0 for i in range(3000)}}}  # ~30 KB of unknown keys
+    r = client.post("/decide", json=many)
+    assert r.status_code == 422 and len(r.content) < 8_000, len(r.content)
+    detail = r.json()["detail"]
+    assert len(detail) == MAX_VALIDATION_ITEMS + 1
+    assert detail[0]["field"] == "observation.k0" and detail[-1] == {
+        "field": "body", "reason": f"and {3000 - MAX_VALIDATION_ITEMS} more errors", "type": "too_many_errors"}
+    long_key = {**example_body, "x" * 40_000: 1}
+    r = client.post("/decide", json=long_key)
+    assert r.status_code == 422 and len(r.content) < 2_000
+    field = r.json()["detail"][0]["field"]
+    assert len(field) == MAX_FIELD_CHARS and field.startswith("xxx") and field.endswith("…")
+
+
 def test_unknown_paths_and_methods_have_the_stable_body(client: TestClient) -> None:
     r = client.get("/nowhere")
     assert r.status_code == 404 and r.json() == {"detail": "Not Found", "code": "not_found"}

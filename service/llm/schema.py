@@ -110,9 +110,10 @@ DM_REASON_MAX_CHARS = 48
 
 def dm_template(y3_lo_dm: int | None = None, y3_hi_dm: int | None = None) -> Template:
     """The ``positions_dm`` template; the last lateral position may be bounded [dm]."""
-    ints = [Int(DM_MAX_DIGITS)] * (2 * N_WAYPOINTS - 1) + [Int(DM_MAX_DIGITS, lo=y3_lo_dm, hi=y3_hi_dm)]
-    return (Lit('{"p":['), *[p for k, i in enumerate(ints) for p in ((i,) + ((Lit(","),) if k < 5 else ()))],
-            Lit('],"r":"'), Text(DM_REASON_MAX_CHARS), Lit('"}'))
+    last = 2 * N_WAYPOINTS - 1
+    ints = [Int(DM_MAX_DIGITS)] * last + [Int(DM_MAX_DIGITS, lo=y3_lo_dm, hi=y3_hi_dm)]
+    numbers = [p for k, i in enumerate(ints) for p in ((i, Lit(",")) if k < last else (i,))]
+    return (Lit('{"p":['), *numbers, Lit('],"r":"'), Text(DM_REASON_MAX_CHARS), Lit('"}'))
 
 
 DM_TEMPLATE: Template = dm_template()

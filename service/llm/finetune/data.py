@@ -53,7 +53,7 @@ from tqdm import tqdm
 
 from client.models import ACTION_ORDER, Action, Observation, Slot
 from service.llm.base import ChatMessage, LLMTask
-from service.llm.prompt_styles import PROMPT_STYLE_NAMES, prompt_style
+from service.llm.prompt_styles import PROMPT_STYLE_NAMES, plan_spec, prompt_style
 from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from service.llm.schema import (
     DM_MAX_DIGITS, DM_REASON_MAX_CHARS, PLAN_DM, PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS,
@@ -348,7 +348,7 @@ def _plan_example(obs: Observation, action: Action, windows: Windows, i: int, fo
     ref = fallback_plan(obs, action, neighbours, planner)  # what /plan puts in a guided or fast prompt
     reference = list(zip(ref.xs_m, ref.ys_m))
     messages = plan_fn(obs, action, neighbours, planner.plan_step_s, cfg.relative, reference=reference)
-    if cfg.prompt_style == "fast":
+    if plan_spec(cfg.prompt_style).answer_format.name == PLAN_DM.name:  # the fast style's format
         answer, fmt = dm_answer(obs, action, dx, dy), PLAN_DM.name
         if answer is None:
             return None

@@ -188,3 +188,32 @@ def test_safety_lane_changes_are_decision_windows(train_recordings) -> None:
         prev = f"{rec}/{vid}/{frame - WindowConfig().stride_frames}"
         assert prev not in index or w.maneuver[index[prev]] != w.maneuver[i]
     assert not first.all()  # most lane-change windows follow another one of the same maneuver
+
+
+def test_fast_examples_are_decimetres_tokenised_as_the_decoder_writes_them(train_recordings) -> None:
+    """The fast style's /plan target: the human's offsets [dm] in the positions_dm template, a
+    short reason, and training ids equal to what the jump-forward decoder produces."""
+    from service.llm.finetune.train import encode
+    from service.llm.schema import DM_TEMPLATE, PLAN_DM, dm_values, parse_dm_answer
+    from service.llm.template import answer_token_ids
+
+    examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=2, safety_per_maneuver=0,
+                                                              prompt_style="fast"), progress=False)
+    assert len(examples) == 6
+
+    class Tok:  # a character-level stand-in: only the token boundaries matter here
+        def __call__(self, text: str, add_special_tokens: bool = False) -> dict[str, list[int]]:
+            return {"input_ids": [ord(c) for c in text]}
+
+        def apply_chat_template(self, messages, tokenize: bool, add_generation_prompt: bool) -> str:
+            return "".join(m["content"] for m in messages)
+
+    for e in examples:
+        assert e.answer_format == PLAN_DM.name
+        ans = parse_dm_answer(e.answer)
+        assert ans.xs_m == pytest.approx(e.future_dx_m, abs=0.051)  # decimetres
+        assert ans.ys_m == pytest.approx(e.future_dy_m, abs=0.051)
+        assert ans.reason.startswith(f"{e.maneuver.value}:") and len(ans.reason) <= 48
+        assert e.messages[1]["content"].startswith(f"{e.maneuver.value}. vx ") and " ref " in e.messages[1]["content"]
+        _, a_ids = encode(Tok(), e)  # no end-of-turn token: the template ends the answer
+        assert a_ids == answer_token_ids(DM_TEMPLATE, dm_values(e.answer), lambda t: [ord(c) for c in t])

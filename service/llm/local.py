@@ -76,6 +76,13 @@ def check_gguf(path: Path) -> None:
             raise ValueError(f"LLM model_path {str(path)!r} is not a GGUF file (bad magic bytes)")
 
 
+def _grammar(gbnf: str) -> Any:
+    """A compiled llama.cpp grammar."""
+    from llama_cpp import LlamaGrammar
+
+    return LlamaGrammar.from_string(gbnf, verbose=False)
+
+
 def load_llama(path: Path, cfg: LLMConfig) -> Any:
     """A ``llama_cpp.Llama`` for ``path`` with the config's threads, context, seed and buffers."""
     try:
@@ -107,7 +114,6 @@ class LocalBackend:
     name = "local"
 
     def __init__(self, cfg: LLMConfig) -> None:
-        from llama_cpp import LlamaGrammar
         from llama_cpp.llama_chat_format import Jinja2ChatFormatter
 
         self.cfg = cfg
@@ -123,9 +129,8 @@ class LocalBackend:
         self._llms = {task: load_llama(self.path, cfg) for task in LLMTask}
         meta = self._llms[LLMTask.PLAN].metadata
         self.model = self.path.name.removesuffix(".gguf")
-        self._grammar_of = lambda text: LlamaGrammar.from_string(text, verbose=False)
         # By grammar text; the defaults now (a bad grammar fails at start-up), others on first use.
-        self._grammars: dict[str, Any] = {f.grammar: self._grammar_of(f.grammar) for f in DEFAULT_FORMATS.values()}
+        self._grammars: dict[str, Any] = {f.grammar: _grammar(f.grammar) for f in DEFAULT_FORMATS.values()}
         # Per context; the plan context's now (it reads the vocabulary once, ~0.2 s), others on first use.
         self._decoders: dict[LLMTask, TemplateDecoder] = {
             LLMTask.PLAN: TemplateDecoder(self._llms[LLMTask.PLAN], cfg.temperature, cfg.seed)}
@@ -193,7 +198,7 @@ class LocalBackend:
         llm = self._llms[task]
         grammar = self._grammars.get(fmt.grammar)
         if grammar is None:
-            grammar = self._grammars[fmt.grammar] = self._grammar_of(fmt.grammar)
+            grammar = self._grammars[fmt.grammar] = _grammar(fmt.grammar)
         past_deadline = StoppingCriteriaList([lambda _ids, _logits: time.monotonic() > deadline])
         try:
             out = llm.create_completion(

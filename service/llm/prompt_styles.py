@@ -44,6 +44,7 @@ from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, 
 from service.llm.prompts import to_absolute
 from service.llm.schema import (
     PLAN_DM, PLAN_POSITION_KEYS, PLAN_POSITIONS, AnswerFormat, parse_dm_answer, parse_plan_answer, plan_dm_for,
+    to_dm,
 )
 from service.ports import Neighbour
 
@@ -184,11 +185,6 @@ FAST_SYSTEM = ("Predict the ego vehicle's positions at t = 1, 2, 3 s in dm relat
                'reference plan. Answer JSON {"p": [x1, y1, x2, y2, x3, y3], "r": reason}.')
 
 
-def _dm(v_m: float) -> int:
-    """Metres as integer decimetres (never -0)."""
-    return int(round(v_m * 10.0)) or 0
-
-
 def _g(v: float, decimals: int = 1) -> str:
     """A number with ``decimals`` decimals, never ``-0.0`` (a sign that carries no information costs a token)."""
     text = f"{v:.{decimals}f}"
@@ -208,7 +204,7 @@ def _fast_side(obs: Observation, action: Action) -> str:
 
 
 def _dm_points(pts: Sequence[tuple[float, float]]) -> str:
-    return " ".join(f"{_dm(x)} {_dm(y)}" for x, y in pts)
+    return " ".join(f"{to_dm(x)} {to_dm(y)}" for x, y in pts)
 
 
 def _fast_plan_user(obs: Observation, action: Action, neighbours: Sequence[Neighbour], plan_step_s: float,
@@ -223,7 +219,7 @@ def _fast_plan_user(obs: Observation, action: Action, neighbours: Sequence[Neigh
                     for nb in neighbours) or "none"
     ref = _dm_points([(x - ego.x_m, y - ego.y_m) for x, y in reference])
     return (f"{action.value}. vx {_g(ego.vx_mps)} vy {_g(ego.vy_mps, 2)} ax {_g(ego.ax_mps2)} "
-            f"ay {_g(ego.ay_mps2, 2)}. lane dy {_dm(lanes.centre_y_m(goal) - ego.y_m)}. front {sight.front_m:.0f} "
+            f"ay {_g(ego.ay_mps2, 2)}. lane dy {to_dm(lanes.centre_y_m(goal) - ego.y_m)}. front {sight.front_m:.0f} "
             f"{_g(sight.preceding_vx_mps)}, back {sight.back_m:.0f}.{side} nb {nbs}. ref {ref}.")
 
 

@@ -108,6 +108,11 @@ DM_MAX_DIGITS = 4
 DM_REASON_MAX_CHARS = 48
 
 
+def to_dm(v_m: float) -> int:
+    """Metres as the format's integer decimetres (never -0)."""
+    return int(round(v_m * 10.0)) or 0
+
+
 def dm_template(y3_lo_dm: int | None = None, y3_hi_dm: int | None = None) -> Template:
     """The ``positions_dm`` template; the last lateral position may be bounded [dm]."""
     last = 2 * N_WAYPOINTS - 1

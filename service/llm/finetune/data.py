@@ -57,6 +57,7 @@ from service.llm.prompt_styles import PROMPT_STYLE_NAMES, plan_spec, prompt_styl
 from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from service.llm.schema import (
     DM_MAX_DIGITS, DM_REASON_MAX_CHARS, PLAN_DM, PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS,
+    to_dm,
 )
 from service.llm.template import clean_text, render
 from service.planner.config import PlannerConfig
@@ -216,7 +217,7 @@ def short_plan_reason(obs: Observation, action: Action) -> str:
 
 def dm_answer(obs: Observation, action: Action, dx_m: Sequence[float], dy_m: Sequence[float]) -> str | None:
     """The ``fast`` target: the human's offsets [dm]; None when one does not fit the format."""
-    p = [int(round(v * 10.0)) or 0 for a, b in zip(dx_m, dy_m) for v in (a, b)]
+    p = [to_dm(v) for a, b in zip(dx_m, dy_m) for v in (a, b)]
     if any(abs(v) >= 10 ** DM_MAX_DIGITS for v in p):
         return None
     return render(PLAN_DM.template or (), [*p, short_plan_reason(obs, action)])

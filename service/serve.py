@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
     from service.app import build_services, create_app
     from service.metrics import Metrics
+    from service.protocol import ConnectionLimits, guarded_protocol
     from service.settings import load_settings
 
     overrides: dict[str, object] = {}
@@ -55,6 +56,11 @@ def run(args: argparse.Namespace) -> int:
     # Load the parts here, not in uvicorn's lifespan, so that a bad artefact is one line (ValueError).
     services = build_services(settings, Metrics())
     app = create_app(settings, services=services)
+    limits = ConnectionLimits(max_header_bytes=settings.max_header_bytes, max_headers=settings.max_headers,
+                              header_timeout_s=settings.header_timeout_s, body_timeout_s=settings.body_timeout_s,
+                              idle_timeout_s=settings.idle_timeout_s)
+    # uvicorn's own protocol bounds neither the head nor slow clients (service.protocol).
     uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
-                access_log=not args.no_access_log, workers=1, lifespan="on")
+                access_log=not args.no_access_log, workers=1, lifespan="on", http=guarded_protocol(limits),
+                timeout_keep_alive=settings.idle_timeout_s)  # type: ignore[arg-type]  # a float works
     return 0

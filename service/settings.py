@@ -127,6 +127,24 @@ class Settings(BaseSettings):
     torch_threads: int = Field(default=1, ge=1, le=64, description="torch intra-op threads.")
     faiss_threads: int = Field(default=1, ge=1, le=64, description="FAISS OpenMP threads.")
 
+    # --- connections (highwayllm serve; service.protocol) -----------------------------------
+    max_header_bytes: int = Field(
+        default=16 * 1024, ge=1024, le=1024 * 1024,
+        description="Largest request head (request line + headers) accepted [bytes]; larger gets 431 and the "
+                    "connection is closed, before the rest is read.")
+    max_headers: int = Field(default=64, ge=8, le=1000,
+                             description="Most request headers accepted; more gets 431.")
+    header_timeout_s: float = Field(
+        default=10.0, gt=0.0, le=600.0,
+        description="A request head must arrive within this after it begins, else 408 and close [s].")
+    body_timeout_s: float = Field(
+        default=10.0, gt=0.0, le=600.0,
+        description="A request body must arrive within this after its head, else 408 and close [s].")
+    idle_timeout_s: float = Field(
+        default=5.0, gt=0.0, le=3600.0,
+        description="A connection with no request in progress (just opened, or kept alive after a response) "
+                    "is closed after this [s].")
+
     @field_validator("cors_origins", mode="before")
     @classmethod
     def _split_origins(cls, value: object) -> object:

@@ -56,7 +56,7 @@ from client.models import ACTION_ORDER, Action, Observation, PlanSource  # noqa:
 from service.llm import LLMConfig, LLMError, LLMReply, LLMTask, create_backend  # noqa: E402
 from service.llm.base import ChatMessage, LLMBackend  # noqa: E402
 from service.llm.local import default_model_path  # noqa: E402
-from service.llm.prompt_styles import plan_spec, prompt_style  # noqa: E402
+from service.llm.prompt_styles import plan_spec, safety_spec  # noqa: E402
 from service.llm.scene import speed_aligned_dx_m  # noqa: E402
 from service.planner import PlannerConfig, plan_trajectory  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
@@ -253,11 +253,13 @@ def prefix_cache_savings(backend, queries: list[Query], repeats: int, cfg: Plann
     """Cold (context reset: whole prompt evaluated) vs warm (system message reused) generate() times,
     with the backend's own prompt style and answer format."""
     spec = plan_spec(backend.prompt_style)
-    _, safety_fn = prompt_style(backend.prompt_style)
+    sspec = safety_spec(backend.prompt_style)
 
     def call(task: LLMTask, q: Query) -> None:
         if task is LLMTask.SAFETY:
-            backend.generate(task, safety_fn(q.obs), timeout_s=600)
+            proposed = q.action if q.action is not Action.LK else (
+                Action.LLC if q.obs.lanes.ego_lane > 0 else Action.RLC)
+            backend.generate(task, sspec.messages(q.obs, proposed), timeout_s=600, answer=sspec.answer_format)
             return
         fb = fallback_plan(q.obs, q.action, q.neighbours, cfg)
         backend.generate(task, spec.messages(q.obs, q.action, q.neighbours, cfg.plan_step_s,

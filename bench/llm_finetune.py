@@ -48,8 +48,7 @@ import numpy as np  # noqa: E402
 from client.models import ACTION_ORDER, Action, Observation  # noqa: E402
 from service.llm.base import LLMError, LLMTask  # noqa: E402
 from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig  # noqa: E402
-from service.llm.prompt_styles import plan_spec, prompt_style  # noqa: E402
-from service.llm.schema import parse_safety_answer  # noqa: E402
+from service.llm.prompt_styles import plan_spec, safety_spec  # noqa: E402
 from service.planner.config import PlannerConfig  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
 from service.planner.validation import validate_waypoints  # noqa: E402
@@ -173,16 +172,19 @@ def run_plan(cases: list[Case], backend, style: str, cfg: PlannerConfig, timeout
 
 
 def run_safety(cases: list[Case], backend, style: str, cfg: PlannerConfig, timeout_s: float) -> dict[str, float]:
-    _, safety_fn = prompt_style(style)
+    spec = safety_spec(style)
     hits_human = hits_rule = n = 0
     lat = []
     picks = {a.value: 0 for a in ACTION_ORDER}
     for c in cases:
+        if spec.judge and c.action is Action.LK:
+            continue  # a judge judges lane changes only
         rule = c.action if gap_acceptance(c.obs, c.action, cfg).ok else Action.LK
         t0 = time.perf_counter()
         try:
-            reply = backend.generate(LLMTask.SAFETY, safety_fn(c.obs), timeout_s=timeout_s)
-            action = parse_safety_answer(reply.text).action
+            reply = backend.generate(LLMTask.SAFETY, spec.messages(c.obs, c.action), timeout_s=timeout_s,
+                                     answer=spec.answer_format)
+            action = spec.action(reply.text, c.obs, c.action)[0]
         except LLMError:
             action = Action.LK  # fail closed, as the service does
         lat.append((time.perf_counter() - t0) * 1e3)

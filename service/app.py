@@ -84,7 +84,7 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
         raise ValueError(
             f"HIGHWAYLLM_PLAN_STEP_S={settings.plan_step_s} disagrees with the knowledge base at {settings.kb_dir}, "
             f"built with plan step {kb.plan_step_s} s: unset it or rebuild the KB with that step")
-    planner_config = PlannerConfig(plan_step_s=kb.plan_step_s)
+    planner_config = PlannerConfig(plan_step_s=kb.plan_step_s, safety_gap_rule=settings.safety_gap_rule)
     backend = create_backend(LLMConfig(
         backend=settings.llm_backend, model_path=settings.llm_model_path, n_threads=settings.llm_threads,
         n_ctx=settings.llm_ctx, seed=settings.llm_seed, openai_base_url=settings.openai_base_url,

@@ -29,9 +29,8 @@ from dataclasses import dataclass, field
 
 from client.models import Action, LLMUsage, Observation, PlanSource, Slot
 from service.llm.base import LLMBackend, LLMError, LLMTask
-from service.llm.prompt_styles import prompt_style
+from service.llm.prompt_styles import safety_spec
 from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
-from service.llm.schema import parse_safety_answer
 from service.planner import usage_of
 from service.planner.config import PlannerConfig
 
@@ -126,13 +125,13 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend, cfg: P
                            f"{gap.reason}; executing {executed.value}.")
 
     t0 = time.perf_counter()
-    _, safety_messages = prompt_style(backend.prompt_style)
-    messages = safety_messages(obs)
+    spec = safety_spec(backend.prompt_style)
+    messages = spec.messages(obs, proposed)
     timings["prompt"] = _ms(t0)
     t0 = time.perf_counter()
     try:
-        reply = backend.generate(LLMTask.SAFETY, messages)
-        answer = parse_safety_answer(reply.text)
+        reply = backend.generate(LLMTask.SAFETY, messages, answer=spec.answer_format)
+        llm_action, llm_reason = spec.action(reply.text, obs, proposed)
     except Exception as exc:  # any LLM failure fails closed: keep the lane
         timings["llm"] = _ms(t0)
         check = exc.check if isinstance(exc, LLMError) else "llm_error"
@@ -143,14 +142,17 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend, cfg: P
                     fast_path=False, source=PlanSource.FALLBACK, llm=usage, failed_checks=(check,),
                     reason=f"LLM safety layer failed ({check}); keeping the lane. Gap acceptance: {gap.reason}.")
     timings["llm"] = _ms(t0)
-    agreed = answer.action is proposed
-    executed = proposed if agreed and gap.ok else Action.LK
+    agreed = llm_action is proposed
+    executed = proposed if agreed and (gap.ok or not cfg.safety_gap_rule) else Action.LK
     if not agreed:
-        verdict = f"LLM chose {answer.action.value}, RL proposed {proposed.value}: no agreement, keeping the lane."
-    elif not gap.ok:
+        verdict = (f"The judge finds {proposed.value} unsafe: keeping the lane." if spec.judge else
+                   f"LLM chose {llm_action.value}, RL proposed {proposed.value}: no agreement, keeping the lane.")
+    elif not gap.ok and cfg.safety_gap_rule:
         verdict = f"LLM and RL agree on {proposed.value}, but gap acceptance failed ({gap.reason}): keeping the lane."
+    elif not gap.ok:
+        verdict = f"LLM and RL agree on {proposed.value}; gap acceptance failed ({gap.reason}) but has no veto."
     else:
         verdict = f"LLM and RL agree on {proposed.value} and the gaps are acceptable."
-    return done(llm_action=answer.action, executed_action=executed, agreed=agreed, gap_acceptance_ok=gap.ok,
+    return done(llm_action=llm_action, executed_action=executed, agreed=agreed, gap_acceptance_ok=gap.ok,
                 fast_path=False, source=PlanSource.LLM, llm=usage_of(backend, reply),
-                reason=f"{verdict} LLM reason: {answer.reason or '(none given)'}")
+                reason=f"{verdict} LLM reason: {llm_reason or '(none given)'}")

@@ -81,6 +81,10 @@ class Settings(BaseSettings):
     llm_prompt_style: PromptStyle | None = Field(
         default=None, description="Prompt style (service.llm.prompt_styles); None = the LoRA adapter's own "
                                   "(its JSON card), else paper.")
+    safety_gap_rule: bool = Field(
+        default=True, description="/safety-check: a failed deterministic gap acceptance vetoes a lane change the "
+                                  "LLM agreed with (true), or the LLM's verdict alone decides (false, the paper's "
+                                  "rule). Without an LLM gap acceptance always decides.")
     llm_threads: int = Field(default=2, ge=1, le=64,
                              description="llama.cpp threads (2: measured fastest on 2 cores, bench/llm.py).")
     llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")

@@ -85,6 +85,13 @@ class CollisionDetector:
         self._touching: set[int] = set()
         self._off_road = False
 
+    def copy(self) -> CollisionDetector:
+        """An independent detector in the same state (contacts under way stay known)."""
+        other = CollisionDetector(self.road_min_y_m, self.road_max_y_m)
+        other._touching = set(self._touching)
+        other._off_road = self._off_road
+        return other
+
     def check(self, ego: VehicleState, traffic: Traffic, time_s: float,
               overlapping: np.ndarray | None = None) -> list[Collision]:
         """New collisions at this tick (empty list most of the time); ``overlapping`` are the

@@ -34,6 +34,7 @@ not driving).
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from collections.abc import Callable, Sequence
@@ -198,6 +199,22 @@ class Episode:
         self.plans: list[tuple[float, tuple[Waypoint, ...]]] = []  # (time given [s], waypoints)
         if self.replay.last_tick == 0:
             self._finish("time_limit")
+
+    def fork(self) -> Episode:
+        """An independent copy of the episode now, for counterfactual rollouts (``sim.labels``).
+
+        The replay (read-only arrays) is shared; the ego, its controllers, the collision
+        detector and the counters are copied, so stepping the fork leaves this episode as it
+        was.  The fork keeps no trace (it is not a run anyone plots).
+        """
+        other = copy.copy(self)
+        other.ego = copy.copy(self.ego)
+        other._pid = copy.copy(self._pid)
+        other._detector = self._detector.copy()
+        other._collisions = list(self._collisions)
+        other.plans = list(self.plans)
+        other._trace = None
+        return other
 
     # ------------------------------------------------------------------ selection
     @staticmethod

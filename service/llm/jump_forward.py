@@ -14,7 +14,9 @@ first literal):
   end inside an ``Int``'s bounds, and the first token of
   the following literal, which ends the slot;
 * where only one token is allowed (a digit limit reached, a leading ``0``) it is taken
-  without a forward pass;
+  without a forward pass, and a chosen token is evaluated only when a later choice needs
+  its logits (a slot that ends at its digit limit costs no pass for its end, and the
+  answer's last literal none at all);
 * the clock is checked before every forward pass: past ``deadline`` (``time.monotonic``)
   it raises ``LLMTimeoutError``.
 
@@ -117,22 +119,25 @@ class TemplateDecoder:
             logits = self._eval(pending, deadline) if pending else None
             pending = []
             chars: list[str] = []
+            feed: list[int] = []  # chosen tokens not evaluated yet: only a choice needs their logits
             while True:
                 allowed = self._allowed(part, chars, end)
                 if len(allowed) == 1:
                     tok = int(allowed[0])
                     forced += 1
                 else:
+                    if feed:
+                        logits, feed = self._eval(feed, deadline), []
                     if logits is None:
                         raise RuntimeError("template decoder: a slot has no logits to choose from")
                     tok = self._choose(logits, allowed)
                     generated += 1
                 if tok == end:
-                    pending = [end]
+                    pending = [*feed, end]
                     break
                 chars.append(self._digit_of[tok] if isinstance(part, Int) and tok != self._minus_id
                              else "-" if isinstance(part, Int) else self._text_str[tok])
-                logits = self._eval([tok], deadline)
+                feed.append(tok)
             text = "".join(chars)
             values.append(int(text) if isinstance(part, Int) else text)
             skip_first = True

@@ -1,4 +1,4 @@
-"""Prompt styles of the LLM layer: ``paper``, ``compact``, ``guided`` and ``fast``.
+"""Prompt styles of the LLM layer: ``paper``, ``compact``, ``guided``, ``fast`` and ``fast-judge``.
 
 * ``paper``: ``service.llm.prompts``, the paper's wording (Fig. 2).
 * ``compact``: the same information as short ``key value`` fields in a fixed order,
@@ -21,6 +21,13 @@
   ``positions_dm`` format of ``service.llm.schema`` with a short reason, decoded
   jump-forward by the local backend.  About 60 % of the guided prompt's tokens and 40 %
   of its answer's.
+* ``fast-judge``: ``fast``'s plan prompt, and a safety *judge*: the prompt shows the
+  proposed lane change with what deciding it needs (the ego's speed, its leader, the
+  target lane's leader, a vehicle alongside and the follower: gap [m], speed relative to
+  the ego [m/s], TTC [s] when closing in) and the answer is ``JUDGE``'s verdict
+  ``{"v": 0-4}`` (safe, or the hazard), one generated token; ``judge_reason`` words it.  The judge was trained on counterfactual-rollout labels
+  (``sim.labels``); unlike the paper's safety prompt it sees the proposal, because the
+  question it answers is whether *this* lane change is safe.
 
 Every plan builder has the signature ``(obs, action, neighbours, plan_step_s,
 relative, reference=None)``; ``reference`` is the deterministic plan's three absolute
@@ -43,8 +50,8 @@ from service.llm.config import PROMPT_STYLE_NAMES
 from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 from service.llm.prompts import to_absolute
 from service.llm.schema import (
-    PLAN_DM, PLAN_POSITION_KEYS, PLAN_POSITIONS, AnswerFormat, parse_dm_answer, parse_plan_answer, plan_dm_for,
-    to_dm,
+    JUDGE, PLAN_DM, PLAN_POSITION_KEYS, PLAN_POSITIONS, SAFETY, AnswerFormat, Verdict, parse_dm_answer,
+    parse_judge_answer, parse_plan_answer, parse_safety_answer, plan_dm_for, to_dm,
 )
 from service.ports import Neighbour
 
@@ -59,7 +66,9 @@ class PlanMessages(Protocol):
 
 
 class SafetyMessages(Protocol):
-    def __call__(self, obs: Observation) -> list[ChatMessage]: ...
+    """The safety prompt for ``proposed`` (LLC or RLC); the paper's styles do not show it to the LLM."""
+
+    def __call__(self, obs: Observation, proposed: Action) -> list[ChatMessage]: ...
 
 
 def _chat(system: str, user: str) -> list[ChatMessage]:
@@ -175,9 +184,70 @@ def safety_user_message(obs: Observation) -> str:
             f"left: {_side(obs, Action.LLC)}. right: {_side(obs, Action.RLC)}.")
 
 
-def compact_safety_messages(obs: Observation) -> list[ChatMessage]:
-    """The compact safety prompt (also the guided style's)."""
+def compact_safety_messages(obs: Observation, proposed: Action = Action.LK) -> list[ChatMessage]:
+    """The compact safety prompt (also the guided and fast styles'); the proposal is not shown."""
     return _chat(SAFETY_SYSTEM, safety_user_message(obs))
+
+
+def paper_safety_messages(obs: Observation, proposed: Action = Action.LK) -> list[ChatMessage]:
+    """The paper's safety prompt (``service.llm.prompts``); the proposal is not shown."""
+    return paper.safety_messages(obs)
+
+
+JUDGE_SYSTEM = ("Is the ego vehicle's proposed lane change safe to start now? Gaps in m; speeds of the others "
+                "relative to the ego in m/s (+ = faster); ttc in s. Answer JSON {\"v\": 0 safe; unsafe: 1 a car "
+                "alongside, 2 the rear car, 3 the car ahead, 4 other}.")
+
+
+def _judge_vehicle(obs: Observation, slot: Slot, behind: bool) -> str:
+    """``gap dv`` [m, m/s, whole numbers: a digit is a token] of the vehicle in ``slot`` and, when
+    it closes in, ``ttc`` [s]; ``none`` when the slot is empty."""
+    v = obs.neighbour(slot)
+    if v is None:
+        return "none"
+    gap = max(0.0, bumper_gap_m(obs.ego, v))
+    dv = v.vx_mps - obs.ego.vx_mps
+    closing = dv if behind else -dv  # > 0: the gap shrinks
+    ttc = f" ttc {min(gap / closing, 99.0):.0f}" if closing > 0.05 else ""
+    dv_text = f"{dv:+.0f}"
+    return f"{gap:.0f} {'0' if dv_text in ('+0', '-0') else dv_text}{ttc}"
+
+
+def judge_user_message(obs: Observation, proposed: Action) -> str:
+    """What the decision needs: the ego's speed, its leader, and the target lane's vehicles."""
+    lead, along, follow = TARGET_LANE_SLOTS[proposed]
+    side = "left" if proposed is Action.LLC else "right"
+    target = "no lane" if target_lane(obs, proposed) is None else (
+        f"ahead {_judge_vehicle(obs, lead, False)}, "
+        f"{'alongside, ' if obs.neighbour(along) is not None else ''}behind {_judge_vehicle(obs, follow, True)}")
+    return f"{proposed.value}. vx {obs.ego.vx_mps:.0f}. front {_judge_vehicle(obs, Slot.PRECEDING, False)}. {side} {target}."
+
+
+def judge_reason(obs: Observation, proposed: Action, verdict: Verdict) -> str:
+    """The reason of a verdict in words, with the observation's numbers (the judge answers a code)."""
+    lead, along, follow = TARGET_LANE_SLOTS[proposed]
+    side = "left" if proposed is Action.LLC else "right"
+
+    def facts(slot: Slot, what: str) -> str:
+        v = obs.neighbour(slot)
+        if v is None:
+            return f"no {what}"
+        return f"{what} gap {max(0.0, bumper_gap_m(obs.ego, v)):.0f} m, {v.vx_mps - obs.ego.vx_mps:+.1f} m/s"
+
+    if verdict is Verdict.SAFE:
+        return f"{proposed.value} safe: {side} lane {facts(lead, 'car ahead')}, {facts(follow, 'rear car')}"
+    hazard = {Verdict.ALONGSIDE: f"a vehicle alongside in the {side} lane",
+              Verdict.REAR: f"{side} lane {facts(follow, 'rear car')}",
+              Verdict.AHEAD: f"{side} lane {facts(lead, 'car ahead')}",
+              Verdict.OTHER: f"the {side} lane will not stay clear"}[verdict]
+    return f"{proposed.value} unsafe: {hazard}"
+
+
+def judge_safety_messages(obs: Observation, proposed: Action) -> list[ChatMessage]:
+    """The judge's prompt: the proposed lane change and the target lane (``fast-judge`` style)."""
+    if proposed is Action.LK:
+        raise ValueError("the judge judges lane changes; LK needs no judgement (the fast path)")
+    return _chat(JUDGE_SYSTEM, judge_user_message(obs, proposed))
 
 
 FAST_SYSTEM = ("Predict the ego vehicle's positions at t = 1, 2, 3 s in dm relative to the ego, x forward, "
@@ -260,14 +330,50 @@ class PlanSpec:
         return xs, ys, a.reason
 
 
-#: Prompt builders by style: (plan_messages, safety_messages).
+@dataclass(frozen=True)
+class SafetySpec:
+    """What a style's safety layer asks and how its answer becomes the LLM's action.
+
+    ``judge``: the LLM sees the proposed lane change and answers safe / unsafe (``JUDGE``);
+    otherwise it picks an action on its own, as in the paper (``SAFETY``).
+    """
+
+    style: str
+    messages: SafetyMessages
+    answer_format: AnswerFormat
+
+    @property
+    def judge(self) -> bool:
+        return self.answer_format.name == JUDGE.name
+
+    def action(self, text: str, obs: Observation, proposed: Action) -> tuple[Action, str]:
+        """(the LLM's action, its reason): a judge's "safe" is the proposal, "unsafe" is LK (its
+        reason is written from the verdict, ``judge_reason``).  ``LLMMalformedError`` when the
+        answer does not parse."""
+        if self.judge:
+            verdict = parse_judge_answer(text)
+            return (proposed if verdict is Verdict.SAFE else Action.LK), judge_reason(obs, proposed, verdict)
+        answer = parse_safety_answer(text)
+        return answer.action, answer.reason
+
+
+#: Prompt builders by style: (plan_messages, safety_messages).  ``fast-judge`` plans like
+#: ``fast`` and judges the proposal (``SafetySpec.judge``).
 PROMPT_STYLES: dict[str, tuple[PlanMessages, SafetyMessages]] = {
-    "paper": (paper_plan_messages, paper.safety_messages),
+    "paper": (paper_plan_messages, paper_safety_messages),
     "compact": (compact_plan_messages, compact_safety_messages),
     "guided": (guided_plan_messages, compact_safety_messages),
     "fast": (fast_plan_messages, compact_safety_messages),
+    "fast-judge": (fast_plan_messages, judge_safety_messages),
 }
-_PLAN_FORMATS: dict[str, AnswerFormat] = {"fast": PLAN_DM}
+_PLAN_FORMATS: dict[str, AnswerFormat] = {"fast": PLAN_DM, "fast-judge": PLAN_DM}
+_SAFETY_FORMATS: dict[str, AnswerFormat] = {"fast-judge": JUDGE}
+
+
+def safety_spec(name: str) -> SafetySpec:
+    """The safety side of a style; ValueError naming the valid styles."""
+    _, safety_messages = prompt_style(name)
+    return SafetySpec(style=name, messages=safety_messages, answer_format=_SAFETY_FORMATS.get(name, SAFETY))
 
 
 def plan_spec(name: str) -> PlanSpec:

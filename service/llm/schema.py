@@ -13,12 +13,19 @@ short (fewer generated tokens = lower latency) and always parseable.
   decimal point) and a reason of at most ``DM_REASON_MAX_CHARS``.  It has a template
   (``service.llm.template``): the local backend feeds its fixed text as a batch and
   generates the slots only, ~40 tokens;
-* ``SAFETY``: ``{"action": "LLC|RLC|LK", "reason": ...}``.
+* ``SAFETY``: ``{"action": "LLC|RLC|LK", "reason": ...}``, the paper's safety answer:
+  the LLM picks an action without seeing the proposal;
+* ``JUDGE``: ``{"v": 0-4}``, the safety judge's verdict on the proposed lane change:
+  0 = safe (run it), else the hazard that makes it unsafe (``Verdict``).  One generated
+  token: the service writes the reason from the verdict and the observation's numbers
+  (``service.llm.prompt_styles.judge_reason``), so the reason costs no decoding time and
+  never misquotes a gap.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 import json
 from dataclasses import dataclass
@@ -31,6 +38,7 @@ from service.llm.template import gbnf as template_gbnf
 
 PLAN_FUNCTION_NAME = "predict_next_states"
 SAFETY_FUNCTION_NAME = "choose_action"
+JUDGE_FUNCTION_NAME = "judge_lane_change"
 N_WAYPOINTS = 3
 #: Position keys in answer order: t1_x, t1_y, t2_x, ... (the paper's Func_x / Func_y, n = 1..3).
 PLAN_POSITION_KEYS: tuple[str, ...] = tuple(f"t{k}_{a}" for k in range(1, N_WAYPOINTS + 1) for a in ("x", "y"))
@@ -177,6 +185,33 @@ def plan_dm_for(action: Action, min_lateral_dm: int) -> AnswerFormat:
     bounds = (None, -min_lateral_dm) if action is Action.LLC else (min_lateral_dm, None)
     template = dm_template(*bounds)
     return dataclasses.replace(PLAN_DM, template=template, grammar=template_gbnf(template))
+class Verdict(enum.IntEnum):
+    """The judge's answer: the lane change is safe, or the hazard that makes it unsafe."""
+
+    SAFE = 0
+    ALONGSIDE = 1  # a vehicle alongside in the target lane
+    REAR = 2  # the target lane's follower closes in / would have to brake hard
+    AHEAD = 3  # the target lane's leader is too close / closing
+    OTHER = 4  # another hazard within the horizon (a vehicle that arrives later)
+
+
+JUDGE_TEMPLATE: Template = (Lit('{"v":'), Int(1, lo=int(min(Verdict)), hi=int(max(Verdict))), Lit("}"))
+JUDGE = AnswerFormat(
+    "judge", LLMTask.SAFETY,
+    {"type": "function", "function": {
+        "name": JUDGE_FUNCTION_NAME,
+        "description": "Judge whether the proposed lane change is safe to start now.",
+        "parameters": {
+            "type": "object",
+            "properties": {
+                "v": {"type": "integer", "enum": [int(v) for v in Verdict],
+                      "description": "0 = safe; unsafe because of: 1 = a vehicle alongside, 2 = the rear car in "
+                                     "the target lane, 3 = the car ahead in the target lane, 4 = another hazard."},
+            },
+            "required": ["v"],
+            "additionalProperties": False}}},
+    template_gbnf(JUDGE_TEMPLATE), JUDGE_TEMPLATE)
+
 #: The format of each task when the caller names none.
 DEFAULT_FORMATS: dict[LLMTask, AnswerFormat] = {LLMTask.PLAN: PLAN_POSITIONS, LLMTask.SAFETY: SAFETY}
 
@@ -239,6 +274,20 @@ def parse_safety_answer(text: str) -> SafetyAnswer:
     return SafetyAnswer(action=action, reason=reason.strip())
 
 
+def judge_values(text: str) -> list[int | str]:
+    """The template's slot value of a ``judge`` answer (the verdict code)."""
+    return [int(parse_judge_answer(text))]
+
+
+def parse_judge_answer(text: str) -> Verdict:
+    """Parse {"v": 0-4}; raises LLMMalformedError naming the bad field."""
+    obj = _load_object(text)
+    v = obj.get("v")
+    if isinstance(v, bool) or not isinstance(v, int) or v not in set(Verdict):
+        raise LLMMalformedError(f"field 'v' must be one of {[int(x) for x in Verdict]}, got {v!r}")
+    return Verdict(v)
+
+
 def dm_values(text: str) -> list[int | str]:
     """The template's slot values of a ``positions_dm`` answer (six integers [dm], the reason)."""
     obj = _load_object(text)
@@ -260,3 +309,13 @@ def parse_dm_answer(text: str) -> PlanAnswer:
     values = dm_values(text)
     p = [float(v) / 10.0 for v in values[:-1]]
     return PlanAnswer(xs_m=tuple(p[0::2]), ys_m=tuple(p[1::2]), reason=str(values[-1]).strip())
+
+
+def template_values(format_name: str, text: str) -> tuple[Template, list[int | str]] | None:
+    """(template, slot values) of an answer written in a template format; None for the others
+    (the fine-tuning data tokenises template answers exactly as the decoder produces them)."""
+    if format_name == PLAN_DM.name:
+        return DM_TEMPLATE, dm_values(text)
+    if format_name == JUDGE.name:
+        return JUDGE_TEMPLATE, judge_values(text)
+    return None

@@ -43,10 +43,17 @@ class PlannerConfig:
     min_lead_headway_s: float = 1.0  # gap / ego speed to the new leader [s]
     min_follow_headway_s: float = 0.5  # gap / follower speed to the new follower [s]
     min_ttc_s: float = 4.0  # time to collision with the new leader or follower when closing [s]
+    # Whether a failed gap acceptance vetoes a lane change the LLM agreed with (True), or the
+    # LLM's agreement alone decides (False; the paper's rule).  Without an LLM it always decides.
+    safety_gap_rule: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "safety_gap_rule":
+                if not isinstance(v, bool):
+                    raise ValueError(f"PlannerConfig.safety_gap_rule must be a bool, got {v!r}")
+                continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"PlannerConfig.{f.name} must be a finite number >= 0, got {v!r}")
         for name in ("plan_step_s", "max_accel_mps2", "max_decel_mps2", "max_lat_accel_mps2",

@@ -117,8 +117,10 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
         md += ["## LLM validity and fallback\n",
                "`llm_valid_share`: share of /plan answers that came from the LLM and passed validation; "
                "`fallback_share`: share replaced by the deterministic planner. `fast_path_share`: "
-               "/safety-check calls answered without the LLM (LK proposed); `agreement_share`: consulted "
-               "calls whose executed action is the proposed one.\n",
+               "/safety-check calls answered without the LLM (LK proposed); of the lane changes the LLM was "
+               "asked about (`llm_consulted`), `llm_agreed_share`: those the LLM agreed with, "
+               "`lane_changes_allowed_share`: those that ran (the LLM agreed and, where it is on, the gap "
+               "rule passed).\n",
                _markdown_table(["mode", "rates"], rate_rows) + "\n"]
     endpoint_rows = [[s.mode.paper_label, e, f"{v['p50']:.2f}", f"{v['p95']:.2f}", str(v["n"])]
                      for s in summaries for e, v in s.endpoint_latency_ms.items()]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,7 +79,10 @@ def summarise(results: list[EpisodeResult]) -> list[ModeSummary]:
             if asked:
                 rates["llm_consulted"] = len(asked)
                 rates["llm_answered_share"] = float(np.mean([c.llm_action is not None for c in asked]))
-                rates["agreement_share"] = float(np.mean([c.executed is c.action for c in asked]))
+                # Of the lane changes the DQN proposed and the LLM was asked about: how many the LLM
+                # agreed with, and how many ran (the LLM's agreement and, when it vetoes, the gap rule).
+                rates["llm_agreed_share"] = float(np.mean([c.llm_action is c.action for c in asked]))
+                rates["lane_changes_allowed_share"] = float(np.mean([c.executed is c.action for c in asked]))
         out.append(ModeSummary(
             mode=mode, n_episodes=len(rs), collisions=coll,
             velocity_kmh=_ms([float(r.metrics["mean_speed_kmh"]) for r in rs]),  # type: ignore[arg-type]
@@ -86,6 +90,14 @@ def summarise(results: list[EpisodeResult]) -> list[ModeSummary]:
             decision_latency_s=_ms([ms / 1e3 for r in rs for ms in r.decision_latency_ms]),
             endpoint_latency_ms=endpoints, rates=rates))
     return out
+
+
+def _ci(s: dict[str, float]) -> str:
+    """The 95 % confidence interval of a per-episode mean (normal approximation; n >= 30 or so)."""
+    if not s["n"]:
+        return "n/a"
+    half = 1.96 * s["std"] / math.sqrt(s["n"])
+    return f"[{max(0.0, s['mean'] - half):.3f}, {s['mean'] + half:.3f}]"
 
 
 def _pm(s: dict[str, float], fmt: str = ".2f") -> str:
@@ -110,7 +122,12 @@ def table_rows(summaries: list[ModeSummary]) -> tuple[list[str], list[list[str]]
         ["rear-ended by replayed car / episode", *(_pm(s.collisions["rear_ended"]) for s in summaries)],
         ["mean velocity [km/h]", *(_pm(s.velocity_kmh, ".1f") + paper(s, "velocity_kmh", ".1f")
                                     for s in summaries)],
+        ["collisions / episode, ego at fault, 95% CI",
+         *(_ci(s.collisions["ego_at_fault"]) for s in summaries)],
         ["lane changes / episode", *(_pm(s.lane_changes, ".2f") for s in summaries)],
+        ["proposed lane changes allowed (safety layer)",
+         *(f"{s.rates['lane_changes_allowed_share']:.0%} of {s.rates['llm_consulted']:.0f}"
+           if "lane_changes_allowed_share" in s.rates else "-" for s in summaries)],
         ["inference time / decision [s], p50",
          *((f"{s.decision_latency_s['p50']:.4f}" if s.mode.uses_service else "in-process")
            + paper(s, "inference_s", ".3f") for s in summaries)],

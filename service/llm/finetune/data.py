@@ -13,7 +13,10 @@ recording:
   Target: the positions the human actually drove at t = k * plan_step_s (relative or
   absolute, as the prompt says), 1 decimal, and a reason (``plan_reason``).
 * **/safety-check** example: the safety prompt for the same kind of window; target:
-  the maneuver the human took and a reason (``safety_reason``).
+  the maneuver the human took and a reason (``safety_reason``).  The ``fast-judge``
+  style (the default) replaces these by the judge's examples: lane changes of closed-loop
+  episodes labelled safe / unsafe by counterfactual rollout, balanced per class
+  (``service.llm.finetune.judge_data``).
 
 Selection rules (documented, seeded):
 
@@ -53,7 +56,7 @@ from tqdm import tqdm
 
 from client.models import ACTION_ORDER, Action, Observation, Slot
 from service.llm.base import ChatMessage, LLMTask
-from service.llm.prompt_styles import PROMPT_STYLE_NAMES, plan_spec, prompt_style
+from service.llm.prompt_styles import PROMPT_STYLE_NAMES, plan_spec, prompt_style, safety_spec
 from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from service.llm.schema import (
     DM_MAX_DIGITS, DM_REASON_MAX_CHARS, PLAN_DM, PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS,
@@ -84,15 +87,19 @@ class DataConfig:
     """/safety-check examples per maneuver (LLC, RLC, LK)."""
     data_seed: int = 0
     """Seed of the window selection."""
-    prompt_style: str = "fast"
-    """Prompt style the examples use: paper, compact, guided or fast (service.llm.prompt_styles)."""
+    prompt_style: str = "fast-judge"
+    """Prompt style the examples use: paper, compact, guided, fast or fast-judge (service.llm.prompt_styles)."""
     relative: bool = True
     """Positions relative to the ego in prompts and answers (the local backend's default)."""
     neighbours: int = 3
     """Retrieved neighbours per /plan prompt."""
+    judge_episodes: int = 60
+    """fast-judge style: DQN episodes (and as many driver episodes) whose lane changes are labelled by rollout."""
+    judge_per_class: int = 150
+    """fast-judge style: judge examples per class (unsafe, safe), in place of the safety examples."""
 
     def __post_init__(self) -> None:
-        for name in ("plan_per_maneuver", "safety_per_maneuver"):
+        for name in ("plan_per_maneuver", "safety_per_maneuver", "judge_episodes", "judge_per_class"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"DataConfig.{name} must be an integer >= 0, got {v!r}")
@@ -278,18 +285,19 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
     report = BuildReport(recording_ids=tuple(ids))
     examples: list[Example] = []
     decision = decision_windows(windows, window_cfg.stride_frames)
+    judge = safety_spec(cfg.prompt_style).judge  # the judge learns from rollout labels, not from the humans
     # Plan and safety examples use disjoint windows: safety draws first, from the decision
     # windows of lane changes (any LK window), plan from the rest.
     for action in ACTION_ORDER:
         of_action = windows.maneuver == MANEUVER_CODES[action]
         pool = of_action & decision if action is not Action.LK else of_action
-        safety_idx = rng.permutation(np.flatnonzero(pool))[:cfg.safety_per_maneuver]
+        safety_idx = rng.permutation(np.flatnonzero(pool))[:0 if judge else cfg.safety_per_maneuver]
         rest = of_action.copy()
         rest[safety_idx] = False
         safety: list[Example] = []
         for i in safety_idx:
             obs = _observation(windows, int(i), folds)
-            safety.append(Example(task=LLMTask.SAFETY, messages=safety_fn(obs), answer=safety_answer(obs, action),
+            safety.append(Example(task=LLMTask.SAFETY, messages=safety_fn(obs, action), answer=safety_answer(obs, action),
                                   maneuver=action, source=windows.source(int(i))))
         plan: list[Example] = []
         rejected = 0
@@ -307,12 +315,21 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
             plan.append(ex)
             bar.update(1)
         bar.close()
-        if len(plan) < cfg.plan_per_maneuver or len(safety) < cfg.safety_per_maneuver:
+        if len(plan) < cfg.plan_per_maneuver or (len(safety) < cfg.safety_per_maneuver and not judge):
             log.warning("%s: only %d/%d plan and %d/%d safety examples available", action.value, len(plan),
                         cfg.plan_per_maneuver, len(safety), cfg.safety_per_maneuver)
         report.counts[action.value] = {"plan": len(plan), "safety": len(safety)}
         report.rejected_by_validation[action.value] = rejected
         examples += plan + safety
+    if judge:
+        from service.llm.finetune.judge_data import build_windows, judge_examples
+
+        rows = build_windows({r.recording_id: r for r in recordings}, cfg.judge_episodes, cfg.data_seed,
+                             progress=progress)
+        verdicts = judge_examples(rows, cfg.judge_per_class, cfg.data_seed, cfg.prompt_style)
+        report.counts["judge"] = {"windows": len(rows), "unsafe": sum(bool(r["unsafe"]) for r in rows),
+                                  "examples": len(verdicts)}
+        examples += verdicts
     order = rng.permutation(len(examples))
     return [examples[int(k)] for k in order], report
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from service.llm.finetune.data import Example
-from service.llm.schema import PLAN_DM, dm_values
+from service.llm.schema import template_values
 from service.llm.template import answer_token_ids
 
 log = logging.getLogger(__name__)
@@ -129,15 +129,17 @@ def encode(tok: Any, ex: Example) -> tuple[list[int], list[int]]:
     """(prompt ids, answer ids): the chat template with the generation prompt, then the answer,
     tokenised apart as llama.cpp sees them (prompt, then generation).
 
-    A grammar-decoded answer ends with the end-of-turn token; a ``positions_dm`` answer is
+    A grammar-decoded answer ends with the end-of-turn token; a template answer (``positions_dm``,
+    ``judge``) is
     tokenised as the jump-forward decoder produces it (``service.llm.template``) and ends
     with the template (its last literal), so it has no end-of-turn token.
     """
     prompt = tok.apply_chat_template(ex.messages, tokenize=False, add_generation_prompt=True)
     p_ids = tok(prompt, add_special_tokens=False)["input_ids"]
-    if ex.answer_format == PLAN_DM.name:
-        assert PLAN_DM.template is not None
-        a_ids = answer_token_ids(PLAN_DM.template, dm_values(ex.answer),
+    templated = template_values(ex.answer_format, ex.answer)
+    if templated is not None:
+        template, values = templated
+        a_ids = answer_token_ids(template, values,
                                  lambda text: list(tok(text, add_special_tokens=False)["input_ids"]))
     else:
         a_ids = tok(ex.answer + "<|im_end|>", add_special_tokens=False)["input_ids"]

@@ -61,10 +61,11 @@ def test_jump_forward_decodes_the_template_with_the_tokens_training_uses(llm) ->
     values = dm_values(out.text)  # parses: six integers and a reason
     assert len(values) == 7
     # The tokens in the context are exactly answer_token_ids' (what fine-tuning is trained on),
-    # except the last literal's tail, which is never evaluated.
+    # except the tail after the last forward pass: the last literal and, when the reason
+    # reached its length limit, its last token (nothing after them needs their logits).
     expected = answer_token_ids(DM_TEMPLATE, values, dec.tokenize)
     held = llm.input_ids[start + 1:llm.n_tokens].tolist()
-    assert held == expected[:len(held)] and len(expected) - len(held) <= len(dec.tokenize('"}'))
+    assert held == expected[:len(held)] and len(expected) - len(held) <= len(dec.tokenize('"}')) + 1
     assert out.generated_tokens + out.forced_tokens == len(expected)
     assert out.forced_tokens >= len(dec.tokenize('{"p":[')) + len(dec.tokenize('],"r":"')) - 1
 

@@ -174,8 +174,8 @@ def test_safety_lane_changes_are_decision_windows(train_recordings) -> None:
     from service.llm.finetune.data import decision_windows
     from service.retrieval.windows import WindowConfig, build_windows_many
 
-    examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=0, safety_per_maneuver=5),
-                                 progress=False)
+    examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=0, safety_per_maneuver=5,
+                                                              prompt_style="fast"), progress=False)
     w = build_windows_many(train_recordings, WindowConfig(), progress=False)
     first = decision_windows(w, WindowConfig().stride_frames)
     index = {w.source(i): i for i in range(len(w))}
@@ -217,3 +217,17 @@ def test_fast_examples_are_decimetres_tokenised_as_the_decoder_writes_them(train
         assert e.messages[1]["content"].startswith(f"{e.maneuver.value}. vx ") and " ref " in e.messages[1]["content"]
         _, a_ids = encode(Tok(), e)  # no end-of-turn token: the template ends the answer
         assert a_ids == answer_token_ids(DM_TEMPLATE, dm_values(e.answer), lambda t: [ord(c) for c in t])
+
+
+def test_the_judge_style_learns_from_rollout_labels_not_from_the_humans_choice(train_recordings) -> None:
+    """fast-judge: no human-choice safety examples; judge verdicts of labelled lane changes instead."""
+    from service.llm.schema import JUDGE, parse_judge_answer
+
+    examples, report = build_examples(train_recordings, DataConfig(
+        plan_per_maneuver=0, safety_per_maneuver=5, judge_episodes=2, judge_per_class=3), progress=False)
+    assert report.counts["judge"]["windows"] > 0 and report.counts["judge"]["examples"] == len(examples)
+    assert examples and all(e.task is LLMTask.SAFETY and e.answer_format == JUDGE.name for e in examples)
+    verdicts = [parse_judge_answer(e.answer) for e in examples]
+    assert sum(v == 0 for v in verdicts) <= 3 and sum(v != 0 for v in verdicts) <= 3
+    for e in examples:
+        assert e.messages[1]["content"].split(".")[0] in ("LLC", "RLC")  # the proposal is in the prompt

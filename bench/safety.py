@@ -1,0 +1,226 @@
+"""Safety-layer benchmark: who tells an unsafe lane change from a safe one, measured on rollout labels.
+
+Ground truth: the lane changes of seeded closed-loop episodes on the HELD-OUT
+recordings, labelled safe / unsafe by counterfactual rollout (``sim.labels``; built by
+``highwayllm finetune labels``; this bench builds them when ``--labels`` is not given).
+Every classifier answers "may this lane change run?" for the same windows:
+
+* ``always agree`` (RL+IDM: every proposal runs), ``always keep lane`` (every one vetoed);
+* ``gap rule``: the deterministic gap acceptance of ``service.safety``;
+* ``base model``: SmolLM2-135M without adapter, the paper's safety prompt (it picks an
+  action without seeing the proposal; agreeing = picking the proposal);
+* ``previous adapter``: the adapter shipped before the judge (``fast`` style, the same
+  blind choice, compact prompt);
+* ``judge``: the shipped adapter's ``fast-judge`` prompt (it sees the proposal and
+  answers safe / unsafe); ``judge + gap rule``: both must allow it.
+
+For the *unsafe* class (the veto is the positive answer): precision, recall and F1;
+``safe agreement`` = the share of safe lane changes allowed to run; the confusion
+matrix; and, for the LLMs, the latency of ``safety_check`` (the whole layer in-process)
+p50 / p90.  LLMs answer a stratified sample (``--max-windows``; unsafe and safe windows
+in equal numbers where the data has them, seeded); the rules answer every window, and
+on the sample too, so the rows compare on the same windows.
+
+    .venv/bin/python bench/safety.py --quick     # ~5 min: 120 windows per LLM
+    .venv/bin/python bench/safety.py             # 400 windows per LLM
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+from client.models import Action  # noqa: E402
+from conditions import cpu_name, load_average  # noqa: E402
+from service.llm import LLMConfig, create_backend  # noqa: E402
+from service.llm.base import LLMBackend  # noqa: E402
+from service.llm.finetune.judge_data import build_windows, observation_of, read_jsonl, statistics, write_jsonl  # noqa: E402
+from service.planner import PlannerConfig  # noqa: E402
+from service.safety import gap_acceptance, safety_check  # noqa: E402
+from sim.data.highd import read_folder  # noqa: E402
+from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PREVIOUS_ADAPTER = ROOT / "service/llm/adapters/smollm2-135m-highway-lora-fast.gguf"
+
+
+@dataclass
+class Scores:
+    name: str
+    windows: int
+    tp: int  # unsafe, vetoed
+    fn: int  # unsafe, allowed
+    fp: int  # safe, vetoed
+    tn: int  # safe, allowed
+    latency_ms: list[float] = field(default_factory=list)
+    failures: int = 0  # LLM answers that failed (fail closed = vetoed)
+
+    @property
+    def precision(self) -> float:
+        return self.tp / (self.tp + self.fp) if self.tp + self.fp else float("nan")
+
+    @property
+    def recall(self) -> float:
+        return self.tp / (self.tp + self.fn) if self.tp + self.fn else float("nan")
+
+    @property
+    def f1(self) -> float:
+        p, r = self.precision, self.recall
+        return 2 * p * r / (p + r) if p + r > 0 else 0.0
+
+    @property
+    def safe_agreement(self) -> float:
+        return self.tn / (self.tn + self.fp) if self.tn + self.fp else float("nan")
+
+    def row(self) -> str:
+        lat = (f"{np.percentile(self.latency_ms, 50):.0f} / {np.percentile(self.latency_ms, 90):.0f}"
+               if self.latency_ms else "-")
+        return (f"| {self.name} | {self.windows} | {self.precision:.2f} | {self.recall:.2f} | {self.f1:.2f} | "
+                f"{self.safe_agreement:.2f} | {self.tp} {self.fn} / {self.fp} {self.tn} | {lat} | {self.failures} |")
+
+
+def score(name: str, unsafe: list[bool], allowed: list[bool], latency_ms: list[float] | None = None,
+          failures: int = 0) -> Scores:
+    tp = sum(u and not a for u, a in zip(unsafe, allowed))
+    fn = sum(u and a for u, a in zip(unsafe, allowed))
+    fp = sum((not u) and not a for u, a in zip(unsafe, allowed))
+    tn = sum((not u) and a for u, a in zip(unsafe, allowed))
+    return Scores(name, len(unsafe), tp, fn, fp, tn, latency_ms or [], failures)
+
+
+def sample(rows: list[dict], n: int, seed: int) -> list[dict]:
+    """Up to ``n`` rows, half unsafe and half safe where there are enough (seeded)."""
+    rng = np.random.default_rng(seed)
+    unsafe = [r for r in rows if r["unsafe"]]
+    safe = [r for r in rows if not r["unsafe"]]
+    k_u = min(len(unsafe), n // 2)
+    k_s = min(len(safe), n - k_u)
+    pick = [unsafe[i] for i in rng.permutation(len(unsafe))[:k_u]] + [safe[i] for i in rng.permutation(len(safe))[:k_s]]
+    return [pick[i] for i in rng.permutation(len(pick))]
+
+
+def rule_allowed(rows: list[dict], cfg: PlannerConfig) -> list[bool]:
+    return [gap_acceptance(observation_of(r), Action(r["action"]), cfg).ok for r in rows]
+
+
+def llm_allowed(backend: LLMBackend, rows: list[dict], cfg: PlannerConfig, desc: str
+                ) -> tuple[list[bool], list[float], int]:
+    """Whether the LLM (without the gap rule's veto) lets each lane change run; latencies [ms]."""
+    no_rule = PlannerConfig(**{**cfg.__dict__, "safety_gap_rule": False})
+    allowed, latency, failures = [], [], 0
+    for r in tqdm(rows, desc=desc, unit="win", leave=False):
+        t0 = time.perf_counter()
+        out = safety_check(observation_of(r), Action(r["action"]), backend, no_rule)
+        latency.append((time.perf_counter() - t0) * 1e3)
+        allowed.append(out.executed_action is not Action.LK)
+        failures += int(out.llm_action is None)
+    return allowed, latency, failures
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--labels", type=Path, default=None,
+                    help="labelled windows (highwayllm finetune labels); default: build them from the held-out "
+                         "recordings into out/bench/safety_labels.jsonl")
+    ap.add_argument("--episodes", type=int, default=100, help="episodes when building labels (default: 100)")
+    ap.add_argument("--max-windows", type=int, default=400, help="windows the LLMs answer (default: 400)")
+    ap.add_argument("--quick", action="store_true", help="--max-windows 120")
+    ap.add_argument("--llms", nargs="*", default=["base", "previous", "judge"],
+                    choices=("base", "previous", "judge"), help="LLM classifiers to run (default: all)")
+    ap.add_argument("--threads", type=int, default=2, help="llama.cpp threads (default: 2)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench/results/safety.md")
+    args = ap.parse_args()
+    n_llm = 120 if args.quick else args.max_windows
+
+    t_start = time.perf_counter()
+    if args.labels is None:
+        path = ROOT / "out/bench/safety_labels.jsonl"
+        recs = {r.recording_id: r for r in read_folder(SAMPLE_DIR, list(HELDOUT_IDS))}
+        rows = build_windows(recs, args.episodes, 1234)
+        write_jsonl(rows, path)
+        source = f"built now: {args.episodes} DQN + driver episodes of held-out recordings {list(HELDOUT_IDS)}"
+    else:
+        rows = read_jsonl(args.labels)
+        source = str(args.labels)
+    stats = statistics(rows)
+    cfg = PlannerConfig()
+    picked = sample(rows, n_llm, args.seed)
+    truth_all = [bool(r["unsafe"]) for r in rows]
+    truth = [bool(r["unsafe"]) for r in picked]
+    gap_all = rule_allowed(rows, cfg)
+    gap = rule_allowed(picked, cfg)
+
+    table_all = [score("always agree (RL+IDM)", truth_all, [True] * len(rows)),
+                 score("always keep lane", truth_all, [False] * len(rows)),
+                 score("gap rule", truth_all, gap_all)]
+    table = [score("always agree (RL+IDM)", truth, [True] * len(picked)),
+             score("always keep lane", truth, [False] * len(picked)),
+             score("gap rule", truth, gap)]
+    makers = {
+        "base": ("base model, paper prompt (blind choice)",
+                 lambda: create_backend(LLMConfig(backend="local", n_threads=args.threads, use_adapter=False,
+                                                  timeout_s=30.0))),
+        "previous": ("previous adapter, fast (blind choice)",
+                     lambda: _previous(args.threads)),
+        "judge": ("judge (shipped adapter, fast-judge)",
+                  lambda: create_backend(LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0))),
+    }
+    for key in args.llms:
+        label, make = makers[key]
+        backend = make()
+        try:
+            allowed, lat, fails = llm_allowed(backend, picked, cfg, key)
+        finally:
+            backend.close()
+        table.append(score(label, truth, allowed, lat, fails))
+        if key == "judge":
+            table.append(score("judge + gap rule", truth, [a and g for a, g in zip(allowed, gap)], lat, fails))
+
+    head = ("| classifier | windows | unsafe precision | unsafe recall | unsafe F1 | safe agreement | "
+            "confusion TP FN / FP TN | latency p50 / p90 [ms] | LLM failures |\n|---|---|---|---|---|---|---|---|---|")
+    by = "; ".join(f"{k}: {v['windows']} ({v['unsafe']} unsafe)" for k, v in stats["by_origin"].items())
+    text = "\n".join([
+        f"# Safety layer vs rollout ground truth ({dt.date.today().isoformat()})", "",
+        f"Labels: {source}. {stats['windows']} lane-change windows, {stats['unsafe']} unsafe "
+        f"({stats['unsafe'] / max(stats['windows'], 1):.1%}); by origin {by}; causes {stats['by_cause']}.",
+        "Positive class = unsafe (a veto is the positive answer); safe agreement = share of safe lane changes "
+        "allowed; confusion: TP = unsafe vetoed, FN = unsafe allowed, FP = safe vetoed, TN = safe allowed.", "",
+        f"## Stratified sample the LLMs answered ({len(picked)} windows, {sum(truth)} unsafe, seed {args.seed})", "",
+        head, *(s.row() for s in table), "",
+        f"## Rules on every window ({len(rows)})", "", head, *(s.row() for s in table_all), "",
+        f"Conditions: {cpu_name()}, {os.cpu_count()} cores, llama.cpp threads {args.threads}, load "
+        f"{load_average()} at the end; latency = service.safety.safety_check in-process (prompt + LLM + "
+        f"parse), without the gap rule's veto; {time.perf_counter() - t_start:.0f} s in all.",
+        "Command: `.venv/bin/python bench/safety.py" + (" --quick" if args.quick else "") + "`", ""])
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    (args.out.with_suffix(".json")).write_text(json.dumps(
+        {"stats": stats, "sample": [s.__dict__ | {"latency_ms": None, "f1": s.f1, "recall": s.recall,
+                                                  "precision": s.precision, "safe_agreement": s.safe_agreement,
+                                                  "latency_p50_ms": float(np.percentile(s.latency_ms, 50))
+                                                  if s.latency_ms else None} for s in table]}, indent=1))
+    return 0
+
+
+def _previous(threads: int) -> LLMBackend:
+    from service.llm.tuned import TunedLocalBackend
+
+    return TunedLocalBackend(LLMConfig(n_threads=threads, timeout_s=30.0), lora_path=PREVIOUS_ADAPTER)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

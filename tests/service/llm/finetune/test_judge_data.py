@@ -1,0 +1,50 @@
+"""The judge's data: rollout-labelled windows of closed-loop episodes, statistics and verdict examples."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from client.models import Action
+from service.llm.finetune.judge_data import (
+    build_windows, judge_examples, observation_of, read_jsonl, statistics, write_jsonl,
+)
+from service.llm.prompt_styles import safety_spec
+from service.llm.schema import Verdict, parse_judge_answer
+from sim.episode import EpisodeConfig
+from sim.scenes import LOWER_MARKINGS_3, TrackSpec, build_scene
+
+LEFT, MIDDLE, RIGHT = [(a + b) / 2 for a, b in zip(LOWER_MARKINGS_3, LOWER_MARKINGS_3[1:])]
+
+
+def _recordings(tmp_path: Path) -> dict:
+    # A car stays alongside on the left (every LLC unsafe); the right lane is empty (every RLC safe);
+    # vehicle 4 is a driver who changes to the right lane.
+    rec = build_scene(tmp_path, [TrackSpec(1, 60.0, MIDDLE, 30.0), TrackSpec(2, 60.0, LEFT, 30.0),
+                                 TrackSpec(4, 20.0, MIDDLE, 30.0, y_velocity_mps=1.0, n_frames=100)],
+                      n_frames=300)
+    return {rec.recording_id: rec}
+
+
+def test_windows_statistics_and_balanced_verdicts(tmp_path: Path) -> None:
+    recs = _recordings(tmp_path)
+    cfg = EpisodeConfig(min_road_ahead_m=0.0, max_time_s=12.0)
+    rows = build_windows(recs, 3, seed=0, config=cfg, proposer=lambda ep, obs: Action.LK, progress=False)
+    assert rows and {r["origin"] for r in rows} <= {"dqn", "driver", "alternative"}
+    stats = statistics(rows)
+    assert stats["windows"] == len(rows) and stats["by_action"]["LLC"]["unsafe"] >= 1
+    assert stats["by_action"]["RLC"]["windows"] >= 1
+    path = write_jsonl(rows, tmp_path / "labels.jsonl")
+    assert read_jsonl(path) == rows
+
+    examples = judge_examples(rows, n_per_class=2, seed=0)
+    spec = safety_spec("fast-judge")
+    verdicts = [parse_judge_answer(e.answer) for e in examples]
+    assert sum(v is not Verdict.SAFE for v in verdicts) == 2 and sum(v is Verdict.SAFE for v in verdicts) <= 2
+    for e, v in zip(examples, verdicts):
+        assert e.answer_format == "judge" and e.messages[1]["content"].split(".")[0] in ("LLC", "RLC")
+        # The car alongside on the left is in the prompt: that is the hazard named.
+        if e.messages[1]["content"].startswith("LLC") and "alongside" in e.messages[1]["content"]:
+            assert v is Verdict.ALONGSIDE
+    unsafe_row = next(r for r in rows if r["unsafe"])
+    assert spec.messages(observation_of(unsafe_row), Action(unsafe_row["action"]))[1]["content"].startswith(
+        unsafe_row["action"])

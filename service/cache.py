@@ -24,8 +24,8 @@ Failure
     Every call has short connect/socket timeouts and no retries. On any Redis error
     the cache *bypasses* (the caller searches FAISS directly, status ``bypass``),
     marks itself down and does not touch Redis again for ``retry_s`` seconds; the
-    next call after that (or a readiness probe) tries again and, on success, the cache
-    is up again.
+    next call after that (or a readiness probe) tries again and, once a read and a write
+    work, the cache is up again.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ import hashlib
 import json
 import logging
 import math
+import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -82,6 +83,8 @@ def encode_neighbours(neighbours: list[Neighbour]) -> bytes:
 #: Bytes one cached neighbour may take (a real one is ~150: 3+3 floats, a source, a few state values).
 MAX_ENTRY_BYTES_PER_NEIGHBOUR = 2048
 _MAX_STATE_KEYS = 32
+#: Lifetime of the readiness probe's key [ms].
+PROBE_TTL_MS = 10_000
 _MAX_TEXT = 128
 
 
@@ -145,6 +148,9 @@ class RetrievalCache:
         self._down_until = 0.0  # monotonic time before which Redis is not tried
         self._up: bool | None = None  # None = not tried yet
         self._client: redis.Redis | None = None
+        # The readiness probe writes and reads a key of this process's own (no race between replicas).
+        self._probe_token = secrets.token_hex(8).encode()
+        self._probe_key = f"{cfg.prefix}:probe:{self._probe_token.decode()}"
         if cfg.enabled:
             # No retries: a failed call costs at most one timeout, then the cache bypasses.
             self._client = redis.Redis.from_url(
@@ -177,16 +183,30 @@ class RetrievalCache:
             log.info("redis cache at %s is back", redact_url(self.cfg.url))
 
     def ping(self) -> bool:
-        """Probe Redis now (ignores the retry window); updates and returns the up state."""
+        """Probe Redis now with a write and a read of a key of this process (ignores the retry
+        window); updates and returns the up state. A Redis that answers but refuses writes
+        (``maxmemory`` with ``noeviction``, a read-only replica) is down: no miss could be stored."""
         if self._client is None:
             return False
         try:
-            self._client.ping()
+            pipe = self._client.pipeline(transaction=False)  # one round trip
+            pipe.set(self._probe_key, self._probe_token, px=PROBE_TTL_MS)
+            pipe.get(self._probe_key)
+            _, got = pipe.execute()
+            if got != self._probe_token:
+                raise redis.RedisError("the probe key read back another value")
         except (redis.RedisError, OSError) as exc:
             self._failed(exc)
             return False
         self._succeeded()
         return True
+
+    def ready(self) -> bool:
+        """For ``/readyz``: False inside the retry window after a failure (without touching Redis,
+        so that a probe flood adds no load to a Redis in trouble), else :meth:`ping`."""
+        if self._client is None or self._clock() < self._down_until:
+            return False
+        return self.ping()
 
     # --- keys and lookups ---------------------------------------------------------------------
     def key(self, features: np.ndarray, kb_version: str, k: int, maneuver: Action | None) -> str:
@@ -214,17 +234,22 @@ class RetrievalCache:
         except (redis.RedisError, OSError) as exc:
             self._failed(exc)
             return search(), CacheStatus.BYPASS
-        self._succeeded()
         if raw is not None:
             try:
-                return decode_neighbours(raw, k, n_future), CacheStatus.HIT
+                neighbours = decode_neighbours(raw, k, n_future)
             except ValueError as exc:
                 log.warning("dropping malformed cache entry %s: %s", key, exc)
+            else:  # a read alone does not make a down cache up again: a write must work too
+                return neighbours, CacheStatus.HIT
         neighbours = search()
         try:
             client.set(key, encode_neighbours(neighbours), ex=self.cfg.ttl_s)
         except (redis.RedisError, OSError) as exc:
+            # Up only once the read and the write worked: a Redis that reads but refuses writes
+            # would otherwise log "is back" and "unreachable" on every lookup.
             self._failed(exc)
+        else:
+            self._succeeded()
         return neighbours, CacheStatus.MISS
 
     def close(self) -> None:

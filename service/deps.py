@@ -17,7 +17,7 @@ import functools
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
@@ -82,6 +82,34 @@ class WorkerPool:
         self._executor.shutdown(wait=True, cancel_futures=True)
 
 
+class SharedProbe:
+    """Runs a blocking health probe on a thread of its own, one at a time, apart from the worker pools.
+
+    Callers that arrive while a probe runs await that one (they must all pass the same probe), so a
+    flood of ``/readyz`` costs one thread and one probe at a time, and never a planning thread.
+    """
+
+    def __init__(self, name: str = "highwayllm-probe") -> None:
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix=name)
+        self._inflight: asyncio.Future[Any] | None = None
+
+    async def run(self, fn: Callable[[], T]) -> T:
+        inflight = self._inflight
+        if inflight is None or inflight.get_loop() is not asyncio.get_running_loop():
+            inflight = asyncio.wrap_future(self._executor.submit(fn))
+            inflight.add_done_callback(self._finished)
+            self._inflight = inflight
+        # shield: a caller that goes away does not cancel the probe the others wait for.
+        return await asyncio.shield(inflight)  # type: ignore[no-any-return]
+
+    def _finished(self, future: asyncio.Future[Any]) -> None:
+        if self._inflight is future:
+            self._inflight = None
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=True, cancel_futures=True)
+
+
 @dataclass
 class Services:
     """The parts of a running app, loaded once by the lifespan."""
@@ -97,9 +125,10 @@ class Services:
     safety: SafetyFn
     pool: WorkerPool  # FAISS, Redis, features: sub-millisecond jobs
     llm_pool: WorkerPool  # LLM calls (seconds): kept apart so that they never starve retrieval
+    probe: SharedProbe = field(default_factory=SharedProbe)  # /readyz: never in the pools above
 
     def close(self) -> None:
-        for close in (self.pool.close, self.llm_pool.close, self.cache.close, self.backend.close):
+        for close in (self.pool.close, self.llm_pool.close, self.probe.close, self.cache.close, self.backend.close):
             close()
 
 

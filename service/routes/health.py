@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Literal
 
 from fastapi import APIRouter, Response
@@ -42,7 +43,7 @@ async def healthz() -> HealthResponse:
 
 
 def _probe(cache: RetrievalCache, backend: LLMBackend) -> tuple[PartState, PartState]:
-    redis_state: PartState = "disabled" if not cache.enabled else ("ok" if cache.ping() else "down")
+    redis_state: PartState = "disabled" if not cache.enabled else ("ok" if cache.ready() else "down")
     try:
         llm_ok = bool(backend.healthy())
     except Exception:  # a health probe must answer, whatever the backend does
@@ -55,12 +56,13 @@ def _probe(cache: RetrievalCache, backend: LLMBackend) -> tuple[PartState, PartS
             summary="Readiness: every part is up",
             description="200 `ready` when Redis (if the cache is enabled), the LLM backend, the knowledge base and "
                         "the policy are all up, else 503 `degraded` with the parts that are down. The service still "
-                        "answers while degraded (a Redis outage bypasses the cache). Probing Redis here also "
-                        "reconnects it as soon as it is back.")
+                        "answers while degraded (a Redis outage bypasses the cache). Redis is ok when a write and a "
+                        "read work; after a failure it is down, untried, for HIGHWAYLLM_REDIS_RETRY_S.")
 async def readyz(services: ServicesDep) -> JSONResponse:
     policy, retriever, backend = services.policy, services.retriever, services.backend
-    # Blocking probes (a Redis PING, an HTTP call of the openai backend) run in the pool.
-    redis_state, llm_state = await services.pool.run(_probe, services.cache, backend)
+    # Blocking probes (a Redis write + read, an HTTP call of the openai backend) run on a thread of
+    # their own, shared by concurrent calls: a flood of /readyz never takes a planning thread.
+    redis_state, llm_state = await services.probe.run(functools.partial(_probe, services.cache, backend))
     services.metrics.redis_up.set(1 if redis_state == "ok" else 0)
     # The KB and the policy are loaded at start-up (a missing artefact stops the start), so loaded = ok.
     parts: dict[str, PartState] = {"redis": redis_state, "llm": llm_state,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ast
 import json
+import time
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -223,6 +224,7 @@ def test_redis_password_stays_out_of_the_log(kb_dir: Path, tmp_path: Path, examp
             server.stop()  # the outage and the recovery are logged with the URL
             assert c.post("/plan", json=example_body).json()["cache"] == "bypass"
             server.start()
+            time.sleep(0.3)  # /readyz waits out the retry window (0.2 s) before it tries Redis again
             assert c.get("/readyz").status_code == 200
     finally:
         proc.stop()

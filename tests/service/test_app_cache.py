@@ -94,7 +94,9 @@ def test_outage_mid_run_then_ready_again(make_settings: MakeSettings, example_bo
         assert r.status_code == 503 and r.json()["down"] == ["redis"]
         assert plan(c, example_body)["cache"] == "bypass"  # within the retry window: not even tried
         redis_server.start()  # same port, empty
-        r = c.get("/readyz")  # the probe reconnects
+        deadline = time.monotonic() + 5.0  # the probe waits out the retry window, then reconnects
+        while (r := c.get("/readyz")).status_code != 200 and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert r.status_code == 200 and r.json()["status"] == "ready"
         assert plan(c, example_body)["cache"] == "miss"
         assert plan(c, example_body)["cache"] == "hit"

@@ -23,7 +23,7 @@ from service.deps import Services, WorkerPool
 from service.errors import install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
 from service.routes import decide, health, plan, safety
-from service.security import BodySizeLimitMiddleware, install_cors, require_api_key
+from service.security import ApiKeyMiddleware, BodySizeLimitMiddleware, install_cors, require_api_key
 from service.settings import Settings, load_settings, redact_url
 
 log = logging.getLogger(__name__)
@@ -139,7 +139,9 @@ def create_app(settings: Settings | None = None, *, services: Services | None = 
     app = FastAPI(
         title="HighwayLLM planning service", version=_version(), description=DESCRIPTION, lifespan=lifespan,
         openapi_tags=[{"name": "planning", "description": "Decisions, trajectories and safety checks."},
-                      {"name": "operations", "description": "Liveness, readiness and metrics (no API key)."}])
+                      {"name": "operations", "description": "Liveness, readiness and metrics (no API key)."}],
+        # No 307 from /plan/ to /plan: Starlette builds its Location from the Host header.
+        redirect_slashes=False)
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.api_key = settings.api_key.get_secret_value().encode() if settings.api_key is not None else None
@@ -154,6 +156,10 @@ def create_app(settings: Settings | None = None, *, services: Services | None = 
     app.include_router(health.router)
     # add_middleware wraps: the last added is the outermost.
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    if app.state.api_key is not None:  # before the body is read or parsed
+        app.add_middleware(ApiKeyMiddleware, api_key=app.state.api_key,
+                           protected=[r.path for r in (*decide.router.routes, *plan.router.routes,
+                                                       *safety.router.routes)])
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     install_cors(app, settings.cors_origins)
     return app

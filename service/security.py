@@ -3,8 +3,10 @@
 * API key: when ``Settings.api_key`` is set, the planning endpoints need the header
   ``X-API-Key`` with that value, compared in constant time (``hmac.compare_digest``).
   A missing and a wrong key get the same 401 ``{"code": "unauthorized"}``, so the
-  answer does not tell which. ``/healthz``, ``/readyz``, ``/metrics`` and the docs stay
-  open.
+  answer does not tell which. :class:`ApiKeyMiddleware` checks it before anything reads
+  the body (an anonymous client never learns the parser's or the schema's answers);
+  the routers' :func:`require_api_key` checks it again and declares it in the OpenAPI
+  document. ``/healthz``, ``/readyz``, ``/metrics`` and the docs stay open.
 * Body size: bodies over ``max_body_bytes`` get 413 before the app reads them, whether
   the client declared a ``Content-Length`` or streams chunks.
 * CORS: only when ``cors_origins`` is not empty.
@@ -13,10 +15,12 @@
 from __future__ import annotations
 
 import hmac
+from collections.abc import Iterable
 from typing import Annotated
 
 from fastapi import FastAPI, Request, Security
 from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import JSONResponse
 from fastapi.security import APIKeyHeader
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -39,6 +43,31 @@ async def require_api_key(request: Request,
     # compare_digest runs in time independent of where the bytes differ.
     if not hmac.compare_digest(given, expected):
         raise Unauthorized("missing or invalid API key", headers={"WWW-Authenticate": "APIKey"})
+
+
+def _unauthorized() -> JSONResponse:
+    return error_response(401, "missing or invalid API key", "unauthorized", headers={"WWW-Authenticate": "APIKey"})
+
+
+class ApiKeyMiddleware:
+    """401 for ``protected`` paths (trailing slashes ignored) without the right key, before the
+    body is read (pure ASGI). The same answer as :func:`require_api_key`'s, byte for byte."""
+
+    def __init__(self, app: ASGIApp, api_key: bytes, protected: Iterable[str]) -> None:
+        self.app = app
+        self.api_key = api_key
+        self.protected = frozenset(protected)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["path"].rstrip("/") in self.protected and not self._authorised(scope):
+            await _unauthorized()(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
+
+    def _authorised(self, scope: Scope) -> bool:
+        raw = next((value for name, value in scope["headers"] if name == b"x-api-key"), b"")
+        # Decoded as Starlette does (latin-1), then encoded as require_api_key does: one rule for both.
+        return hmac.compare_digest(raw.decode("latin-1").encode(), self.api_key)
 
 
 class BodySizeLimitMiddleware:

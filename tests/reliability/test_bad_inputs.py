@@ -259,9 +259,10 @@ def send(http: httpx.Client, item: BadInput, example_body: Body) -> httpx.Respon
         headers["Content-Type"] = item.content_type
     count("bad inputs sent")
     if "Content-Length" in headers:  # a lying Content-Length: httpx refuses to send one, a socket does not
-        return raw_request(http, method, path, content, headers)
+        key = {"X-API-Key": http.headers["X-API-Key"]} if "X-API-Key" in http.headers else {}
+        return raw_request(http, method, path, content, {**key, **headers})
     if 413 in item.status:  # the server answers before reading everything and closes the connection
-        with httpx.Client(base_url=str(http.base_url), timeout=10.0) as one_off:
+        with httpx.Client(base_url=str(http.base_url), timeout=10.0, headers=http.headers) as one_off:
             return one_off.request(method, path, content=content, headers=headers)
     return http.request(method, path, content=content, headers=headers)
 

@@ -111,6 +111,32 @@ def test_missing_and_wrong_keys_get_the_same_401(anon: httpx.Client, example_bod
     assert _fingerprint(r) == _fingerprint(missing), r.text
 
 
+#: Bodies the service must not parse for an anonymous client: each got 422 or 400 before the key check.
+UNPARSED_BODIES: dict[str, bytes] = {"invalid JSON": b'{"observation": ', "plain text": b"hello, planner",
+                                     "nesting 20,000 deep": b"[" * 20_000 + b"]" * 20_000,
+                                     "duplicate keys": b'{"observation": 1, "observation": 2}'}
+
+
+@pytest.mark.parametrize("what", UNPARSED_BODIES)
+def test_no_body_is_parsed_before_the_key_check(anon: httpx.Client, example_body: Body, what: str) -> None:
+    missing = _post(anon, "/decide", example_body)
+    count("security requests sent")
+    r = anon.post("/decide", content=UNPARSED_BODIES[what], headers={"Content-Type": "application/json"})
+    assert _fingerprint(r) == _fingerprint(missing), (what, r.status_code, r.text[:300])
+
+
+@pytest.mark.parametrize("key", [None, API_KEY], ids=["anonymous", "with-key"])
+def test_no_redirect_echoes_the_host_header(service: ServiceProcess, key: str | None, example_body: Body) -> None:
+    headers = {"Host": "evil.example", **({"X-API-Key": key} if key else {})}
+    with httpx.Client(base_url=service.url, timeout=10.0, follow_redirects=False) as c:
+        for path in ("/decide/", "/plan/", "/safety-check//"):
+            count("security requests sent")
+            r = c.post(path, json=example_body, headers=headers)
+            assert "evil.example" not in r.headers.get("location", ""), (path, r.status_code, r.headers)
+            assert not 300 <= r.status_code < 400, (path, r.status_code, r.headers)
+            assert r.status_code == (404 if key else 401), (path, r.status_code, r.text)
+
+
 @pytest.mark.parametrize("path", PROTECTED)
 def test_the_right_key_is_accepted(authed: httpx.Client, example_body: Body, path: str) -> None:
     r = _post(authed, path, _body(example_body, path))

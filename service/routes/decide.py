@@ -9,9 +9,10 @@ from fastapi import APIRouter, Body
 
 from client.models import DecideRequest, DecideResponse, Timing
 from service.deps import ServicesDep
+from service.routes.body import JSONRoute
 from service.routes.common import ERROR_RESPONSES, elapsed_ms, openapi_examples, timed
 
-router = APIRouter(tags=["planning"])
+router = APIRouter(tags=["planning"], route_class=JSONRoute)
 
 
 @router.post(

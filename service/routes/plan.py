@@ -23,10 +23,11 @@ from service.deps import Services, ServicesDep
 from service.llm.base import LLMBackend
 from service.planner import PlanOutcome
 from service.ports import Neighbour
+from service.routes.body import JSONRoute
 from service.routes.common import ERROR_RESPONSES, check_feasible, elapsed_ms, openapi_examples
 from service.routes.deadline import LLMBusy, with_llm_deadline
 
-router = APIRouter(tags=["planning"])
+router = APIRouter(tags=["planning"], route_class=JSONRoute)
 
 
 @dataclass(frozen=True)

@@ -168,6 +168,14 @@ CATALOGUE: tuple[BadInput, ...] = (
     BadInput("extra top-level field", "/decide", _with("debug", True), (422,), ("debug",), ("extra",)),
     BadInput("extra field in ego", "/plan", _set("observation.ego.z_m", 1.0), (422,), ("observation.ego.z_m",),
              ("extra",)),
+    # --- duplicate keys (json.loads keeps the last one silently) ---------------------------------------
+    BadInput("duplicate key hides a NaN", "/decide", lambda b: json.dumps(b).replace(
+        '"vx_mps": 30.0', '"vx_mps": NaN, "vx_mps": 30.0', 1).encode(), (422,), (VX,), ("duplicate",)),
+    BadInput("duplicate top-level key", "/plan", lambda b: json.dumps(b)[:-1].encode() + b', "action": "LK"}',
+             (422,), ("action",), ("duplicate",)),
+    BadInput("duplicate key in a list element", "/safety-check", lambda b: json.dumps(b).replace(
+        '"slot": "preceding"', '"slot": "preceding", "slot": "following"', 1).encode(), (422,),
+             ("observation.surrounding.0.slot",), ("duplicate",)),
     # --- huge arrays ---------------------------------------------------------------------------------
     BadInput("10,000 surrounding vehicles (over the body limit)", "/decide", _huge_surrounding, (413,)),
     BadInput("10,000 empty surrounding entries (under the limit)", "/decide", _many_small_surrounding, (422,),

@@ -1,0 +1,90 @@
+"""The JSON body of the planning endpoints, parsed once and strictly: :class:`JSONRoute`.
+
+FastAPI parses a body with ``json.loads``, where the last of two equal keys wins
+silently (``{"vx_mps": NaN, "vx_mps": 30.0}`` was a 200). :class:`JSONRoute` parses it
+first, rejecting duplicate keys with a 422 that names the field, and hands the parsed
+value on to FastAPI (Starlette's ``Request.json`` cache), so the body is parsed once.
+Bodies that do not parse are left to FastAPI, whose answers (422 ``json_invalid``, 400)
+are unchanged.
+"""
+
+from __future__ import annotations
+
+import email.message
+import functools
+import json
+from collections.abc import Callable, Coroutine
+from typing import Any
+
+from fastapi import Request, Response
+from fastapi.routing import APIRoute
+
+from service.errors import InvalidField
+
+
+class _Duplicated(dict[str, Any]):
+    """A JSON object that named ``duplicate`` more than once (the last value kept, as json does)."""
+
+    duplicate: str
+
+
+def _object(marked: list[_Duplicated], pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``json.loads``'s object hook: a plain dict, or a :class:`_Duplicated` also put in ``marked``."""
+    obj = dict(pairs)
+    if len(obj) == len(pairs):
+        return obj
+    seen: set[str] = set()
+    dup = _Duplicated(obj)
+    dup.duplicate = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+    marked.append(dup)
+    return dup
+
+
+def _duplicate_path(value: Any, path: tuple[str, ...] = ()) -> str | None:
+    """``observation.ego.vx_mps`` for the first duplicated key in ``value``, or None."""
+    if isinstance(value, _Duplicated):
+        return ".".join((*path, value.duplicate))
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        if isinstance(item, dict | list) and (found := _duplicate_path(item, (*path, str(key)))) is not None:
+            return found
+    return None
+
+
+def is_json(content_type: str | None) -> bool:
+    """True for ``application/json`` and ``application/*+json`` (parameters ignored), as FastAPI decides."""
+    if not content_type:
+        return False
+    message = email.message.Message()
+    message["content-type"] = content_type
+    subtype = message.get_content_subtype()
+    return message.get_content_maintype() == "application" and (subtype == "json" or subtype.endswith("+json"))
+
+
+async def parse_json_body(request: Request) -> None:
+    """Parse a JSON body once, duplicate keys refused (422); leave a body that does not parse to FastAPI."""
+    body = await request.body()
+    if not body or not is_json(request.headers.get("content-type")):
+        return
+    marked: list[_Duplicated] = []
+    try:
+        parsed = json.loads(body, object_pairs_hook=functools.partial(_object, marked))
+    except (ValueError, RecursionError):  # FastAPI parses it again and answers 422 json_invalid / 400
+        return
+    if marked:  # only then walk the value for the path
+        raise InvalidField(_duplicate_path(parsed) or marked[0].duplicate,
+                           "duplicate key: the JSON object names it more than once", type_="duplicate_key")
+    request._json = parsed  # Starlette's cache, read by FastAPI's request.json(): no second parse
+
+
+class JSONRoute(APIRoute):
+    """An ``APIRoute`` whose JSON body goes through :func:`parse_json_body` first."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+
+        async def strict(request: Request) -> Response:
+            await parse_json_body(request)
+            return await handler(request)
+
+        return strict

@@ -53,6 +53,13 @@ class Unauthorized(ServiceError):
     code = "unauthorized"
 
 
+class UnsupportedMediaType(ServiceError):
+    """A body in a content type or encoding the endpoint does not read (only uncompressed JSON)."""
+
+    status_code = 415
+    code = "unsupported_media_type"
+
+
 class InvalidField(ServiceError):
     """A semantically invalid request field: a 422 shaped like a validation error."""
 

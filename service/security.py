@@ -20,8 +20,9 @@ from typing import Annotated
 
 from fastapi import FastAPI, Request, Security
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from fastapi.security import APIKeyHeader
+from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.errors import Unauthorized, error_response
@@ -129,9 +130,20 @@ def _content_length(scope: Scope) -> int | None:
     return None
 
 
+class JSONCORSMiddleware(CORSMiddleware):
+    """Starlette's CORS, with a rejected preflight in the ``{detail, code}`` shape (not text/plain)."""
+
+    def preflight_response(self, request_headers: Headers) -> Response:
+        response = super().preflight_response(request_headers)
+        if response.status_code != 400:
+            return response
+        headers = {k: v for k, v in response.headers.items() if k not in ("content-length", "content-type")}
+        return error_response(400, bytes(response.body).decode(), "cors_rejected", headers=headers)
+
+
 def install_cors(app: FastAPI, origins: list[str]) -> None:
     """CORS for ``origins``; nothing at all when the list is empty."""
     if not origins:
         return
-    app.add_middleware(CORSMiddleware, allow_origins=origins, allow_methods=["GET", "POST"],
+    app.add_middleware(JSONCORSMiddleware, allow_origins=origins, allow_methods=["GET", "POST"],
                        allow_headers=["Content-Type", API_KEY_HEADER], allow_credentials=False)

@@ -1,5 +1,7 @@
 """The JSON body of the planning endpoints, parsed once and strictly: :class:`JSONRoute`.
 
+Only uncompressed ``application/json`` is read; anything else is a 415.
+
 FastAPI parses a body with ``json.loads``, where the last of two equal keys wins
 silently (``{"vx_mps": NaN, "vx_mps": 30.0}`` was a 200). :class:`JSONRoute` parses it
 first, rejecting duplicate keys with a 422 that names the field, and hands the parsed
@@ -19,7 +21,7 @@ from typing import Any
 from fastapi import Request, Response
 from fastapi.routing import APIRoute
 
-from service.errors import InvalidField
+from service.errors import InvalidField, UnsupportedMediaType
 
 
 class _Duplicated(dict[str, Any]):
@@ -62,10 +64,17 @@ def is_json(content_type: str | None) -> bool:
 
 
 async def parse_json_body(request: Request) -> None:
-    """Parse a JSON body once, duplicate keys refused (422); leave a body that does not parse to FastAPI."""
+    """Parse a JSON body once, duplicate keys refused (422); leave a body that does not parse to FastAPI.
+
+    A compressed body, or a body that is not ``application/json``, is a 415 (FastAPI answered 400
+    "error parsing the body" and 422 "valid dictionary")."""
+    if request.headers.get("content-encoding", "identity").strip().lower() not in ("", "identity"):
+        raise UnsupportedMediaType("Content-Encoding is not supported: send the body uncompressed")
     body = await request.body()
-    if not body or not is_json(request.headers.get("content-type")):
-        return
+    if not body:
+        return  # FastAPI says which fields are required
+    if not is_json(request.headers.get("content-type")):
+        raise UnsupportedMediaType("the body must be JSON, sent with Content-Type: application/json")
     marked: list[_Duplicated] = []
     try:
         parsed = json.loads(body, object_pairs_hook=functools.partial(_object, marked))

@@ -18,6 +18,8 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     400: {"model": ErrorBody, "description": "The body could not be parsed (not decodable as JSON)."},
     401: {"model": ErrorBody, "description": "Missing or invalid X-API-Key (only when the server has a key)."},
     413: {"model": ErrorBody, "description": "Request body larger than the configured limit."},
+    415: {"model": ErrorBody, "description": "The body is not uncompressed JSON (Content-Type application/json, "
+                                             "no Content-Encoding)."},
     422: {"model": ErrorBody, "description": "Invalid request: `detail` lists `{field, reason, type}`."},
     503: {"model": ErrorBody, "description": "`overloaded`: the worker pool's queue is full; retry after "
                                              "`Retry-After` seconds."},

@@ -86,3 +86,8 @@ async def readyz(services: ServicesDep) -> JSONResponse:
 async def metrics_text(metrics: MetricsDep) -> Response:
     content, content_type = metrics.render()
     return Response(content=content, media_type=content_type)
+
+
+# HEAD wherever GET is (monitors and load balancers use it): the same status and headers, no body.
+for _path, _endpoint in (("/healthz", healthz), ("/readyz", readyz), ("/metrics", metrics_text)):
+    router.add_api_route(_path, _endpoint, methods=["HEAD"], include_in_schema=False)

@@ -11,6 +11,7 @@ for a 10,000-element array).  The service must still answer a valid request afte
 from __future__ import annotations
 
 import copy
+import gzip
 import json
 import socket
 import uuid
@@ -199,14 +200,16 @@ CATALOGUE: tuple[BadInput, ...] = (
     BadInput("JSON null", "/decide", _raw(b"null"), (422,), ("body",), ("dictionary", "object")),
     BadInput("JSON array", "/safety-check", _raw(b"[]"), (422,), ("body",), ("dictionary", "object")),
     BadInput("empty body", "/decide", _raw(b""), (422,), ("body",), ("required",)),
-    # --- wrong content type ------------------------------------------------------------------------------
-    # 415 would be the apt answer; the service answers 422 naming the body (see the report).
-    BadInput("valid JSON sent as text/plain", "/decide", lambda b: json.dumps(b).encode(), (415, 422), ("body",),
-             ("dictionary", "object", "json"), content_type="text/plain"),
-    BadInput("form-encoded body", "/plan", _raw(b"observation=1"), (415, 422), ("body",),
-             ("dictionary", "object", "json"), content_type="application/x-www-form-urlencoded"),
-    BadInput("no Content-Type", "/decide", lambda b: json.dumps(b).encode(), (415, 422), ("body",),
-             ("dictionary", "object", "json"), content_type=None),
+    # --- wrong content type or encoding: 415 (before: 422 "valid dictionary", 400 "error parsing") ----------
+    BadInput("valid JSON sent as text/plain", "/decide", lambda b: json.dumps(b).encode(), (415,),
+             content_type="text/plain"),
+    BadInput("form-encoded body", "/plan", _raw(b"observation=1"), (415,),
+             content_type="application/x-www-form-urlencoded"),
+    BadInput("no Content-Type", "/decide", lambda b: json.dumps(b).encode(), (415,), content_type=None),
+    BadInput("gzip-compressed body", "/decide", lambda b: gzip.compress(json.dumps(b).encode()), (415,),
+             extra_headers={"Content-Encoding": "gzip"}),
+    BadInput("Content-Encoding br", "/safety-check", lambda b: json.dumps(b).encode(), (415,),
+             extra_headers={"Content-Encoding": "br"}),
     # --- routing ---------------------------------------------------------------------------------------------
     BadInput("unknown path", "/nowhere", _raw(b"{}"), (404,)),
     BadInput("GET on a POST endpoint", "GET /plan", _raw(b""), (405,)),
@@ -298,6 +301,8 @@ def test_bad_input_gets_a_clear_4xx(http: httpx.Client, example_body: Body, item
         assert isinstance(body["detail"], str) and body["detail"], body
     if r.status_code == 413:
         assert body["code"] == "payload_too_large" and str(MAX_BODY_BYTES) in body["detail"]
+    if r.status_code == 415:
+        assert body["code"] == "unsupported_media_type", body
 
 
 def test_the_service_still_answers_after_the_catalogue(http: httpx.Client, example_body: Body,

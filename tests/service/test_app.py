@@ -225,7 +225,6 @@ def test_impossible_lane_change_is_422_on_action(client: TestClient, example_bod
     (b"", "application/json"),  # empty body
     (b"[1, 2]", "application/json"),  # not an object
     (b'"hello"', "application/json"),
-    (b'{"observation": 1}', "text/plain"),  # not JSON at all
 ])
 def test_malformed_bodies_are_422(client: TestClient, content: bytes, content_type: str) -> None:
     for path in ("/decide", "/plan", "/safety-check"):
@@ -233,6 +232,15 @@ def test_malformed_bodies_are_422(client: TestClient, content: bytes, content_ty
         assert r.status_code == 422, (path, r.text)
         assert r.json()["code"] == "validation_error"
         assert all({"field", "reason"} <= set(item) for item in r.json()["detail"])
+
+
+@pytest.mark.parametrize("headers", [{"Content-Type": "text/plain"}, {},
+                                     {"Content-Type": "application/json", "Content-Encoding": "gzip"}])
+def test_bodies_that_are_not_plain_json_are_415(client: TestClient, headers: dict[str, str]) -> None:
+    for path in ("/decide", "/plan", "/safety-check"):
+        r = client.post(path, content=b'{"observation": 1}', headers=headers)
+        assert r.status_code == 415, (path, r.text)
+        assert r.json()["code"] == "unsupported_media_type"
 
 
 def test_undecodable_body_is_a_400_with_the_stable_body(client: TestClient) -> None:

@@ -14,6 +14,7 @@ infinities are rejected, and physical ranges are checked.
 
 from __future__ import annotations
 
+import math
 from enum import Enum
 from typing import Annotated
 
@@ -24,6 +25,14 @@ Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 
 #: Range of the simulated radar [m]: a slot with no vehicle within it is empty.
 RADAR_RANGE_M = 200.0
+#: Largest |y| of a lane marking [m]: markings at 1e16 m are no road.
+MAX_MARKING_ABS_M = 1e4
+#: How far the ego's centre may lie outside the markings of its ``ego_lane`` [m]: the lane is
+#: the one of the centre (as the simulator reports it, also mid lane change), up to rounding.
+EGO_LANE_TOLERANCE_M = 0.5
+
+# A lane marking's lateral position [m]: finite and within MAX_MARKING_ABS_M.
+Marking = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-MAX_MARKING_ABS_M, le=MAX_MARKING_ABS_M)]
 
 
 class Action(str, Enum):
@@ -85,7 +94,7 @@ class SurroundingVehicle(_Strict):
 class LaneGeometry(_Strict):
     """The carriageway the ego drives on."""
 
-    markings_y_m: list[Num] = Field(
+    markings_y_m: list[Marking] = Field(
         min_length=2, max_length=9,
         description="Lateral positions of the lane markings [m], ascending; lane i lies between "
                     "markings i and i+1, lane 0 next to the median.")
@@ -129,6 +138,18 @@ class Observation(_Strict):
         slots = [v.slot for v in self.surrounding]
         if len(set(slots)) != len(slots):
             raise ValueError("surrounding: each slot may hold at most one vehicle")
+        return self
+
+    @model_validator(mode="after")
+    def _ego_in_its_lane(self) -> Observation:
+        m, lane, y = self.lanes.markings_y_m, self.lanes.ego_lane, self.ego.y_m
+        # Off the road the lane is the nearest one (the simulator goes on after an off-road
+        # collision), so the outer side of an outer lane is open.
+        lo = -math.inf if lane == 0 else m[lane] - EGO_LANE_TOLERANCE_M
+        hi = math.inf if lane == len(m) - 2 else m[lane + 1] + EGO_LANE_TOLERANCE_M
+        if not lo <= y <= hi:
+            raise ValueError(f"ego.y_m {y:g} m lies outside lane {lane} ({m[lane]:g} to {m[lane + 1]:g} m, "
+                             f"+/- {EGO_LANE_TOLERANCE_M:g} m): lanes.ego_lane must be the lane of the ego's centre")
         return self
 
     def neighbour(self, slot: Slot) -> SurroundingVehicle | None:

@@ -139,9 +139,19 @@ CATALOGUE: tuple[BadInput, ...] = (
              ("ascend",)),
     BadInput("ego lane does not exist", "/decide", _set("observation.lanes.ego_lane", 5), (422,),
              ("observation.lanes",), ("does not exist",)),
+    # --- incoherent observations (before: planned around, LLC executed) --------------------------------
+    BadInput("ego y outside its ego_lane", "/safety-check",
+             lambda b: _set("observation.lanes.markings_y_m", [0.0, 4.0, 8.0, 12.0])(json.loads(_set(
+                 "observation.lanes.ego_lane", 1)(b))), (422,), ("observation",), ("outside lane 1",)),
+    BadInput("ego y one lane off", "/plan", _set("observation.ego.y_m", 21.0), (422,), ("observation",),
+             ("ego_lane must be the lane",)),
+    BadInput("lane markings at 1e16 m", "/decide",
+             _set("observation.lanes.markings_y_m", [1e16, 1e16 + 4.0, 1e16 + 8.0]), (422,),
+             ("observation.lanes.markings_y_m.0",), ("less than or equal",)),
     BadInput("RLC from the rightmost lane", "/plan",
-             lambda b: json.dumps({**b, "action": "RLC", "observation": {**b["observation"], "lanes": {
-                 **b["observation"]["lanes"], "ego_lane": 2}}}).encode(), (422,), ("action",), ("impossible",)),
+             lambda b: json.dumps({**b, "action": "RLC", "observation": {
+                 **b["observation"], "lanes": {**b["observation"]["lanes"], "ego_lane": 2},
+                 "ego": {**b["observation"]["ego"], "y_m": 29.0}}}).encode(), (422,), ("action",), ("impossible",)),
     BadInput("two vehicles in one slot", "/decide",
              _set("observation.surrounding.1.slot", "preceding"), (422,), ("observation",), ("slot",)),
     # --- wrong types -------------------------------------------------------------------------------

@@ -68,7 +68,7 @@ def repair(case: schemathesis.Case) -> schemathesis.Case:
     """Make a generated body satisfy the cross-field rules the schema cannot say (see CHECKS).
 
     Lane markings become evenly spaced 3.75 m lanes (as many as generated), the ego lane one
-    of them, one vehicle per slot; so most cases reach the planner and its 200 answers are
+    of them with the ego at its centre, one vehicle per slot; so most cases reach the planner and its 200 answers are
     checked against the response schema too.
     """
     obs = case.body.get("observation") if isinstance(case.body, dict) else None
@@ -78,7 +78,9 @@ def repair(case: schemathesis.Case) -> schemathesis.Case:
             n = min(max(len(lanes["markings_y_m"]), 2), 9)
             lanes["markings_y_m"] = [15.0 + 3.75 * i for i in range(n)]
             if isinstance(lanes.get("ego_lane"), int):
-                lanes["ego_lane"] = min(lanes["ego_lane"], n - 2)
+                lanes["ego_lane"] = lane = min(lanes["ego_lane"], n - 2)
+                if isinstance(obs.get("ego"), dict):  # the ego in its lane
+                    obs["ego"]["y_m"] = 15.0 + 3.75 * (lane + 0.5)
         if isinstance(obs.get("surrounding"), list):
             seen: set[str] = set()
             kept = []

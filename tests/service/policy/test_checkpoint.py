@@ -17,8 +17,11 @@ from service.ports import DecisionPolicy
 
 
 def _obs(lane: int = 1) -> Observation:
+    """The example observation with the ego at the centre of ``lane``."""
     d = DecideRequest.model_json_schema()["examples"][0]["observation"]
-    return Observation.model_validate({**d, "lanes": {**d["lanes"], "ego_lane": lane}})
+    m = d["lanes"]["markings_y_m"]
+    return Observation.model_validate({**d, "ego": {**d["ego"], "y_m": (m[lane] + m[lane + 1]) / 2.0},
+                                       "lanes": {**d["lanes"], "ego_lane": lane}})
 
 
 @pytest.fixture

@@ -64,8 +64,9 @@ def test_extreme_values_stay_bounded() -> None:
 def test_action_mask_follows_lane_existence() -> None:
     m3 = [19.2, 23.2, 27.0, 30.9]
     idx = {a: i for i, a in enumerate(ACTION_ORDER)}
-    left = action_mask(_obs(lanes={"markings_y_m": m3, "ego_lane": 0}))
-    right = action_mask(_obs(lanes={"markings_y_m": m3, "ego_lane": 2}))
+    ego = {"x_m": 0.0, "vx_mps": 30.0, "vy_mps": 0.0, "ax_mps2": 0.0, "ay_mps2": 0.0}
+    left = action_mask(_obs(ego={**ego, "y_m": 21.2}, lanes={"markings_y_m": m3, "ego_lane": 0}))
+    right = action_mask(_obs(ego={**ego, "y_m": 29.0}, lanes={"markings_y_m": m3, "ego_lane": 2}))
     assert not left[idx[Action.LLC]] and left[idx[Action.RLC]] and left[idx[Action.LK]]
     assert right[idx[Action.LLC]] and not right[idx[Action.RLC]]
     single = action_mask(_obs(ego={"x_m": 0.0, "y_m": 21.0, "vx_mps": 30.0, "vy_mps": 0.0,

@@ -2,7 +2,7 @@
 
 Per backend (``BACKENDS``: the deterministic planner; the local base model with the
 paper prompt; the previous adapter with its guided prompt, as it served; the fine-tuned
-default, fast prompt; the OpenAI-compatible backend against llama-cpp-python's own
+default, fast prompt and the judge; the OpenAI-compatible backend against llama-cpp-python's own
 server on loopback serving the fine-tuned or the base model): p50/p90/p95 latency of
 plan_trajectory (the whole /plan pipeline in-process, under the service's deadline) and safety_check (LLM consulted, and the LK
 fast path), prompt and generated tokens, the share of LLM answers that pass
@@ -75,7 +75,7 @@ BACKENDS: dict[str, str] = {
     "none": "none (deterministic)",
     "base": "local base, paper prompt",
     "guided": "local, previous adapter, guided (Q4_1+LoRA)",
-    "tuned": "local tuned, fast (default)",
+    "tuned": "local tuned, fast-judge: planner + judge (default)",
     "openai": "openai -> llama_cpp.server, tuned",
     "openai-base": "openai -> llama_cpp.server, base",
 }

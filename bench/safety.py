@@ -9,10 +9,10 @@ Every classifier answers "may this lane change run?" for the same windows:
 * ``gap rule``: the deterministic gap acceptance of ``service.safety``;
 * ``base model``: SmolLM2-135M without adapter, the paper's safety prompt (it picks an
   action without seeing the proposal; agreeing = picking the proposal);
-* ``previous adapter``: the adapter shipped before the judge (``fast`` style, the same
-  blind choice, compact prompt);
-* ``judge``: the shipped adapter's ``fast-judge`` prompt (it sees the proposal and
-  answers safe / unsafe); ``judge + gap rule``: both must allow it.
+* ``planner adapter``: the shipped planner adapter answering the safety task as it did
+  before the judge (``fast`` style: the same blind choice, compact prompt);
+* ``judge``: the shipped judge adapter with the ``fast-judge`` prompt (it sees the
+  proposal and answers safe or the hazard); ``judge + gap rule``: both must allow it.
 
 For the *unsafe* class (the veto is the positive answer): precision, recall and F1;
 ``safe agreement`` = the share of safe lane changes allowed to run; the confusion
@@ -53,7 +53,6 @@ from sim.data.highd import read_folder  # noqa: E402
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-PREVIOUS_ADAPTER = ROOT / "service/llm/adapters/smollm2-135m-highway-lora-fast.gguf"
 
 
 @dataclass
@@ -173,9 +172,9 @@ def main() -> int:
         "base": ("base model, paper prompt (blind choice)",
                  lambda: create_backend(LLMConfig(backend="local", n_threads=args.threads, use_adapter=False,
                                                   timeout_s=30.0))),
-        "previous": ("previous adapter, fast (blind choice)",
-                     lambda: _previous(args.threads)),
-        "judge": ("judge (shipped adapter, fast-judge)",
+        "previous": ("planner adapter, fast (blind choice)",
+                     lambda: _planner_only(args.threads)),
+        "judge": ("judge (shipped judge adapter, fast-judge)",
                   lambda: create_backend(LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0))),
     }
     for key in args.llms:
@@ -204,7 +203,9 @@ def main() -> int:
         f"Conditions: {cpu_name()}, {os.cpu_count()} cores, llama.cpp threads {args.threads}, load "
         f"{load_average()} at the end; latency = service.safety.safety_check in-process (prompt + LLM + "
         f"parse), without the gap rule's veto; {time.perf_counter() - t_start:.0f} s in all.",
-        "Command: `.venv/bin/python bench/safety.py" + (" --quick" if args.quick else "") + "`", ""])
+        "Command: `.venv/bin/python bench/safety.py " + " ".join(sys.argv[1:]) + "`"
+        + (" (the labels file is what `highwayllm finetune labels --split heldout --episodes 100 --seed 1234` "
+           "writes, and what this bench builds itself without --labels)" if args.labels else ""), ""])
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
@@ -216,10 +217,11 @@ def main() -> int:
     return 0
 
 
-def _previous(threads: int) -> LLMBackend:
+def _planner_only(threads: int) -> LLMBackend:
+    """The planner adapter answering both tasks, with its own (fast) style: the safety layer before the judge."""
     from service.llm.tuned import TunedLocalBackend
 
-    return TunedLocalBackend(LLMConfig(n_threads=threads, timeout_s=30.0), lora_path=PREVIOUS_ADAPTER)
+    return TunedLocalBackend(LLMConfig(n_threads=threads, timeout_s=30.0), judge_path=None)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ step "2/5 knowledge base and the fine-tuned LLM"
 if [ -f "$KB/manifest.json" ]; then echo "using $KB"; else $HW kb build --out "$KB"; fi
 if [ "${HIGHWAYLLM_LLM_BACKEND:-local}" = local ] && [ "${HIGHWAYLLM_LLM_ADAPTER:-true}" != false ]; then
   # The shipped LoRA adapter merged into the base and requantised (once; cached): the model /plan uses.
-  echo "fine-tuned model: $($HW llm merge)"
+  echo "fine-tuned models (planner, judge): $($HW llm merge | tr "\n" " ")"
 fi
 
 step "3/5 Redis"

@@ -92,6 +92,7 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
         openai_api_key=settings.openai_api_key.get_secret_value() if settings.openai_api_key else None,
         timeout_s=settings.llm_timeout_s, relative_positions=settings.llm_relative_positions,
         use_adapter=settings.llm_adapter and settings.llm_backend == "local", lora_path=settings.llm_lora_path,
+        use_judge_adapter=settings.llm_judge_adapter, judge_lora_path=settings.llm_judge_lora_path,
         lora_merge=settings.llm_lora_merge, model_cache_dir=settings.model_cache,
         prompt_style=settings.llm_prompt_style))
     cache = RetrievalCache(CacheConfig(

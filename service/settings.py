@@ -71,6 +71,12 @@ class Settings(BaseSettings):
     llm_lora_path: Path | None = Field(
         default=None, description="GGUF LoRA adapter of the fine-tuned local model; None = the shipped one "
                                   "(service/llm/adapters/smollm2-135m-highway-lora.gguf).")
+    llm_judge_adapter: bool = Field(
+        default=True, description="Local fine-tuned backend: /safety-check is answered by the judge adapter "
+                                  "(llm_judge_lora_path) in its own context; false = by the planner's adapter.")
+    llm_judge_lora_path: Path | None = Field(
+        default=None, description="GGUF LoRA adapter of the safety judge; None = the shipped one "
+                                  "(service/llm/adapters/smollm2-135m-highway-judge-lora.gguf), when present.")
     llm_lora_merge: MergeWeights = Field(
         default="q8_0", description="How the adapter is applied: merged into the base and requantised (q8_0 "
                                     "or f16, built once into HIGHWAYLLM_MODEL_CACHE or ~/.cache/highwayllm), "
@@ -202,6 +208,10 @@ class Settings(BaseSettings):
             raise ValueError(f"HIGHWAYLLM_LLM_LORA_PATH needs HIGHWAYLLM_LLM_BACKEND=local, not {self.llm_backend!r}")
         if self.llm_lora_path is not None and not self.llm_adapter:
             raise ValueError("HIGHWAYLLM_LLM_LORA_PATH is set but HIGHWAYLLM_LLM_ADAPTER is false: choose one")
+        if self.llm_judge_lora_path is not None and not (self.llm_adapter and self.llm_judge_adapter
+                                                          and self.llm_backend == "local"):
+            raise ValueError("HIGHWAYLLM_LLM_JUDGE_LORA_PATH needs HIGHWAYLLM_LLM_BACKEND=local and "
+                             "HIGHWAYLLM_LLM_ADAPTER and HIGHWAYLLM_LLM_JUDGE_ADAPTER true")
         return self
 
     @property

@@ -56,6 +56,11 @@ class LLMConfig:
     #: (``lora_path``, None = the one shipped in service/llm/adapters).  False = the base model.
     use_adapter: bool = True
     lora_path: Path | None = None
+    #: The safety task's own adapter, the judge (``judge_lora_path``, None = the shipped one,
+    #: when it exists), its context kept apart from the planner's.  False = the planner's
+    #: adapter answers both tasks.  Applies only with ``use_adapter``.
+    use_judge_adapter: bool = True
+    judge_lora_path: Path | None = None
     #: How the adapter is applied (``service.llm.merge``): merged into the base and requantised
     #: to q8_0 (default) or f16, built once into a cache folder; "off" = at run time on the base.
     lora_merge: MergeWeights = "q8_0"
@@ -72,6 +77,8 @@ class LLMConfig:
             raise ValueError(f"LLMConfig.lora_path applies to the local backend only, not {self.backend!r}")
         if self.lora_path is not None and not self.use_adapter:
             raise ValueError("LLMConfig.lora_path is set but use_adapter is False: choose one")
+        if self.judge_lora_path is not None and not (self.use_adapter and self.use_judge_adapter):
+            raise ValueError("LLMConfig.judge_lora_path is set but use_adapter or use_judge_adapter is False")
         if self.lora_merge not in MERGE_WEIGHTS:
             raise ValueError(f"LLMConfig.lora_merge must be one of {MERGE_WEIGHTS}, got {self.lora_merge!r}")
         if self.prompt_style is not None and self.prompt_style not in PROMPT_STYLE_NAMES:

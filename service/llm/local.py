@@ -28,6 +28,7 @@ import importlib.metadata
 import logging
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -113,12 +114,15 @@ class LocalBackend:
 
     name = "local"
 
-    def __init__(self, cfg: LLMConfig) -> None:
+    def __init__(self, cfg: LLMConfig, task_paths: Mapping[LLMTask, Path] | None = None) -> None:
+        """``task_paths``: a model file for some tasks instead of ``cfg.model_path`` (the fine-tuned
+        subclass gives the safety task its judge); every task has its own context anyway."""
         from llama_cpp.llama_chat_format import Jinja2ChatFormatter
 
         self.cfg = cfg
         self.path = cfg.model_path if cfg.model_path is not None else default_model_path()
         check_gguf(self.path)
+        paths = {task: (task_paths or {}).get(task, self.path) for task in LLMTask}
         # Relative positions by default: small numbers are fewer tokens and easier for a small model
         # (bench/llm.py, SmolLM2-135M: 8/8 relative answers valid vs 6/8 absolute ones).
         self.relative_positions = True if cfg.relative_positions is None else cfg.relative_positions
@@ -126,7 +130,7 @@ class LocalBackend:
         self.adapter: str | None = None  # the fine-tuned subclass names its LoRA adapter
         self.weights = "as in the GGUF file"
         t0 = time.perf_counter()
-        self._llms = {task: load_llama(self.path, cfg) for task in LLMTask}
+        self._llms = {task: load_llama(paths[task], cfg) for task in LLMTask}
         meta = self._llms[LLMTask.PLAN].metadata
         self.model = self.path.name.removesuffix(".gguf")
         # By grammar text; the defaults now (a bad grammar fails at start-up), others on first use.

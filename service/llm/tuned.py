@@ -11,10 +11,15 @@
 * ``prompt_style``: the style of prompts it is sent (``service.llm.prompt_styles``):
   the argument, else ``LLMConfig.prompt_style``, else the style the adapter was
   trained on (its JSON card, ``read_adapter_card``), else ``paper``;
+* the safety task's own adapter, the judge (``default_judge_path()``, trained on rollout
+  labels), merged into its own copy of the base for the safety context; the backend's
+  style is then the judge card's (``fast-judge``: the planner's ``fast`` plan prompt and
+  the judge's safety prompt);
 * ``relative_positions`` from the card too, unless ``LLMConfig.relative_positions`` is set;
-* ``model`` = base + adapter names, ``adapter`` and ``weights`` (what /readyz reports).
+* ``model`` = base + adapter names, ``adapter`` (``planner+judge``) and ``weights`` (what
+  /readyz reports).
 
-``default_adapter_path()`` is the adapter shipped in ``service/llm/adapters``.
+``default_adapter_path()`` is the planner adapter shipped in ``service/llm/adapters``.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from service.llm.base import LLMTask
 from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
 from service.llm.local import LocalBackend, check_gguf, default_model_path
 from service.llm.merge import merged_model
@@ -34,6 +40,8 @@ log = logging.getLogger(__name__)
 
 ADAPTER_DIR = Path(__file__).resolve().parent / "adapters"
 DEFAULT_ADAPTER_NAME = "smollm2-135m-highway-lora.gguf"
+#: The safety judge, trained on rollout labels (``service.llm.finetune.judge_data``).
+DEFAULT_JUDGE_NAME = "smollm2-135m-highway-judge-lora.gguf"
 
 
 def default_adapter_path() -> Path:
@@ -42,6 +50,12 @@ def default_adapter_path() -> Path:
     if not path.is_file():
         raise ValueError(f"no shipped LoRA adapter at {path}; train one with `highwayllm train llm`")
     return path
+
+
+def default_judge_path() -> Path | None:
+    """The shipped judge adapter, None when there is none."""
+    path = ADAPTER_DIR / DEFAULT_JUDGE_NAME
+    return path if path.is_file() else None
 
 
 def attach_lora(llm: object, lora_path: Path, scale: float = 1.0) -> object:
@@ -94,32 +108,68 @@ def adapter_prompt_style(lora_path: Path) -> str:
 
 
 class TunedLocalBackend(LocalBackend):
-    """``LocalBackend`` + a LoRA adapter + the adapter's prompt style (module docstring)."""
+    """``LocalBackend`` + a LoRA adapter + the adapter's prompt style (module docstring).
+
+    ``judge_path``: the safety task's own adapter (its context answers /safety-check);
+    ``"default"`` = the shipped judge when ``cfg.use_judge_adapter`` (``cfg.judge_lora_path``
+    overrides it), None = the planner's adapter answers both tasks.  With a judge the
+    prompt style is the judge's card's, which must plan like the planner's.
+    """
 
     def __init__(self, cfg: LLMConfig, lora_path: Path | None = None, prompt_style: str | None = None,
-                 lora_scale: float = 1.0) -> None:
+                 lora_scale: float = 1.0, judge_path: Path | str | None = "default") -> None:
         self.lora_path = Path(lora_path) if lora_path is not None else default_adapter_path()
         if not self.lora_path.is_file():
             raise ValueError(f"LoRA adapter {str(self.lora_path)!r}: no such file")
         card = read_adapter_card(self.lora_path)
-        style = prompt_style or cfg.prompt_style or card.prompt_style
+        shipped = judge_path == "default" and cfg.judge_lora_path is None
+        if judge_path == "default":
+            judge_path = (cfg.judge_lora_path or default_judge_path()) if cfg.use_judge_adapter else None
+        self.judge_path = Path(judge_path) if judge_path is not None else None
+        if self.judge_path is not None and not self.judge_path.is_file():
+            raise ValueError(f"judge LoRA adapter {str(self.judge_path)!r}: no such file")
+        if shipped and self.judge_path is not None and not _plans_alike(card, self.judge_path):
+            # Another planner adapter (its own prompt style): the shipped judge does not fit it, so
+            # the planner answers both tasks, as it was trained to; an explicit judge is an error.
+            log.info("the shipped judge does not fit planner %s (style %s): not used", self.lora_path.name,
+                     card.prompt_style)
+            self.judge_path = None
+        trained_style = card.prompt_style
+        if self.judge_path is not None:
+            trained_style = _judge_style(card.prompt_style, read_adapter_card(self.judge_path).prompt_style)
+        style = prompt_style or cfg.prompt_style or trained_style
         _prompt_style(style)  # ValueError naming the valid styles
         base = Path(cfg.model_path) if cfg.model_path is not None else default_model_path()
         check_gguf(base)  # a clear error before merging
-        adapter = self.lora_path.name.removesuffix(".gguf")
+        adapters = {LLMTask.PLAN: self.lora_path, LLMTask.SAFETY: self.judge_path or self.lora_path}
         if cfg.lora_merge != "off" and lora_scale == 1.0:
-            # One file with the update merged in and requantised: faster than applying it at run time.
-            merged = merged_model(base, self.lora_path, cfg.lora_merge, cfg.model_cache_dir)
-            super().__init__(replace(cfg, model_path=merged))
+            # One file per adapter with the update merged in and requantised: faster than at run time.
+            merged = {task: merged_model(base, path, cfg.lora_merge, cfg.model_cache_dir)
+                      for task, path in adapters.items()}
+            super().__init__(replace(cfg, model_path=merged[LLMTask.PLAN]), task_paths=merged)
             self.weights = f"merged {cfg.lora_merge.upper()}"
         else:
             super().__init__(replace(cfg, model_path=base))
-            for llm in self._llms.values():
-                attach_lora(llm, self.lora_path, lora_scale)
+            for task, llm in self._llms.items():
+                attach_lora(llm, adapters[task], lora_scale)
             self.weights = f"base + LoRA at run time (scale {lora_scale:g})"
-        self.model = f"{base.name.removesuffix('.gguf')}+{adapter}"
-        self.adapter = adapter
+        names = list(dict.fromkeys(p.name.removesuffix(".gguf") for p in adapters.values()))
+        self.adapter = "+".join(names)
+        self.model = f"{base.name.removesuffix('.gguf')}+{self.adapter}"
         self.prompt_style = style
         if cfg.relative_positions is None:  # the frame the adapter was trained in
             self.relative_positions = card.relative
-        log.info("LoRA adapter %s: %s, prompt style %s", self.lora_path.name, self.weights, style)
+        log.info("LoRA adapter(s) %s: %s, prompt style %s", self.adapter, self.weights, style)
+
+
+def _plans_alike(planner: AdapterCard, judge_path: Path) -> bool:
+    return _prompt_style(read_adapter_card(judge_path).prompt_style)[0] is _prompt_style(planner.prompt_style)[0]
+
+
+def _judge_style(planner_style: str, judge_style: str) -> str:
+    """The style of a planner adapter + a judge adapter: the judge's, when it plans the same way;
+    ValueError otherwise (the planner would get prompts it was not trained on)."""
+    if _prompt_style(judge_style)[0] is not _prompt_style(planner_style)[0]:
+        raise ValueError(f"the judge adapter's prompt style {judge_style!r} plans differently from the planner "
+                         f"adapter's {planner_style!r}: train the judge with a style of the same plan prompt")
+    return judge_style

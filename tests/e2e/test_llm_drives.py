@@ -1,7 +1,7 @@
 """End to end: the fine-tuned local LLM's own waypoints drive, through real uvicorn and real Redis.
 
 The service runs as ``highwayllm serve`` on its defaults (backend ``local`` = the
-shipped LoRA adapter merged into SmolLM2-135M, the ``fast`` prompt, jump-forward
+shipped LoRA adapters merged into SmolLM2-135M, the ``fast-judge`` prompts, jump-forward
 decoding) with a knowledge base built from the shipped sample's training recordings
 and a Redis namespace of its own.  The deadline is raised from 2.5 s to 10 s so that a
 loaded CI machine does not turn answers into fallbacks; the test is about *whether*
@@ -23,13 +23,16 @@ import pytest
 from client.http import HighwayClient
 from client.models import Action, CacheStatus, PlanSource
 from service.retrieval.windows import MANEUVER_CODES, WindowConfig, build_windows_many, observation_at
-from service.llm.tuned import DEFAULT_ADAPTER_NAME
+from service.llm.tuned import DEFAULT_ADAPTER_NAME, DEFAULT_JUDGE_NAME
 from sim.data.highd import read_folder
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
 from sim.episode import EpisodeConfig
 from sim.experiment.modes import Mode
 from sim.experiment.runner import ExperimentConfig, run_experiment
 from tests.e2e.service import running_service
+
+#: What /readyz and every llm block name: the planner adapter, then the judge.
+ADAPTERS = f"{DEFAULT_ADAPTER_NAME.removesuffix('.gguf')}+{DEFAULT_JUDGE_NAME.removesuffix('.gguf')}"
 
 pytestmark = [pytest.mark.slow, pytest.mark.llm, pytest.mark.redis]
 
@@ -62,8 +65,8 @@ def test_readyz_names_the_tuned_model(tuned_service: str) -> None:
     with HighwayClient(tuned_service) as c:
         versions = c.readyz().body["versions"]
     assert versions["llm_backend"] == "local"
-    assert versions["llm_adapter"] == DEFAULT_ADAPTER_NAME.removesuffix(".gguf")
-    assert versions["llm_prompt_style"] == "fast"
+    assert versions["llm_adapter"] == ADAPTERS
+    assert versions["llm_prompt_style"] == "fast-judge"
     assert versions["llm_weights"] == "merged Q8_0"
 
 
@@ -75,8 +78,8 @@ def test_the_llm_plans_held_out_lane_changes_and_the_cache_serves_repeats(tuned_
     sources = [p.source for p in plans]
     assert sources.count(PlanSource.LLM) >= 8, [(p.source, p.validation.failed_checks) for p in plans]
     for p in plans:
-        assert p.llm is not None and p.llm.adapter == DEFAULT_ADAPTER_NAME.removesuffix(".gguf")
-        assert p.llm.prompt_style == "fast" and p.llm.completion_tokens > 0
+        assert p.llm is not None and p.llm.adapter == ADAPTERS
+        assert p.llm.prompt_style == "fast-judge" and p.llm.completion_tokens > 0
         if p.source is PlanSource.LLM:
             assert p.validation.passed and p.reason.startswith(p.action.value), p.reason
     assert again.cache is CacheStatus.HIT  # the same state again: retrieval came from Redis
@@ -93,3 +96,18 @@ def test_in_the_closed_loop_the_llm_waypoints_drive(tuned_service: str) -> None:
     assert len(plans) >= 3, "the DQN made no lane change in these episodes: pick another seed"
     llm = [p for p in plans if p.source is PlanSource.LLM and p.valid]
     assert len(llm) / len(plans) >= 0.8, [(p.source, p.failed_checks) for p in plans]
+
+
+def test_the_judge_answers_safety_checks_through_the_service(tuned_service: str) -> None:
+    """/safety-check over HTTP: the judge adapter vetoes a lane change in front of a closing rear car
+    and lets one into a free lane run; both answers are the LLM's own (source llm)."""
+    from client.models import Slot
+    from tests.service.llm.helpers import car, obs
+
+    with HighwayClient(tuned_service, timeout=30.0) as c:
+        unsafe = c.safety_check(obs(surrounding=[car(Slot.LEFT_FOLLOWING, -10.0, 21.2, 38.0)]), Action.LLC)
+        safe = c.safety_check(obs(surrounding=[car(Slot.PRECEDING, 30.0, 25.1, 27.0)]), Action.LLC)
+    assert unsafe.source is PlanSource.LLM and unsafe.llm_action is Action.LK, unsafe.reason
+    assert unsafe.executed_action is Action.LK and "judge finds LLC unsafe" in unsafe.reason
+    assert safe.source is PlanSource.LLM and safe.llm_action is Action.LLC, safe.reason
+    assert safe.executed_action is Action.LLC and safe.llm is not None and safe.llm.adapter == ADAPTERS

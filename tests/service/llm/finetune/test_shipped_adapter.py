@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from client.models import Action, Slot
 from service.llm.base import LLMTask
 
 pytestmark = [pytest.mark.llm, pytest.mark.slow]
@@ -24,14 +25,44 @@ def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     vid = int(rec.tracks["id"].iloc[0])
     frame = int(rec.tracks.loc[rec.tracks["id"] == vid, "frame"].iloc[10])
     obs = observation_at(rec, vid, frame)
-    backend = TunedLocalBackend(LLMConfig(n_threads=1, timeout_s=120.0))
+    backend = TunedLocalBackend(LLMConfig(n_threads=1, timeout_s=120.0), judge_path=None)  # the planner alone
     try:
         # the style its card names, the one it was trained on
         assert backend.prompt_style == adapter_prompt_style(path) == "fast"
         _, safety_messages = prompt_style(backend.prompt_style)
-        reply = backend.generate(LLMTask.SAFETY, safety_messages(obs))
+        reply = backend.generate(LLMTask.SAFETY, safety_messages(obs, Action.LLC))
         answer = parse_safety_answer(reply.text)
         assert answer.reason.startswith(f"{answer.action.value}:")  # the trained reason format
+    finally:
+        backend.close()
+
+
+def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() -> None:
+    """The default backend answers /safety-check with the judge adapter in its own context; on two
+    scenes whose answer is known it tells the unsafe lane change from the safe one.  (Its blind
+    spots, a car alongside or a slow car just ahead, are the gap rule's: README, safety section.)"""
+    from service.llm.config import LLMConfig
+    from service.llm.schema import Verdict
+    from service.llm.tuned import TunedLocalBackend, default_judge_path
+    from service.planner.config import PlannerConfig
+    from service.safety import safety_check
+    from tests.service.llm.helpers import car, obs
+
+    judge = default_judge_path()
+    assert judge is not None and judge.stat().st_size < 8_000_000
+    backend = TunedLocalBackend(LLMConfig(n_threads=1, timeout_s=120.0))
+    try:
+        assert backend.prompt_style == "fast-judge" and backend.judge_path == judge
+        assert backend.adapter.endswith("+" + judge.name.removesuffix(".gguf"))
+        no_rule = PlannerConfig(safety_gap_rule=False)  # the judge's own verdict
+        closing = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -10.0, 21.2, 38.0)])  # 6 m behind, +8 m/s
+        out = safety_check(closing, Action.LLC, backend, no_rule)
+        assert out.llm_action is Action.LK and out.executed_action is Action.LK, out.reason
+        assert "unsafe: left lane rear car gap 6 m, +8.0 m/s" in out.reason
+        empty = obs(surrounding=[car(Slot.PRECEDING, 30.0, 25.1, 27.0)])  # slow leader ahead, left lane free
+        out = safety_check(empty, Action.LLC, backend, no_rule)
+        assert out.llm_action is Action.LLC and out.executed_action is Action.LLC, out.reason
+        assert Verdict.SAFE.name.lower() in out.reason.lower()
     finally:
         backend.close()
 

@@ -9,7 +9,8 @@ from pydantic import ValidationError
 
 from service.llm import create_backend
 from service.llm.config import LLMConfig
-from service.llm.tuned import default_adapter_path
+from service.llm.merge import merged_path
+from service.llm.tuned import default_adapter_path, default_judge_path
 from service.settings import Settings
 
 pytestmark = pytest.mark.llm
@@ -23,11 +24,14 @@ def test_the_tuned_model_is_the_default_and_the_base_one_setting_away(monkeypatc
     tuned = create_backend(LLMConfig(backend="local"))
     try:
         assert "+" not in base.model and base.adapter is None
-        assert tuned.model == f"{base.model}+{adapter.stem}" and tuned.adapter == adapter.stem
+        judge = default_judge_path()
+        assert judge is not None  # the planner and the safety judge, each merged into its own copy
+        assert tuned.adapter == f"{adapter.stem}+{judge.stem}" and tuned.model == f"{base.model}+{tuned.adapter}"
         assert tuned.weights == "merged Q8_0"  # merged into the base and requantised, cached
-        assert [p.name for p in (tmp_path / "cache").iterdir()] == [tuned.path.name]
+        assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == sorted(
+            [tuned.path.name, merged_path(base.path, judge, "q8_0").name])
         # the shipped adapter's card selects the prompts it was trained on
-        assert (base.prompt_style, tuned.prompt_style) == ("paper", "fast")
+        assert (base.prompt_style, tuned.prompt_style) == ("paper", "fast-judge")
     finally:
         base.close()
         tuned.close()
@@ -51,3 +55,11 @@ def test_lora_path_is_validated(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     monkeypatch.setenv("HIGHWAYLLM_KB_DIR", str(tmp_path))
     with pytest.raises(FileNotFoundError, match="LoRA adapter not found .*HIGHWAYLLM_LLM_LORA_PATH"):
         Settings().check_artifacts()
+
+
+def test_a_judge_adapter_must_plan_like_the_planner() -> None:
+    from service.llm.tuned import _judge_style
+
+    assert _judge_style("fast", "fast-judge") == "fast-judge"
+    with pytest.raises(ValueError, match="plans differently"):
+        _judge_style("guided", "fast-judge")

@@ -49,7 +49,9 @@ def previous_sections() -> dict[str, str]:
     text = path.read_text()
     names = "|".join(re.escape(n) for n in BENCHMARKS)
     out = {}
-    for m in re.finditer(rf"\n## ({names})\n\nCommand: .*?(?=\n## (?:{names})\n\nCommand: |\n## Dependency audit|"
+    # A section kept from an earlier run starts "(Kept from the previous run.) Command:": keep it again.
+    head = r"\n\n(?:\(Kept from the previous run\.\) )?Command: "
+    for m in re.finditer(rf"\n## ({names}){head}.*?(?=\n## (?:{names}){head}|\n## Dependency audit|"
                          rf"\n## Full-size runs|\Z)", text, re.S):
         out[m.group(1)] = m.group(0)
     return out

@@ -104,6 +104,17 @@ class ServiceProcess:
         self.proc = None
 
 
+@pytest.fixture
+def own_redis(tmp_path: Path) -> Iterator[RedisServer]:
+    """A Redis server of the test's own (to freeze, kill or fill without touching others')."""
+    server = RedisServer(tmp_path)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
 class PasswordRedis(RedisServer):
     """A redis-server of our own that needs a password (``requirepass``)."""
 

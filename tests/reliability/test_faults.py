@@ -121,16 +121,6 @@ def _wait_for(predicate: Any, timeout_s: float, what: str) -> None:
 # --- Redis ---------------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def own_redis(tmp_path: Path) -> Iterator[RedisServer]:
-    server = RedisServer(tmp_path)
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
 def test_redis_outage_mid_run(own_redis: RedisServer, kb_dir: Path, tmp_path: Path, example_body: Body) -> None:
     service = ServiceProcess(tmp_path, {
         "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none", "HIGHWAYLLM_REDIS_URL": own_redis.url,

@@ -15,7 +15,6 @@ import copy
 import statistics
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,16 +31,6 @@ FLOOD_CLIENTS = 48  # concurrent /readyz clients
 FREEZE_S = 3.0  # how long Redis is frozen [s]
 
 Body = dict[str, Any]
-
-
-@pytest.fixture
-def own_redis(tmp_path: Path) -> Iterator[RedisServer]:
-    server = RedisServer(tmp_path)
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
 
 
 def _service(tmp_path: Path, kb_dir: Path, redis_url: str, **env: str) -> ServiceProcess:

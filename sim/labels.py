@@ -231,10 +231,15 @@ def recorded_driver(lookahead_s: float = 2.0) -> Proposer:
     human started from), else LK.  An ego that follows these proposals changes lanes about when
     the human did, so its decision windows are the drivers' own lane changes."""
 
+    tracks: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # (frames, lanes) per episode's human
+
     def propose(ep: Episode, obs: Observation) -> Action:
-        track = ep.recording.track(ep.ego_id)
-        frames = track["frame"].to_numpy()
-        lanes = track["lane"].to_numpy()
+        key = (ep.recording_id, ep.ego_id)
+        if key not in tracks:  # read once per episode, not at every decision
+            track = ep.recording.track(ep.ego_id)
+            tracks.clear()
+            tracks[key] = (track["frame"].to_numpy(), track["lane"].to_numpy())
+        frames, lanes = tracks[key]
         fps = ep.recording.frame_rate_hz
         now = ep.first_frame + int(round(ep.time_s * fps))
         later = now + int(round(lookahead_s * fps))

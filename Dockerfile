@@ -32,11 +32,13 @@ COPY pyproject.toml README.md /src/
 COPY client /src/client
 COPY sim /src/sim
 COPY service /src/service
+COPY training /src/training
+COPY highwayllm /src/highwayllm
 RUN pip wheel --no-deps --wheel-dir /wheels /src
 
 # ---------------------------------------------------------------------------- runtime
 FROM ${PYTHON_IMAGE} AS runtime
-# One thread per library on latency paths (DESIGN.md); nothing from a hub.
+# One thread per library on latency paths; nothing from a hub.
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 \
     PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 \

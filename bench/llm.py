@@ -62,8 +62,10 @@ from service.planner import PlannerConfig, plan_trajectory  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
 from service.planner.validation import validate_waypoints  # noqa: E402
 from service.ports import Neighbour  # noqa: E402
-from service.retrieval.kb import KBConfig, KnowledgeBase, build_knowledge_base  # noqa: E402
-from service.retrieval.windows import MANEUVER_CODES, WindowConfig, build_windows_many, observation_at  # noqa: E402
+from service.retrieval.kb import KBConfig, KnowledgeBase  # noqa: E402
+from training.kb import build_knowledge_base  # noqa: E402
+from service.retrieval.windows import MANEUVER_CODES, WindowConfig  # noqa: E402
+from training.windows import build_windows_many, observation_at  # noqa: E402
 from service.safety import safety_check  # noqa: E402
 from sim.data.highd import read_folder  # noqa: E402
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS  # noqa: E402

@@ -53,7 +53,8 @@ from service.planner.config import PlannerConfig  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
 from service.planner.validation import validate_waypoints  # noqa: E402
 from service.ports import Neighbour  # noqa: E402
-from service.retrieval.windows import MANEUVER_CODES, build_windows_many, observation_at  # noqa: E402
+from service.retrieval.windows import MANEUVER_CODES  # noqa: E402
+from training.windows import build_windows_many, observation_at  # noqa: E402
 from service.safety import gap_acceptance  # noqa: E402
 
 from conditions import cpu_name, load_average  # noqa: E402  (bench/ is sys.path[0] when run as a script)
@@ -256,7 +257,7 @@ def _tokens(values: list[int]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     from service.llm.tuned import default_adapter_path
-    from service.retrieval.kb import build_knowledge_base
+    from training.kb import build_knowledge_base
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
 

@@ -114,7 +114,7 @@ def client_tracks(cfg: LoadConfig) -> list[list[Observation]]:
     """One replayed vehicle per client: ``ticks_per_client`` observations ``tick_frames`` apart."""
     import random
 
-    from service.retrieval.windows import observation_at
+    from training.windows import observation_at
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
 
@@ -217,7 +217,7 @@ def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
     default = ROOT / "artifacts" / "kb"
     if default.is_dir():
         return default, "artifacts/kb"
-    from service.retrieval.kb import build_knowledge_base
+    from training.kb import build_knowledge_base
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
 
@@ -240,7 +240,7 @@ class Server:
                "PYTHONPATH": str(ROOT)}
         self.log = tempfile.NamedTemporaryFile(prefix="bench-load-", suffix=".log", delete=False)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port), "--no-access-log",
+            [sys.executable, "-m", "highwayllm.cli", "serve", "--port", str(self.port), "--no-access-log",
              "--log-level", "warning"], cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT)
 
     @property

@@ -42,8 +42,8 @@ from service.retrieval.embed import TextEmbedConfig  # noqa: E402
 from service.retrieval.features import FLAG_FEATURES, col  # noqa: E402
 from service.retrieval.index import IndexConfig, build_index  # noqa: E402
 from service.retrieval.kb import STATE_KEYS, KBConfig, KnowledgeBase, build_from_windows  # noqa: E402
-from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows, build_windows_many, \
-    observation_at  # noqa: E402
+from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows  # noqa: E402
+from training.windows import build_windows_many, observation_at  # noqa: E402
 from sim.data.highd import Recording, read_folder  # noqa: E402
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS  # noqa: E402
 

@@ -46,7 +46,7 @@ from client.models import Action  # noqa: E402
 from conditions import cpu_name, load_average  # noqa: E402
 from service.llm import LLMConfig, create_backend  # noqa: E402
 from service.llm.base import LLMBackend  # noqa: E402
-from service.llm.finetune.judge_data import build_windows, observation_of, read_jsonl, statistics, write_jsonl  # noqa: E402
+from training.finetune.judge_data import build_windows, observation_of, read_jsonl, statistics, write_jsonl  # noqa: E402
 from service.planner import PlannerConfig  # noqa: E402
 from service.safety import gap_acceptance, safety_check  # noqa: E402
 from sim.data.highd import read_folder  # noqa: E402

@@ -70,7 +70,7 @@ def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
     default = ROOT / "artifacts" / "kb"
     if (default / "manifest.json").is_file():
         return default, "artifacts/kb"
-    from service.retrieval.kb import build_knowledge_base
+    from training.kb import build_knowledge_base
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
 
@@ -82,7 +82,7 @@ def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
 
 def heldout_observations(n: int, seed: int = 0) -> list[dict[str, Any]]:
     """``n`` distinct real observations (JSON) from the held-out sample recordings."""
-    from service.retrieval.windows import observation_at
+    from training.windows import observation_at
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
 
@@ -120,7 +120,7 @@ class Server:
         env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": backend,
                "HIGHWAYLLM_CACHE_PREFIX": prefix, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--no-access-log",
+            [sys.executable, "-m", "highwayllm.cli", "serve", "--port", str(port), "--no-access-log",
              "--log-level", "warning"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
     @property

@@ -11,7 +11,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 PIP=".venv/bin/python -m pip"
 $PIP install -q --upgrade pip
-# torch first and exactly: an unpinned torch pulls a multi-GB CUDA build (DESIGN.md).
+# torch first and exactly: an unpinned torch pulls a multi-GB CUDA build.
 if ! .venv/bin/python -c "import torch, sys; sys.exit(torch.__version__.split('+')[0] != '2.13.0')" 2>/dev/null; then
   echo "[setup] installing torch==2.13.0 (CPU)"
   $PIP install -q torch==2.13.0

@@ -1,6 +1,6 @@
 """One simulated episode: a recorded vehicle replaced by the controlled ego among replayed traffic.
 
-Layering (DESIGN.md): a policy picks a meta-action (:class:`client.models.Action`);
+Layering (docs/architecture.md): a policy picks a meta-action (:class:`client.models.Action`);
 :meth:`Episode.apply` turns it into a target lane; controllers turn targets into
 accelerations (IDM longitudinal, PID lateral, or the waypoint tracker on both
 axes); ``sim.vehicle`` integrates; ``sim.collisions`` checks.  Each tick, at the

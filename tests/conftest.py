@@ -10,6 +10,8 @@ import pytest
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+# One thread for torch / FAISS / BLAS: the machines are shared and small.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -35,3 +37,18 @@ def highd_copy(tmp_path: Path, highd_min_dir: Path) -> Path:
     dst = tmp_path / "rec"
     shutil.copytree(highd_min_dir, dst)
     return dst
+
+
+@pytest.fixture(scope="session")
+def synth_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Folder with recording 1: eight vehicles, four lane changes (LLC, RLC, LLC, LLC on direction 1)."""
+    from tests.synth_recording import write_synthetic_recording
+
+    return write_synthetic_recording(tmp_path_factory.mktemp("synth"))
+
+
+@pytest.fixture(scope="session")
+def synth_rec(synth_dir: Path):  # -> sim.data.highd.Recording (imported lazily: client tests need no sim)
+    from sim.data.highd import read_recording
+
+    return read_recording(synth_dir, 1)

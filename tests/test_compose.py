@@ -23,6 +23,8 @@ import pytest
 yaml = pytest.importorskip("yaml")
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The project's packages: what the Dockerfile copies and the wheel ships.
+PACKAGES = ("client", "sim", "service", "training", "highwayllm")
 COMPOSE = ROOT / "docker-compose.yml"
 ENV_EXAMPLE = ROOT / ".env.example"
 DOCKERFILE = ROOT / "Dockerfile"
@@ -263,7 +265,7 @@ def test_dockerignore_keeps_what_the_build_copies() -> None:
                if ln.strip() and not ln.startswith("#")}
     copied = {p for i, a in _dockerfile_instructions() if i == "COPY" and "--from" not in a
               for p in a.split()[:-1]}
-    assert copied == {"pyproject.toml", "README.md", "client", "sim", "service"}
+    assert copied == {"pyproject.toml", "README.md", "client", "sim", "service", "training", "highwayllm"}
     assert not copied & ignored
     assert {".venv", ".git", ".env"} <= ignored
 
@@ -282,7 +284,7 @@ def test_the_wheel_built_like_the_image_ships_the_package_data(tmp_path: Path) -
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):
         shutil.copy2(ROOT / name, src / name)
-    for pkg in ("client", "sim", "service"):
+    for pkg in PACKAGES:
         shutil.copytree(ROOT / pkg, src / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     proc = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
@@ -295,7 +297,7 @@ def test_the_wheel_built_like_the_image_ships_the_package_data(tmp_path: Path) -
     assert any(n.startswith("service/policy/checkpoints/") and n.endswith(".pt") for n in names)
     # Every non-Python file of the packages (checkpoints, the shipped sample...) must travel.
     data_files = sorted(
-        p.relative_to(src).as_posix() for pkg in ("client", "sim", "service") for p in (src / pkg).rglob("*")
+        p.relative_to(src).as_posix() for pkg in PACKAGES for p in (src / pkg).rglob("*")
         if p.is_file() and p.suffix not in (".py", ".pyc"))
     missing = [n for n in data_files if n not in names]
     assert not missing, f"package data missing from the wheel (add them to [tool.setuptools.package-data]): {missing}"

@@ -40,7 +40,7 @@ log = logging.getLogger(__name__)
 
 ADAPTER_DIR = Path(__file__).resolve().parent / "adapters"
 DEFAULT_ADAPTER_NAME = "smollm2-135m-highway-lora.gguf"
-#: The safety judge, trained on rollout labels (``service.llm.finetune.judge_data``).
+#: The safety judge, trained on rollout labels (``training.finetune.judge_data``).
 DEFAULT_JUDGE_NAME = "smollm2-135m-highway-judge-lora.gguf"
 
 

@@ -1,9 +1,9 @@
 """The knowledge base: windows + normalisation + FAISS indexes, as versioned artefacts.
 
-``build_knowledge_base(recordings, config)`` cuts windows from recordings
-(``service.retrieval.windows``), fits the feature normalisation, vectorises the
+``build_from_windows(windows, config)`` fits the feature normalisation, vectorises the
 windows (numeric features or text embeddings) and indexes them, one sub-index per
-maneuver.  ``KnowledgeBase`` implements ``service.ports.Retriever``.
+maneuver (``training.kb.build_knowledge_base`` cuts the windows from recordings first).
+The writer and the reader of the artefact format live here together.  ``KnowledgeBase`` implements ``service.ports.Retriever``.
 
 Artefact folder (default ``artifacts/kb`` relative to the working directory)::
 
@@ -26,10 +26,9 @@ import logging
 import os
 import shutil
 import time
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import faiss
 import numpy as np
@@ -39,10 +38,8 @@ from service.ports import Neighbour
 from service.retrieval.embed import TEXT_MODEL_NAME, TextEmbedConfig, TextEmbedder
 from service.retrieval.features import FEATURE_NAMES, Normaliser, col, from_observation
 from service.retrieval.index import IndexConfig, ManeuverIndexes
-from service.retrieval.windows import WindowConfig, Windows, build_windows_many
+from service.retrieval.windows import WindowConfig, Windows
 
-if TYPE_CHECKING:
-    from sim.data.highd import Recording
 
 log = logging.getLogger(__name__)
 
@@ -263,15 +260,3 @@ def build_from_windows(windows: Windows, config: KBConfig = KBConfig(), progress
     info = dict(manifest or {}, built_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 counts={a.value: n for a, n in windows.counts().items()})
     return KnowledgeBase(config, normaliser, indexes, meta, _digest(config, windows), info, embedder)
-
-
-def build_knowledge_base(recordings: Iterable[Recording], config: KBConfig = KBConfig(),
-                         progress: bool = True) -> KnowledgeBase:
-    """Cut windows from ``recordings`` and build the knowledge base (not yet saved)."""
-    recordings = list(recordings)
-    windows = build_windows_many(recordings, config.window, progress=progress)
-    sources = [{"recording_id": r.recording_id, "folder": str(r.source) if r.source else None}
-               for r in recordings]
-    log.info("%d windows from %d recordings: %s", len(windows), len(recordings),
-             {a.value: n for a, n in windows.counts().items()})
-    return build_from_windows(windows, config, progress=progress, manifest={"recordings": sources})

@@ -4,7 +4,7 @@ A recording ``NN`` is three CSV files (``NN_recordingMeta.csv``, ``NN_tracksMeta
 ``NN_tracks.csv``; compressed ``.csv.gz``, ``.csv.xz`` and ``.csv.bz2`` are accepted too).  See ``shared/reference/highd-format.md``.
 
 The reader validates every file and converts all vehicles into the project's road
-frame (DESIGN.md):
+frame (docs/architecture.md):
 
 * positions at the box centre (highD gives the upper-left corner);
 * x along the driving direction, y lateral and downwards as in highD's lower

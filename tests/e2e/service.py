@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from client.http import HighwayClient
-from service.cli import main as cli_main
+from highwayllm.cli import main as cli_main
 
 
 def free_port() -> int:
@@ -36,7 +36,7 @@ def running_service(folder: Path, env: dict[str, str], ready_within_s: float = 1
         full.pop(name, None)
     log_path = folder / "service.log"
     log = log_path.open("wb")
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "highwayllm.cli", "serve", "--port", str(port),
                              "--no-access-log"], env=full, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     try:

@@ -22,7 +22,8 @@ import pytest
 
 from client.http import HighwayClient
 from client.models import Action, CacheStatus, PlanSource
-from service.retrieval.windows import MANEUVER_CODES, WindowConfig, build_windows_many, observation_at
+from service.retrieval.windows import MANEUVER_CODES, WindowConfig
+from training.windows import build_windows_many, observation_at
 from service.llm.tuned import DEFAULT_ADAPTER_NAME, DEFAULT_JUDGE_NAME
 from sim.data.highd import read_folder
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR

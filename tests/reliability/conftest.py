@@ -54,7 +54,7 @@ def assert_no_leak(text: str) -> None:
 
 
 class ServiceProcess:
-    """``python -m service.cli serve`` on a free port (one uvicorn worker), log in ``workdir``."""
+    """``python -m highwayllm.cli serve`` on a free port (one uvicorn worker), log in ``workdir``."""
 
     def __init__(self, workdir: Path, env: dict[str, str], *, access_log: bool = True,
                  log_level: str = "info") -> None:
@@ -62,7 +62,7 @@ class ServiceProcess:
         self.workdir = workdir
         self.log_path = workdir / f"service-{self.port}.log"
         self.env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT), **env}
-        self.args = [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port),
+        self.args = [sys.executable, "-m", "highwayllm.cli", "serve", "--port", str(self.port),
                      "--log-level", log_level]
         if not access_log:
             self.args.append("--no-access-log")

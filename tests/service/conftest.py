@@ -139,7 +139,7 @@ def kb_recording() -> Recording:
 
         return read_recording(sample_recordings("train")[0])
     except (ImportError, FileNotFoundError):
-        from tests.service.retrieval.synth import write_synthetic_recording
+        from tests.synth_recording import write_synthetic_recording
 
         folder = write_synthetic_recording(Path(tempfile.mkdtemp(prefix="hwllm-synth-")))
         return read_recording(folder, 1)
@@ -148,7 +148,8 @@ def kb_recording() -> Recording:
 @pytest.fixture(scope="session")
 def kb_dir(kb_recording: Recording, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real knowledge base (FAISS indexes + metadata) saved in a session folder."""
-    from service.retrieval.kb import KBConfig, build_knowledge_base
+    from service.retrieval.kb import KBConfig
+    from training.kb import build_knowledge_base
     from service.retrieval.windows import WindowConfig
 
     kb = build_knowledge_base([kb_recording], KBConfig(window=WindowConfig(stride_frames=5)), progress=False)

@@ -11,7 +11,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from service.cli import build_parser, main
+from highwayllm.cli import build_parser, main
 from tests.service.conftest import Body, free_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -70,7 +70,7 @@ def test_serves_over_http_until_terminated(kb_dir: Path, cache_prefix: str, exam
     env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none",
            "HIGHWAYLLM_CACHE_PREFIX": cache_prefix, "HIGHWAYLLM_API_KEY": "serve-test-key",
            "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--no-access-log"],
+    proc = subprocess.Popen([sys.executable, "-m", "highwayllm.cli", "serve", "--port", str(port), "--no-access-log"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
     try:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import main
+from highwayllm.cli import main
 from sim.scenes import TrackSpec, write_scene
 from tests.sim.conftest import LANE_Y
 

@@ -1,7 +1,7 @@
 """The merged fine-tuned model: cache naming, refusals, and the `highwayllm llm merge` command.
 
 That merging preserves the adapter's effect is tested against llama.cpp's run-time LoRA in
-tests/service/llm/finetune/test_train.py (the same answer's loss, merged vs applied at run time).
+tests/training/finetune/test_train.py (the same answer's loss, merged vs applied at run time).
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import main
+from highwayllm.cli import main
 from service.llm.local import default_model_path
 from service.llm.merge import merge_lora, merged_model, merged_path
 from service.llm.tuned import default_adapter_path

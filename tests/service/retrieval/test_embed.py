@@ -9,7 +9,8 @@ from client.models import Action
 from service.retrieval.embed import TEXT_DIM, TextEmbedConfig, TextEmbedder, describe, describe_many
 from service.retrieval.features import FEATURE_DIM, col
 from service.retrieval.kb import KBConfig, KnowledgeBase, build_from_windows
-from service.retrieval.windows import WindowConfig, build_windows, observation_at
+from service.retrieval.windows import WindowConfig
+from training.windows import build_windows, observation_at
 
 
 def test_description_says_what_the_features_say(synth_rec) -> None:

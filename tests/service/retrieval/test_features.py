@@ -8,7 +8,8 @@ import pytest
 from client.models import RADAR_RANGE_M, EgoState, LaneGeometry, Observation, Slot, SurroundingVehicle
 from service.retrieval.features import FEATURE_DIM, FEATURE_NAMES, FLAG_FEATURES, FLAG_SCALE, Normaliser, \
     col, from_observation
-from service.retrieval.windows import WindowConfig, build_windows, observation_at
+from service.retrieval.windows import WindowConfig
+from training.windows import build_windows, observation_at
 
 
 def test_recording_and_observation_give_the_same_vector(synth_rec) -> None:

@@ -10,9 +10,10 @@ import pytest
 from client.models import Action
 from service.ports import Neighbour, Retriever
 from service.retrieval.index import IndexConfig
-from service.retrieval.kb import FORMAT_VERSION, KBConfig, KnowledgeBase, KnowledgeBaseFormatError, \
-    build_knowledge_base
-from service.retrieval.windows import WindowConfig, observation_at
+from service.retrieval.kb import FORMAT_VERSION, KBConfig, KnowledgeBase, KnowledgeBaseFormatError
+from service.retrieval.windows import WindowConfig
+from training.kb import build_knowledge_base
+from training.windows import observation_at
 
 CFG = KBConfig(window=WindowConfig(stride_frames=5))
 

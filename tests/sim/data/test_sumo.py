@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from service.cli import main
+from highwayllm.cli import main
 from sim.data.highd import TRACKS_COLUMNS, find_recordings, read_recording
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS, sample_recordings
 from sim.data.sumo import ScenarioConfig, sumo_available

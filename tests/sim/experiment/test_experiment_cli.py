@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import main as cli_main
+from highwayllm.cli import main as cli_main
 from sim.experiment.modes import Mode
 from sim.experiment.table import EGO_AT_FAULT_KINDS
 

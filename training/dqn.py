@@ -34,14 +34,14 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from service.policy.checkpoint import CheckpointConfig, save_checkpoint
-from service.policy.config import DQNConfig
+from training.config import DQNConfig
 from service.policy.network import QNetwork
 
 log = logging.getLogger(__name__)
 
 
 class TrainEnv(Protocol):
-    """What DQN needs from an environment (``service.policy.env.HighwayEnv`` is one)."""
+    """What DQN needs from an environment (``training.env.HighwayEnv`` is one)."""
 
     obs_dim: int
     n_actions: int

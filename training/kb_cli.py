@@ -89,7 +89,8 @@ def _build(args: argparse.Namespace) -> int:
     _quiet_faiss()
     from sim.data.highd import read_folder
     from service.retrieval.index import IndexConfig
-    from service.retrieval.kb import KBConfig, build_knowledge_base
+    from service.retrieval.kb import KBConfig
+    from training.kb import build_knowledge_base
     from service.retrieval.windows import WindowConfig
 
     folder, train, held = _sample()
@@ -123,14 +124,13 @@ def _query(args: argparse.Namespace) -> int:
 
     from client.models import ACTION_ORDER, Action
     from sim.data.highd import read_recording
-    from service.cli import CLIError
     from service.retrieval.kb import KnowledgeBase
-    from service.retrieval.windows import build_windows, observation_at, row_of
+    from training.windows import build_windows, observation_at, row_of
 
     if (args.vehicle is None) != (args.frame is None):
-        raise CLIError("give --vehicle and --frame together (or neither, for a random held-out window)")
+        raise ValueError("give --vehicle and --frame together (or neither, for a random held-out window)")
     if args.k < 1:
-        raise CLIError(f"-k must be >= 1, got {args.k}")
+        raise ValueError(f"-k must be >= 1, got {args.k}")
     kb = KnowledgeBase.load(args.kb)
     folder, _, held = _sample()
     folder = args.recording or folder
@@ -140,7 +140,7 @@ def _query(args: argparse.Namespace) -> int:
     if args.vehicle is None:
         w = build_windows(rec, kb.config.window)
         if len(w) == 0:
-            raise CLIError(f"recording {rid} has no window with {kb.config.window.horizon_steps} plan steps "
+            raise ValueError(f"recording {rid} has no window with {kb.config.window.horizon_steps} plan steps "
                            f"of future")
         i = int(np.random.default_rng(args.seed).integers(len(w)))
         vehicle, frame = int(w.vehicle_id[i]), int(w.frame[i])

@@ -15,7 +15,7 @@ def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     from service.llm.tuned import TunedLocalBackend, adapter_prompt_style, default_adapter_path
     from service.llm.prompt_styles import prompt_style
     from service.llm.schema import parse_safety_answer
-    from service.retrieval.windows import observation_at
+    from training.windows import observation_at
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from client.models import ACTION_ORDER, Action, Observation
-from service.policy.config import RewardConfig
+from training.config import RewardConfig
 from service.policy.encoding import OBS_DIM, encode
-from service.policy.env import HighwayEnv, reward_terms
+from training.env import HighwayEnv, reward_terms
 from sim.collisions import Collision, CollisionKind
 from sim.episode import EpisodeConfig
 from sim.scenes import TrackSpec

@@ -16,7 +16,7 @@ recording:
   the maneuver the human took and a reason (``safety_reason``).  The ``fast-judge``
   style (the default) replaces these by the judge's examples: lane changes of closed-loop
   episodes labelled safe / unsafe by counterfactual rollout, balanced per class
-  (``service.llm.finetune.judge_data``).
+  (``training.finetune.judge_data``).
 
 Selection rules (documented, seeded):
 
@@ -66,7 +66,8 @@ from service.llm.template import clean_text, render
 from service.planner.config import PlannerConfig
 from service.planner.fallback import fallback_plan
 from service.planner.validation import validate_waypoints
-from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows, build_windows_many, observation_at
+from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows
+from training.windows import build_windows_many, observation_at
 
 if TYPE_CHECKING:
     from service.retrieval.kb import KnowledgeBase
@@ -260,7 +261,8 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
     recording with such an id is refused with ValueError.  Needs at least two
     recordings (each window's neighbours come from the others).
     """
-    from service.retrieval.kb import KBConfig, build_knowledge_base
+    from service.retrieval.kb import KBConfig
+    from training.kb import build_knowledge_base
 
     recordings = list(recordings)
     forbidden = set(int(i) for i in forbidden_ids)
@@ -322,7 +324,7 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
         report.rejected_by_validation[action.value] = rejected
         examples += plan + safety
     if judge:
-        from service.llm.finetune.judge_data import build_windows, judge_examples
+        from training.finetune.judge_data import build_windows, judge_examples
 
         rows = build_windows({r.recording_id: r for r in recordings}, cfg.judge_episodes, cfg.data_seed,
                              progress=progress)

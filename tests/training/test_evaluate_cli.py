@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from service.policy import load_policy
-from service.policy import cli as policy_cli
-from service.policy.evaluate import evaluate, summary
+from training import policy_cli
+from training.evaluate import evaluate, summary
 from sim.episode import EpisodeConfig
 from sim.scenes import dense_traffic_specs, write_scene
 

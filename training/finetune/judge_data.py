@@ -152,8 +152,8 @@ def judge_answer(row: Mapping[str, Any], obs: Observation) -> str:
 def judge_examples(rows: Sequence[Mapping[str, Any]], n_per_class: int, seed: int,
                    style: str = "fast-judge") -> list[Any]:
     """Balanced judge examples (``n_per_class`` unsafe and safe windows, seeded) for
-    ``service.llm.finetune.train``; every origin is drawn in proportion to its share."""
-    from service.llm.finetune.data import Example
+    ``training.finetune.train``; every origin is drawn in proportion to its share."""
+    from training.finetune.data import Example
 
     spec = safety_spec(style)
     if not spec.judge:

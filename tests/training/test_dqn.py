@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from service.policy import load_policy
-from service.policy.config import DQNConfig
-from service.policy.dqn import linear_epsilon, train_dqn
-from service.policy.env import HighwayEnv
+from training.config import DQNConfig
+from training.dqn import linear_epsilon, train_dqn
+from training.env import HighwayEnv
 from service.policy.network import QNetwork
 from sim.episode import EpisodeConfig
 from sim.scenes import dense_traffic_specs
@@ -86,7 +86,7 @@ def test_the_best_evaluated_network_is_kept(scene: SceneFactory) -> None:
 
 
 def test_n_step_returns() -> None:
-    from service.policy.dqn import NStepReturns
+    from training.dqn import NStepReturns
 
     acc = NStepReturns(3, 0.5)
     o = [np.full(2, i, np.float32) for i in range(4)]

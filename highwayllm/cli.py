@@ -17,17 +17,13 @@ from collections.abc import Sequence
 COMMAND_MODULES: tuple[str, ...] = (
     "sim.data.cli",  # data generate / data info
     "sim.cli",  # sim run
-    "service.retrieval.cli",  # kb build / kb query
-    "service.policy.cli",  # train dqn / train evaluate
-    "service.llm.finetune.cli",  # train llm / finetune export (after service.policy.cli: joins `train`)
+    "training.kb_cli",  # kb build / kb query
+    "training.policy_cli",  # train dqn / train evaluate
+    "training.finetune.cli",  # train llm / finetune export (after training.policy_cli: joins `train`)
     "service.llm.cli",  # llm merge
     "service.serve",  # serve
     "sim.experiment.cli",  # experiment
 )
-
-
-class CLIError(Exception):
-    """A user error: printed as one line (what to fix), exit code 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,8 +45,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         logging.getLogger("httpx").setLevel(logging.WARNING)  # one INFO line per request otherwise
     try:
         return int(args.handler(args) or 0)
-    except (CLIError, FileNotFoundError, ValueError) as exc:
-        # User errors (bad paths, malformed recordings, bad values) get one clear line.
+    except (FileNotFoundError, ValueError) as exc:
+        # User errors (bad paths, malformed recordings, bad values: handlers raise ValueError) get one
+        # clear line.
         print(f"highwayllm {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

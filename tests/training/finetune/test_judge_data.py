@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from client.models import Action
-from service.llm.finetune.judge_data import (
+from training.finetune.judge_data import (
     build_windows, judge_examples, observation_of, read_jsonl, statistics, write_jsonl,
 )
 from service.llm.prompt_styles import safety_spec

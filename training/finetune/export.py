@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from service.llm.finetune.train import HF_TO_GGUF
+from training.finetune.train import HF_TO_GGUF
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """``highwayllm train llm`` (data + LoRA + GGUF export) and ``highwayllm finetune export``.
 
-``train llm`` is added to the ``train`` command group that ``service.policy.cli``
+``train llm`` is added to the ``train`` command group that ``training.policy_cli``
 registers (this module is registered after it); when that group is absent the same
 command is offered as ``highwayllm finetune train``.
 """
@@ -14,9 +14,9 @@ import shutil
 import time
 from pathlib import Path
 
-from service.llm.finetune.data import DataConfig
-from service.llm.finetune.train import TrainConfig
-from service.policy.dataclass_cli import add_dataclass_arguments, dataclass_from_args
+from training.finetune.data import DataConfig
+from training.finetune.train import TrainConfig
+from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args
 
 log = logging.getLogger(__name__)
 
@@ -90,9 +90,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _train_llm(args: argparse.Namespace) -> int:
     from service.llm.tuned import ADAPTER_DIR, DEFAULT_ADAPTER_NAME
-    from service.llm.finetune.data import build_examples, save_examples
-    from service.llm.finetune.export import export_gguf_adapter
-    from service.llm.finetune.train import train_lora
+    from training.finetune.data import build_examples, save_examples
+    from training.finetune.export import export_gguf_adapter
+    from training.finetune.train import train_lora
     from sim.data.highd import read_folder
     from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS
 
@@ -133,7 +133,7 @@ def _train_llm(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from service.llm.finetune.export import export_gguf_adapter
+    from training.finetune.export import export_gguf_adapter
 
     path = export_gguf_adapter(args.adapter_dir, args.out, base_gguf=args.model, dtype=args.dtype)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
@@ -144,15 +144,14 @@ def _labels(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from service.cli import CLIError
-    from service.llm.finetune.judge_data import build_windows, statistics, write_jsonl
+    from training.finetune.judge_data import build_windows, statistics, write_jsonl
     from sim.data.highd import read_folder
     from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS
     from sim.episode import EpisodeConfig
     from sim.labels import LabelRule
 
     if args.episodes < 1:
-        raise CLIError(f"--episodes must be >= 1, got {args.episodes}")
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     ids = None if args.data else list(TRAIN_IDS if args.split == "train" else HELDOUT_IDS)
     recordings = {r.recording_id: r for r in read_folder(args.data or SAMPLE_DIR, ids)}
     t0 = time.perf_counter()

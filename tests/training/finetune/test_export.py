@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from service.llm.finetune.export import export_gguf_adapter, llama_permute
+from training.finetune.export import export_gguf_adapter, llama_permute
 
 
 def _reverse_permute(w: np.ndarray, n_head: int) -> np.ndarray:
@@ -76,7 +76,7 @@ def test_export_refuses_a_folder_without_adapter(tmp_path) -> None:
 
 
 def test_cli_train_llm_joins_the_train_group_and_export_runs(tmp_path, capsys) -> None:
-    from service.cli import build_parser, main
+    from highwayllm.cli import build_parser, main
 
     args = build_parser().parse_args(["train", "llm", "--steps", "3", "--plan-per-maneuver", "2",
                                       "--prompt-style", "paper", "--no-bf16", "--seed", "7"])

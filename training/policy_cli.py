@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from service.policy.dataclass_cli import add_dataclass_arguments, dataclass_from_args
+from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args
 
 log = logging.getLogger(__name__)
 
@@ -18,7 +18,7 @@ def _sample_defaults() -> tuple[Path, tuple[int, ...], tuple[int, ...]]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from service.policy.config import DQNConfig, RewardConfig
+    from training.config import DQNConfig, RewardConfig
 
     p = sub.add_parser("train", help="DQN decision policy: train, evaluate")
     tsub = p.add_subparsers(dest="train_command", metavar="ACTION", required=True)
@@ -68,9 +68,9 @@ def _train(args: argparse.Namespace) -> int:
     import json
     import time
 
-    from service.policy.config import DQNConfig, RewardConfig
-    from service.policy.dqn import train_dqn
-    from service.policy.env import HighwayEnv
+    from training.config import DQNConfig, RewardConfig
+    from training.dqn import train_dqn
+    from training.env import HighwayEnv
     from sim.data.highd import read_folder
 
     cfg = dataclass_from_args(DQNConfig, args)
@@ -90,7 +90,7 @@ def _train(args: argparse.Namespace) -> int:
              "train_recordings": ids, "data": str(folder)}
     evaluator = None
     if cfg.eval_interval > 0:
-        from service.policy.evaluate import greedy_evaluator
+        from training.evaluate import greedy_evaluator
 
         # Model selection on a fixed list of TRAINING episodes (held-out ones stay unseen).
         evaluator = greedy_evaluator(recordings, cfg.eval_episodes, cfg.seed + 1, ep_cfg)
@@ -141,7 +141,7 @@ def _jsonable(obj: object) -> object:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from service.policy import DEFAULT_CHECKPOINT, load_policy
-    from service.policy.evaluate import evaluate, print_table, write_json
+    from training.evaluate import evaluate, print_table, write_json
     from sim.data.highd import read_folder
 
     if args.episodes < 1:

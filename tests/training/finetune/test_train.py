@@ -12,7 +12,7 @@ import pytest
 
 from client.models import Action
 from service.llm.base import LLMTask
-from service.llm.finetune.data import Example
+from training.finetune.data import Example
 
 pytestmark = [pytest.mark.slow, pytest.mark.llm]
 
@@ -45,7 +45,7 @@ def _llama_nll(llm, prompt_ids: list[int], answer_ids: list[int]) -> float:
 def tiny_run(tmp_path_factory):
     import torch
 
-    from service.llm.finetune.train import TrainConfig, encode, train_lora
+    from training.finetune.train import TrainConfig, encode, train_lora
 
     out = tmp_path_factory.mktemp("lora")
     cfg = TrainConfig(steps=4, examples_per_step=1, lora_layers=2, lora_rank=4, lora_alpha=8.0,
@@ -77,7 +77,7 @@ def test_training_changes_the_adapter(tiny_run) -> None:
 def test_gguf_adapter_loads_offline_and_agrees_with_transformers(tiny_run) -> None:
     from service.llm.config import LLMConfig
     from service.llm.tuned import TunedLocalBackend
-    from service.llm.finetune.export import export_gguf_adapter
+    from training.finetune.export import export_gguf_adapter
     from service.llm.local import LocalBackend
     from service.llm.schema import parse_safety_answer
 
@@ -114,7 +114,7 @@ def test_train_llm_cli_writes_an_adapter_with_its_card(tmp_path) -> None:
     the service which prompts the adapter expects; the tuned backend then uses that style."""
     import json
 
-    from service.cli import main
+    from highwayllm.cli import main
     from service.llm.config import LLMConfig
     from service.llm.tuned import TunedLocalBackend
 

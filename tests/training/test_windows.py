@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from client.models import Action
-from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows, build_windows, \
-    build_windows_many
+from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows
+from training.windows import build_windows, build_windows_many
 
 STEP = 25  # frames per 1 s plan step at 25 Hz
 H = 3

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import main
+from highwayllm.cli import main
 from service.retrieval.kb import KnowledgeBase
 
 
@@ -75,7 +75,7 @@ def test_feature_weights_reach_the_normalisation(synth_dir: Path, tmp_path: Path
 
 def test_real_subprocess(built: Path, synth_dir: Path) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    r = subprocess.run([sys.executable, "-m", "service.cli", "kb", "query", "--kb", str(built),
+    r = subprocess.run([sys.executable, "-m", "highwayllm.cli", "kb", "query", "--kb", str(built),
                         "--recording", str(synth_dir), "--id", "1", "--vehicle", "1", "--frame", "200"],
                        capture_output=True, text=True, env=env, timeout=120,
                        cwd=Path(__file__).resolve().parents[3])

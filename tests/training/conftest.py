@@ -1,4 +1,4 @@
-"""Crafted highD-format scenes for the policy's environment tests (three lanes, direction 2)."""
+"""Crafted highD-format scenes for the training tests (three lanes, direction 2)."""
 
 from __future__ import annotations
 

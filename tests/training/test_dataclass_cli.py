@@ -6,8 +6,8 @@ import argparse
 
 import pytest
 
-from service.policy.dataclass_cli import add_dataclass_arguments, dataclass_from_args, field_docs
-from service.policy.config import DQNConfig
+from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args, field_docs
+from training.config import DQNConfig
 
 
 def test_every_dqn_field_has_a_docstring() -> None:

@@ -4,7 +4,7 @@ Every policy drives the same seeded list of (recording, ego) episodes of the hel
 recordings (``Episode.sample(recordings, n, seed, config)``); the simulator carries the
 actions out (IDM longitudinal, PID lateral) and ``sim.metrics`` aggregates.
 
-Collisions are split as the replay world requires (DESIGN.md): replayed cars do not
+Collisions are split as the replay world requires: replayed cars do not
 react, so ``rear_ended`` (a recorded car drives into the ego) is reported apart from
 the *ego-at-fault* kinds: ``ego_rear_end``, ``side_swipe`` and ``off_road``.  Counting
 every side swipe against the ego is the conservative choice for the DQN's claim.

@@ -1,0 +1,5 @@
+"""``python -m highwayllm``: the same as the ``highwayllm`` command."""
+
+from highwayllm.cli import main
+
+raise SystemExit(main())

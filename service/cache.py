@@ -18,7 +18,8 @@ Quantisation (what it trades)
 
 Value
     Compact JSON (no spaces), one array per neighbour:
-    ``[distance, maneuver, [dx_m...], [dy_m...], source, {state}]``.
+    ``[distance, maneuver, [dx_m...], [dy_m...], source, {state}]``. A value read back is
+    checked (:func:`decode_neighbours`); one that fails is a miss and is deleted.
 
 Failure
     Every call has short connect/socket timeouts and no retries. On any Redis error
@@ -220,11 +221,14 @@ class RetrievalCache:
         return f"{self.cfg.prefix}:ret:{kb_version}:k{k}:{m}:q{self.cfg.quantum:g}:{digest}"
 
     def lookup(self, features: np.ndarray, kb_version: str, k: int, maneuver: Action | None,
-               search: Callable[[], list[Neighbour]], n_future: int = 3) -> tuple[list[Neighbour], CacheStatus]:
+               search: Callable[[], list[Neighbour]], n_future: int = 3,
+               on_invalid: Callable[[], None] | None = None) -> tuple[list[Neighbour], CacheStatus]:
         """Cached neighbours, or ``search()`` stored for next time; never raises on Redis errors.
 
         A cached value that is not ``k`` or fewer neighbours of ``n_future`` positions each
-        (``decode_neighbours``) is dropped and replaced by a fresh search."""
+        (``decode_neighbours``) is a miss: it is deleted (so a failing search cannot leave it
+        for the next call), ``on_invalid`` is called (the route counts it) and a fresh search
+        replaces it."""
         client = self._client
         if client is None or self._clock() < self._down_until:
             return search(), CacheStatus.BYPASS
@@ -238,7 +242,14 @@ class RetrievalCache:
             try:
                 neighbours = decode_neighbours(raw, k, n_future)
             except ValueError as exc:
-                log.warning("dropping malformed cache entry %s: %s", key, exc)
+                log.warning("deleting malformed cache entry %s: %s", key, exc)
+                if on_invalid is not None:
+                    on_invalid()
+                try:
+                    client.delete(key)
+                except (redis.RedisError, OSError) as del_exc:
+                    self._failed(del_exc)
+                    return search(), CacheStatus.BYPASS
             else:  # a read alone does not make a down cache up again: a write must work too
                 return neighbours, CacheStatus.HIT
         neighbours = search()

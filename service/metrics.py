@@ -41,6 +41,10 @@ class Metrics:
                                ["endpoint", "stage"], buckets=_LATENCY_BUCKETS_S, registry=r)
         self.cache = Counter("highwayllm_cache_lookups", "Retrieval-cache lookups by result (hit, miss, bypass).",
                              ["result"], registry=r)
+        self.cache_invalid = Counter("highwayllm_cache_invalid_entries",
+                                     "Cache entries read from Redis that failed validation (wrong lengths, "
+                                     "non-finite numbers, too many or too deep): each was a miss and was deleted.",
+                                     registry=r)
         self.redis_up = Gauge("highwayllm_redis_up", "1 when the last Redis call succeeded, else 0.", registry=r)
         self.actions = Counter("highwayllm_actions", "Actions returned, by endpoint.", ["endpoint", "action"],
                                registry=r)

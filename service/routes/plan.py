@@ -64,7 +64,8 @@ def _retrieve(services: Services, obs: Observation, action: Action | None) -> _P
 
     t = time.perf_counter()
     neighbours, status = services.cache.lookup(features, retriever.version, k, action, search,
-                                               n_future=retriever.horizon_steps)
+                                               n_future=retriever.horizon_steps,
+                                               on_invalid=services.metrics.cache_invalid.inc)
     stages["cache"] = elapsed_ms(t) - search_ms
     if status is not CacheStatus.HIT:
         stages["retrieval"] = search_ms

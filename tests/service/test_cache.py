@@ -126,10 +126,28 @@ def test_a_poisoned_entry_is_refused_as_a_miss_and_replaced(redis_6379: str, cac
         client.set(cache.key(f, "kbv", 2, Action.LLC), POISON[name], ex=60)
         with pytest.raises(ValueError, match="malformed cache value"):
             decode_neighbours(POISON[name], 2, 3)
-        search = CountingSearch(NEIGHBOURS)
-        assert cache.lookup(f, "kbv", 2, Action.LLC, search) == (NEIGHBOURS, CacheStatus.MISS)
-        assert cache.lookup(f, "kbv", 2, Action.LLC, search) == (NEIGHBOURS, CacheStatus.HIT)  # replaced
-        assert search.calls == 1
+        search, invalid = CountingSearch(NEIGHBOURS), CountingSearch([])
+        assert cache.lookup(f, "kbv", 2, Action.LLC, search, on_invalid=invalid) == (NEIGHBOURS, CacheStatus.MISS)
+        assert cache.lookup(f, "kbv", 2, Action.LLC, search, on_invalid=invalid) == (NEIGHBOURS, CacheStatus.HIT)
+        assert search.calls == 1 and invalid.calls == 1  # replaced, and counted once
+    finally:
+        client.close()
+
+
+def test_a_poisoned_entry_is_deleted_even_when_the_search_fails(redis_6379: str, cache_prefix: str) -> None:
+    cache = make_cache(redis_6379, cache_prefix)
+    f = np.full(4, 2.0, dtype=np.float32)
+    key = cache.key(f, "kbv", 2, None)
+    client = redis.Redis.from_url(redis_6379)
+    try:
+        client.set(key, POISON["NaN distance"], ex=60)
+
+        def failing() -> list[Neighbour]:
+            raise RuntimeError("index gone")
+
+        with pytest.raises(RuntimeError):
+            cache.lookup(f, "kbv", 2, None, failing)
+        assert client.get(key) is None  # not left for the next call
     finally:
         client.close()
 

@@ -22,6 +22,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 # A finite float that refuses bools and numeric strings.
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+# A number of an answer: finite, because JSON has no NaN or infinity and pydantic writes them as null.
+Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 #: Range of the simulated radar [m]: a slot with no vehicle within it is empty.
 RADAR_RANGE_M = 200.0
@@ -182,13 +184,13 @@ class DecideRequest(_Strict):
 class Timing(_Strict):
     """Per-stage wall-clock timings [ms] measured inside the service."""
 
-    total_ms: float
-    stages_ms: dict[str, float] = Field(default_factory=dict)
+    total_ms: Finite
+    stages_ms: dict[str, Finite] = Field(default_factory=dict)
 
 
 class DecideResponse(_Strict):
     action: Action = Field(description="The greedy meta-action.")
-    q_values: dict[Action, float] = Field(description="Q-value of every action.")
+    q_values: dict[Action, Finite] = Field(description="Q-value of every action.")
     masked: list[Action] = Field(default_factory=list,
                                  description="Actions ruled out because the target lane does not exist.")
     model_version: str = Field(description="Identifier of the policy checkpoint.")
@@ -198,9 +200,9 @@ class DecideResponse(_Strict):
 class Waypoint(_Strict):
     """A planned future position of the ego [m] at time ``t_s`` after the request [s]."""
 
-    t_s: float
-    x_m: float
-    y_m: float
+    t_s: Finite
+    x_m: Finite
+    y_m: Finite
 
 
 class PlanSource(str, Enum):
@@ -220,10 +222,10 @@ class CacheStatus(str, Enum):
 class RetrievedNeighbour(_Strict):
     """A past trajectory from the knowledge base."""
 
-    distance: float = Field(description="Squared L2 distance in normalised feature space.")
+    distance: Finite = Field(description="Squared L2 distance in normalised feature space.")
     maneuver: Action = Field(description="What the driver actually did over the horizon.")
-    future_dx_m: list[float] = Field(description="Future x offsets at the plan steps [m].")
-    future_dy_m: list[float] = Field(description="Future y offsets at the plan steps [m].")
+    future_dx_m: list[Finite] = Field(description="Future x offsets at the plan steps [m].")
+    future_dy_m: list[Finite] = Field(description="Future y offsets at the plan steps [m].")
     source: str = Field(description="recording/vehicle/frame of the window.")
 
 

@@ -7,6 +7,8 @@ Every non-2xx answer has the stable body ``{"detail": ..., "code": ...}``
 * request validation errors -> 422, code ``validation_error``, ``detail`` a list of
   ``{"field": "observation.ego.vx_mps", "reason": "...", "type": "..."}``;
 * HTTP errors raised by routing (404, 405) -> their status, code ``not_found`` etc.;
+* an answer that fails its own model (a non-finite number, which pydantic would write as
+  ``null``) -> 500, code ``invalid_response``, the failed fields logged;
 * anything else -> 500, code ``internal_error``, a generic detail and no traceback
   (the traceback goes to the log).
 """
@@ -18,8 +20,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
+from fastapi.exceptions import RequestValidationError, ResponseValidationError
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 log = logging.getLogger(__name__)
@@ -137,6 +140,16 @@ async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
     return error_response(exc.status_code, detail, code, getattr(exc, "headers", None))
 
 
+async def _invalid_answer(request: Request, exc: ValidationError | ResponseValidationError) -> JSONResponse:
+    # Request bodies fail as RequestValidationError: this is a model the service built itself.
+    # Handled here (not by the catch-all) so the connection stays open, as for any other answer.
+    errors = exc.errors()
+    fields = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors[:MAX_VALIDATION_ITEMS])
+    log.error("%s %s: the answer fails its own model (%d errors): %s", request.method, request.url.path,
+              len(errors), fields)
+    return error_response(500, "internal error: the service built an invalid answer", "invalid_response")
+
+
 async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
     # Logged with its traceback; the client gets a generic body and never the trace.
     log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
@@ -149,4 +162,6 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ServiceError, _service_error)  # type: ignore[arg-type]
     app.add_exception_handler(RequestValidationError, _validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(StarletteHTTPException, _http_error)  # type: ignore[arg-type]
+    app.add_exception_handler(ValidationError, _invalid_answer)  # type: ignore[arg-type]
+    app.add_exception_handler(ResponseValidationError, _invalid_answer)  # type: ignore[arg-type]
     app.add_exception_handler(Exception, _unexpected_error)

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from pydantic import ValidationError
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -39,9 +40,12 @@ from client.models import (  # noqa: E402
     Observation,
     PlanResponse,
     PlanSource,
+    RetrievedNeighbour,
     SafetyCheckResponse,
     Slot,
     SurroundingVehicle,
+    Timing,
+    Waypoint,
 )
 from service.settings import Settings  # noqa: E402
 
@@ -149,6 +153,20 @@ async def test_a_body_the_server_refuses_raises_validation_failed_naming_the_fie
     assert err.value.status_code == 422 and err.value.code == "validation_error"
     assert [e["field"] for e in err.value.errors] == ["observation.ego.vx_mps"]
     assert "observation.ego.vx_mps" in str(err.value)
+
+
+@pytest.mark.parametrize("answer", [
+    lambda: Waypoint(t_s=1.0, x_m=float("nan"), y_m=25.0),
+    lambda: Timing(total_ms=1.0, stages_ms={"planner": float("inf")}),
+    lambda: DecideResponse(action=Action.LK, q_values={Action.LK: float("nan")}, model_version="v",
+                           timing=Timing(total_ms=1.0)),
+    lambda: RetrievedNeighbour(distance=float("-inf"), maneuver=Action.LK, future_dx_m=[30.0], future_dy_m=[0.0],
+                               source="1/2/3"),
+], ids=["waypoint", "timing", "q-value", "neighbour"])
+def test_answers_refuse_non_finite_numbers(answer: Any) -> None:
+    # pydantic would write them as null, where the contract says number
+    with pytest.raises(ValidationError, match="finite number"):
+        answer()
 
 
 async def test_an_oversized_body_raises_payload_too_large(kb_dir: Path, observation: Observation) -> None:

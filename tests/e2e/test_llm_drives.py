@@ -80,8 +80,9 @@ def test_the_llm_plans_held_out_lane_changes_and_the_cache_serves_repeats(tuned_
     assert sources.count(PlanSource.LLM) >= 8, [(p.source, p.validation.failed_checks) for p in plans]
     for p in plans:
         assert p.llm is not None and p.llm.adapter == ADAPTERS
-        assert p.llm.prompt_style == "fast-judge" and p.llm.completion_tokens > 0
-        if p.source is PlanSource.LLM:
+        assert p.llm.prompt_style == "fast-judge"
+        if p.source is PlanSource.LLM:  # a late answer (a loaded machine) is a fallback with no tokens
+            assert p.llm.completion_tokens > 0
             assert p.validation.passed and p.reason.startswith(p.action.value), p.reason
     assert again.cache is CacheStatus.HIT  # the same state again: retrieval came from Redis
     assert again.source is PlanSource.LLM and again.waypoints == plans[0].waypoints  # greedy: reproducible

@@ -57,7 +57,7 @@ from service.llm import LLMConfig, LLMError, LLMReply, LLMTask, create_backend  
 from service.llm.base import ChatMessage, LLMBackend  # noqa: E402
 from service.llm.local import default_model_path  # noqa: E402
 from service.llm.prompt_styles import plan_spec, safety_spec  # noqa: E402
-from service.llm.scene import speed_aligned_dx_m  # noqa: E402
+from service.scene import speed_aligned_dx_m  # noqa: E402
 from service.planner import PlannerConfig, plan_trajectory  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
 from service.planner.validation import validate_waypoints  # noqa: E402

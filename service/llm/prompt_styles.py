@@ -47,7 +47,7 @@ from client.models import Action, Observation, Slot
 from service.llm import prompts as paper
 from service.llm.base import ChatMessage
 from service.llm.config import PROMPT_STYLE_NAMES
-from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
+from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 from service.llm.prompts import to_absolute
 from service.llm.schema import (
     JUDGE, PLAN_DM, PLAN_POSITION_KEYS, PLAN_POSITIONS, SAFETY, AnswerFormat, Verdict, parse_dm_answer,

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from client.models import Action, Observation, Slot
 from service.llm.base import ChatMessage
 from service.llm.schema import PLAN_POSITION_KEYS
-from service.llm.scene import bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
+from service.scene import bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 from service.ports import Neighbour
 
 #: The paper's "LLM role" (Fig. 2), verbatim.

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from client.models import Action, Observation
 from service.planner.config import PlannerConfig
-from service.llm.scene import target_lane
+from service.scene import target_lane
 
 CHECKS: tuple[str, ...] = (
     "finite", "forward_progress", "longitudinal_accel", "lateral_accel", "inside_road", "maneuver",

@@ -57,7 +57,7 @@ from tqdm import tqdm
 from client.models import ACTION_ORDER, Action, Observation, Slot
 from service.llm.base import ChatMessage, LLMTask
 from service.llm.prompt_styles import PROMPT_STYLE_NAMES, plan_spec, prompt_style, safety_spec
-from service.llm.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
+from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from service.llm.schema import (
     DM_MAX_DIGITS, DM_REASON_MAX_CHARS, PLAN_DM, PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS,
     to_dm,

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from client.models import Action, Observation
 from service.llm.base import LLMTask
 from service.llm.prompt_styles import safety_spec
-from service.llm.scene import TARGET_LANE_SLOTS
+from service.scene import TARGET_LANE_SLOTS
 from service.llm.schema import JUDGE, Verdict
 from service.llm.template import render
 from sim.data.highd import Recording

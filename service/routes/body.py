@@ -7,13 +7,13 @@ silently (``{"vx_mps": NaN, "vx_mps": 30.0}`` was a 200). :class:`JSONRoute` par
 first, rejecting duplicate keys with a 422 that names the field, and hands the parsed
 value on to FastAPI (Starlette's ``Request.json`` cache), so the body is parsed once.
 Bodies that do not parse are left to FastAPI, whose answers (422 ``json_invalid``, 400)
-are unchanged.
+are unchanged. The same pass counts the object keys: a body with more than
+:data:`MAX_BODY_KEYS` is a 422 before pydantic, which would build one error per extra key.
 """
 
 from __future__ import annotations
 
 import email.message
-import functools
 import json
 from collections.abc import Callable, Coroutine
 from typing import Any
@@ -24,22 +24,43 @@ from fastapi.routing import APIRoute
 from service.errors import InvalidField, UnsupportedMediaType
 
 
+#: Most object keys a body may hold, nesting included. The largest valid request has 72 (2 of
+#: the request, 4 of the observation, 8 of the ego, 7 for each of 8 neighbours, 2 of the lanes);
+#: pydantic builds one error per extra key: a body of 7,700 took 33 ms of event loop (mean; 2.5 ms
+#: when refused here).
+MAX_BODY_KEYS = 256
+
+
 class _Duplicated(dict[str, Any]):
     """A JSON object that named ``duplicate`` more than once (the last value kept, as json does)."""
 
     duplicate: str
 
 
-def _object(marked: list[_Duplicated], pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    """``json.loads``'s object hook: a plain dict, or a :class:`_Duplicated` also put in ``marked``."""
-    obj = dict(pairs)
-    if len(obj) == len(pairs):
-        return obj
-    seen: set[str] = set()
-    dup = _Duplicated(obj)
-    dup.duplicate = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
-    marked.append(dup)
-    return dup
+class _TooManyKeys(Exception):
+    """Raised by :class:`_Objects` to stop the parse at the key bound."""
+
+
+class _Objects:
+    """``json.loads``'s object hook: counts the keys and marks the objects that repeat one."""
+
+    def __init__(self) -> None:
+        self.keys = 0
+        self.marked: list[_Duplicated] = []
+
+    def __call__(self, pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        """A plain dict, or a :class:`_Duplicated` also put in ``marked``."""
+        self.keys += len(pairs)
+        if self.keys > MAX_BODY_KEYS:
+            raise _TooManyKeys
+        obj = dict(pairs)
+        if len(obj) == len(pairs):
+            return obj
+        seen: set[str] = set()
+        dup = _Duplicated(obj)
+        dup.duplicate = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+        self.marked.append(dup)
+        return dup
 
 
 def _duplicate_path(value: Any, path: tuple[str, ...] = ()) -> str | None:
@@ -64,7 +85,8 @@ def is_json(content_type: str | None) -> bool:
 
 
 async def parse_json_body(request: Request) -> None:
-    """Parse a JSON body once, duplicate keys refused (422); leave a body that does not parse to FastAPI.
+    """Parse a JSON body once, duplicate keys and more than :data:`MAX_BODY_KEYS` keys refused (422);
+    leave a body that does not parse to FastAPI.
 
     A compressed body, or a body that is not ``application/json``, is a 415 (FastAPI answered 400
     "error parsing the body" and 422 "valid dictionary")."""
@@ -75,13 +97,16 @@ async def parse_json_body(request: Request) -> None:
         return  # FastAPI says which fields are required
     if not is_json(request.headers.get("content-type")):
         raise UnsupportedMediaType("the body must be JSON, sent with Content-Type: application/json")
-    marked: list[_Duplicated] = []
+    objects = _Objects()
     try:
-        parsed = json.loads(body, object_pairs_hook=functools.partial(_object, marked))
+        parsed = json.loads(body, object_pairs_hook=objects)
+    except _TooManyKeys:
+        raise InvalidField("body", f"more than {MAX_BODY_KEYS} object keys: no valid request has that many",
+                           type_="too_many_keys") from None
     except (ValueError, RecursionError):  # FastAPI parses it again and answers 422 json_invalid / 400
         return
-    if marked:  # only then walk the value for the path
-        raise InvalidField(_duplicate_path(parsed) or marked[0].duplicate,
+    if objects.marked:  # only then walk the value for the path
+        raise InvalidField(_duplicate_path(parsed) or objects.marked[0].duplicate,
                            "duplicate key: the JSON object names it more than once", type_="duplicate_key")
     request._json = parsed  # Starlette's cache, read by FastAPI's request.json(): no second parse
 

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import copy
 import gzip
+import itertools
 import json
 import socket
+import string
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -80,6 +82,12 @@ def _raw(content: bytes) -> Callable[[Body], bytes]:
 
 def _with(key: str, value: Any) -> Callable[[Body], bytes]:
     return lambda body: json.dumps({**body, key: value}).encode()
+
+
+def _short_names(n: int) -> list[str]:
+    """``n`` distinct keys of 1 to 3 letters (7,700 of them fit a body under the limit)."""
+    names = (map("".join, itertools.product(string.ascii_letters, repeat=r)) for r in (1, 2, 3))
+    return list(itertools.islice(itertools.chain.from_iterable(names), n))
 
 
 def _huge_surrounding(body: Body) -> bytes:
@@ -193,6 +201,9 @@ CATALOGUE: tuple[BadInput, ...] = (
              ("observation.surrounding",), ("at most 8",)),
     BadInput("10,000 lane markings", "/plan", _set("observation.lanes.markings_y_m", [1.0] * 10_000), (422,),
              ("observation.lanes.markings_y_m",), ("at most 9",)),
+    BadInput("7,700 extra keys (under the body limit)", "/decide",
+             lambda b: json.dumps({**b, **dict.fromkeys(_short_names(7_700), 0)}, separators=(",", ":")).encode(),
+             (422,), ("body",), ("object keys",)),
     BadInput("9 surrounding vehicles", "/decide",
              lambda b: _set("observation.surrounding", [b["observation"]["surrounding"][0]] * 9)(b), (422,),
              ("observation.surrounding",), ("at most 8",)),
@@ -324,6 +335,21 @@ def test_the_service_still_answers_after_the_catalogue(http: httpx.Client, examp
         assert r.status_code == 200, (path, r.text)
     assert service.proc is not None and service.proc.poll() is None
     assert "Traceback" not in service.log_text(), service.log_text()[-3000:]
+
+
+def test_the_key_bound_is_far_above_the_largest_valid_body(http: httpx.Client, example_body: Body) -> None:
+    from service.routes.body import MAX_BODY_KEYS
+
+    obs = copy.deepcopy(example_body["observation"])  # ego at x 120 m in lane 1 of 3, lanes 19.2..30.9 m
+    place = {"preceding": (160.0, 25.1), "following": (80.0, 25.1), "left_preceding": (150.0, 21.2),
+             "left_alongside": (122.0, 21.2), "left_following": (90.0, 21.2), "right_preceding": (150.0, 29.0),
+             "right_alongside": (118.0, 29.0), "right_following": (90.0, 29.0)}
+    obs["surrounding"] = [{"slot": s, "x_m": x, "y_m": y, "vx_mps": 28.0, "vy_mps": 0.0, "length_m": 4.5,
+                           "width_m": 1.9} for s, (x, y) in place.items()]
+    body = {"observation": obs, "action": "LK"}  # every field of the contract set
+    keys = 2 + len(obs) + len(obs["ego"]) + sum(len(v) for v in obs["surrounding"]) + len(obs["lanes"])
+    assert keys == 72 and MAX_BODY_KEYS >= 3 * keys
+    assert http.post("/plan", json=body).status_code == 200
 
 
 def test_catalogue_covers_every_kind_the_issue_names() -> None:

@@ -197,11 +197,11 @@ def baselines(queries: list[Query], cfg: PlannerConfig) -> dict[str, list[np.nda
     return out
 
 
-def run_backend(label: str, backend: LLMBackend, queries: list[Query], cfg: PlannerConfig) -> BackendResult:
-    rec = RecordingBackend(backend)
+def run_backend(label: str, backend: LLMBackend | None, queries: list[Query], cfg: PlannerConfig) -> BackendResult:
+    """``backend`` None: no LLM, the deterministic planner answers."""
+    rec = RecordingBackend(backend) if backend is not None else None
     res = BackendResult(label)
-    is_llm = backend.name != "none"
-    if is_llm:  # first call on a fresh context: loads caches, evaluates the whole prefix
+    if rec is not None:  # first call on a fresh context: loads caches, evaluates the whole prefix
         t0 = time.perf_counter()
         plan_trajectory(queries[0].obs, queries[0].action, queries[0].neighbours, rec, cfg)
         res.first_call_ms = (time.perf_counter() - t0) * 1e3
@@ -218,7 +218,7 @@ def run_backend(label: str, backend: LLMBackend, queries: list[Query], cfg: Plan
             res.completion_tokens.append(out.llm.completion_tokens)
         if out.source is PlanSource.LLM and len(res.reasons) < 3:
             res.reasons.append(out.reason)
-        if not is_llm:
+        if rec is None or backend is None:
             continue
         reply = rec.replies[-1] if rec.replies else None
         rec.replies.clear()
@@ -411,7 +411,8 @@ def main(argv: list[str] | None = None) -> int:
             results.append(run_backend(label, b, queries, cfg))
             if name in ("base", "tuned") and args.cache_repeats > 0:
                 cache_text += f"  {label}\n" + prefix_cache_savings(b, queries, args.cache_repeats, cfg) + "\n"
-            b.close()
+            if b is not None:
+                b.close()
             if server is not None:
                 server.terminate()
                 server.wait(timeout=10)

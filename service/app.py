@@ -105,7 +105,8 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
         log.info("redis cache at %s: %s", redact_url(settings.redis_url),
                  "up" if up else "DOWN (bypassing until it returns)")
     log.info("ready: policy %s, kb %s (plan step %.2f s), llm %s/%s, %d worker threads", policy.version,
-             kb.version, kb.plan_step_s, backend.name, backend.model, settings.worker_threads)
+             kb.version, kb.plan_step_s, settings.llm_backend, backend.model if backend else "-",
+             settings.worker_threads)
     return Services(settings=settings, metrics=metrics, policy=policy, retriever=kb, cache=cache, backend=backend,
                     planner_config=planner_config, plan=plan_trajectory, safety=safety_check,
                     pool=WorkerPool(settings.worker_threads, settings.max_queued),

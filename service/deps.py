@@ -35,8 +35,8 @@ from service.settings import Settings
 T = TypeVar("T")
 
 #: ``service.planner.plan_trajectory`` and ``service.safety.safety_check``.
-PlanFn = Callable[[Observation, Action, Sequence[Neighbour], LLMBackend, PlannerConfig], PlanOutcome]
-SafetyFn = Callable[[Observation, Action, LLMBackend, PlannerConfig], SafetyOutcome]
+PlanFn = Callable[[Observation, Action, Sequence[Neighbour], LLMBackend | None, PlannerConfig], PlanOutcome]
+SafetyFn = Callable[[Observation, Action, LLMBackend | None, PlannerConfig], SafetyOutcome]
 
 
 class WorkerPool:
@@ -119,7 +119,7 @@ class Services:
     policy: DecisionPolicy
     retriever: Retriever
     cache: RetrievalCache
-    backend: LLMBackend
+    backend: LLMBackend | None  # None: backend none, no LLM
     planner_config: PlannerConfig
     plan: PlanFn
     safety: SafetyFn
@@ -128,8 +128,10 @@ class Services:
     probe: SharedProbe = field(default_factory=SharedProbe)  # /readyz: never in the pools above
 
     def close(self) -> None:
-        for close in (self.pool.close, self.llm_pool.close, self.probe.close, self.cache.close, self.backend.close):
+        for close in (self.pool.close, self.llm_pool.close, self.probe.close, self.cache.close):
             close()
+        if self.backend is not None:
+            self.backend.close()
 
 
 async def get_services(request: Request) -> Services:

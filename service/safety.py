@@ -16,7 +16,7 @@ the decision more conservative:
 Fast path: when the RL proposes LK the answer is LK whatever the LLM would say, so
 the LLM is not asked (``fast_path=True``, ``llm_action=None``).
 
-With backend ``none`` there is no LLM: gap acceptance alone decides
+Without a backend (``none``) there is no LLM: gap acceptance alone decides
 (``source=retrieval``).  When the LLM fails (timeout, malformed answer, server gone)
 the answer is LK (fail closed, ``source=fallback``) and the reason names the failure.
 """
@@ -99,7 +99,8 @@ def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
-def safety_check(obs: Observation, proposed: Action, backend: LLMBackend, cfg: PlannerConfig) -> SafetyOutcome:
+def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
+                 cfg: PlannerConfig) -> SafetyOutcome:
     """Decide whether ``proposed`` may run (module docstring); never raises on LLM failure."""
     t_total = time.perf_counter()
     timings: dict[str, float] = {}
@@ -117,7 +118,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend, cfg: P
     gap = gap_acceptance(obs, proposed, cfg)
     timings["gap"] = _ms(t0)
 
-    if backend.name == "none":
+    if backend is None:
         executed = proposed if gap.ok else Action.LK
         return done(llm_action=None, executed_action=executed, agreed=True, gap_acceptance_ok=gap.ok,
                     fast_path=False, source=PlanSource.RETRIEVAL, llm=None,

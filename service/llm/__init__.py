@@ -19,13 +19,13 @@ __all__ = [
 ]
 
 
-def create_backend(cfg: LLMConfig) -> LLMBackend:
-    """The backend ``cfg.backend`` names, ready to answer; ValueError on a bad configuration."""
+def create_backend(cfg: LLMConfig) -> LLMBackend | None:
+    """The backend ``cfg.backend`` names, ready to answer; None for ``none`` (no LLM: the deterministic
+    planner and the gap rule answer alone); ValueError on a bad configuration."""
     if not isinstance(cfg, LLMConfig):
         raise ValueError(f"create_backend needs an LLMConfig, got {type(cfg).__name__}")
     if cfg.backend == "none":
-        from service.llm.none import NoneBackend
-        return NoneBackend()
+        return None
     if cfg.backend == "local" and cfg.use_adapter:
         from service.llm.tuned import TunedLocalBackend
         return TunedLocalBackend(cfg, lora_path=cfg.lora_path)

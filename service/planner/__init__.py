@@ -58,7 +58,7 @@ def usage_of(backend: LLMBackend, reply: LLMReply | None) -> LLMUsage:
 
 
 def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
-                    backend: LLMBackend, cfg: PlannerConfig) -> PlanOutcome:
+                    backend: LLMBackend | None, cfg: PlannerConfig) -> PlanOutcome:
     """Plan the next three waypoints for ``action`` (see the module docstring)."""
     t_total = time.perf_counter()
     timings: dict[str, float] = {}
@@ -78,7 +78,7 @@ def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neigh
                            validation=Validation(passed=not failed, failed_checks=failed), llm=usage,
                            timings_ms=timings)
 
-    if backend.name == "none":
+    if backend is None:  # no LLM: the deterministic plan is the answer
         return fallback(PlanSource.RETRIEVAL, [], None)
 
     relative = bool(backend.relative_positions)

@@ -42,8 +42,10 @@ async def healthz() -> HealthResponse:
     return HealthResponse()
 
 
-def _probe(cache: RetrievalCache, backend: LLMBackend) -> tuple[PartState, PartState]:
+def _probe(cache: RetrievalCache, backend: LLMBackend | None) -> tuple[PartState, PartState]:
     redis_state: PartState = "disabled" if not cache.enabled else ("ok" if cache.ready() else "down")
+    if backend is None:  # backend none: no LLM to be down
+        return redis_state, "disabled"
     try:
         llm_ok = bool(backend.healthy())
     except Exception:  # a health probe must answer, whatever the backend does
@@ -71,8 +73,9 @@ async def readyz(services: ServicesDep) -> JSONResponse:
     down = [name for name, state in parts.items() if state == "down"]
     body = ReadyResponse(status="degraded" if down else "ready", parts=parts, down=down,
                          versions={"policy": policy.version, "kb": retriever.version,
-                                   "llm_backend": backend.name, "llm_model": backend.model,
-                                   "llm_prompt_style": backend.prompt_style,
+                                   "llm_backend": backend.name if backend else "none",
+                                   "llm_model": backend.model if backend else "none",
+                                   "llm_prompt_style": backend.prompt_style if backend else "none",
                                    "llm_adapter": getattr(backend, "adapter", None) or "none",
                                    "llm_weights": getattr(backend, "weights", None) or "n/a"})
     return JSONResponse(body.model_dump(), status_code=503 if down else 200)

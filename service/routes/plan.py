@@ -72,8 +72,9 @@ def _retrieve(services: Services, obs: Observation, action: Action | None) -> _P
     return _PlanResult(action, neighbours, status, stages)
 
 
-def _planner(services: Services, obs: Observation, result: _PlanResult) -> Callable[[LLMBackend], PlanOutcome]:
-    def work(backend: LLMBackend) -> PlanOutcome:
+def _planner(services: Services, obs: Observation,
+             result: _PlanResult) -> Callable[[LLMBackend | None], PlanOutcome]:
+    def work(backend: LLMBackend | None) -> PlanOutcome:
         return services.plan(obs, result.action, result.neighbours, backend, services.planner_config)
 
     return work
@@ -105,7 +106,7 @@ async def plan(request: Annotated[PlanRequest, Body(openapi_examples=openapi_exa
     obs = request.observation
     if request.action is not None:
         check_feasible(obs, request.action, "action")
-    if services.backend.name == "none":
+    if services.backend is None:
         result, outcome = await services.pool.run(_retrieve_and_plan, services, obs, request.action)
     else:
         result = await services.pool.run(_retrieve, services, obs, request.action)
@@ -120,7 +121,7 @@ async def plan(request: Annotated[PlanRequest, Body(openapi_examples=openapi_exa
     m.cache.labels(result.cache.value).inc()
     m.actions.labels("/plan", result.action.value).inc()
     m.plan_sources.labels("/plan", outcome.source.value).inc()
-    if services.backend.name != "none" and LLMBusy.check not in outcome.validation.failed_checks:
+    if services.backend is not None and LLMBusy.check not in outcome.validation.failed_checks:
         m.observe_llm("/plan", services.backend.name, outcome.llm)
     if outcome.source is PlanSource.FALLBACK:
         m.fallbacks.labels("/plan").inc()

@@ -33,10 +33,10 @@ async def safety_check(
     t0 = time.perf_counter()
     obs, proposed = request.observation, request.proposed_action
 
-    def work(backend: LLMBackend) -> SafetyOutcome:
+    def work(backend: LLMBackend | None) -> SafetyOutcome:
         return services.safety(obs, proposed, backend, services.planner_config)
 
-    if proposed is Action.LK or services.backend.name == "none":
+    if proposed is Action.LK or services.backend is None:
         # No LLM call: the fast path or gap acceptance alone, tens of microseconds of Python,
         # cheaper than the hop to a worker thread.
         outcome, safety_ms = timed(work, services.backend)
@@ -49,7 +49,7 @@ async def safety_check(
     m = services.metrics
     m.actions.labels("/safety-check", outcome.executed_action.value).inc()
     m.plan_sources.labels("/safety-check", outcome.source.value).inc()
-    if not outcome.fast_path and services.backend.name != "none" and LLMBusy.check not in outcome.failed_checks:
+    if not outcome.fast_path and services.backend is not None and LLMBusy.check not in outcome.failed_checks:
         m.observe_llm("/safety-check", services.backend.name, outcome.llm)
     if outcome.source is PlanSource.FALLBACK:
         m.fallbacks.labels("/safety-check").inc()

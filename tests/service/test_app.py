@@ -123,8 +123,8 @@ def test_health_and_readiness(client: TestClient) -> None:
     assert r.status_code == 200
     body = r.json()
     assert body["status"] == "ready" and body["down"] == []
-    assert body["parts"] == {"redis": "ok", "llm": "ok", "kb": "ok", "policy": "ok"}
-    assert body["versions"]["llm_backend"] == "none" and body["versions"]["llm_prompt_style"] == "paper"
+    assert body["parts"] == {"redis": "ok", "llm": "disabled", "kb": "ok", "policy": "ok"}
+    assert body["versions"]["llm_backend"] == "none" and body["versions"]["llm_prompt_style"] == "none"
 
 
 def test_openapi_examples_work_when_sent(client: TestClient) -> None:

@@ -31,10 +31,8 @@ def test_bad_config_is_a_clear_value_error(kwargs, words):
         LLMConfig(**kwargs)
 
 
-def test_create_backend_none():
-    b = create_backend(LLMConfig(backend="none"))
-    assert b.name == "none" and b.healthy()
-    b.close()
+def test_create_backend_none_is_no_backend():
+    assert create_backend(LLMConfig(backend="none")) is None
 
 
 def test_create_backend_missing_gguf_is_value_error(tmp_path):

@@ -8,7 +8,6 @@ import pytest
 
 from client.models import Action, PlanSource, Slot
 from service.llm.base import LLMTask, LLMTimeoutError
-from service.llm.none import NoneBackend
 from service.planner.config import PlannerConfig
 from service.safety import gap_acceptance, safety_check
 from tests.service.llm.helpers import ScriptedBackend, car, obs
@@ -61,9 +60,9 @@ def test_malformed_action_fails_closed():
 
 
 def test_none_backend_uses_gap_acceptance_alone():
-    assert safety_check(obs(), Action.RLC, NoneBackend(), CFG).executed_action is Action.RLC
+    assert safety_check(obs(), Action.RLC, None, CFG).executed_action is Action.RLC
     o = obs(surrounding=[car(Slot.RIGHT_ALONGSIDE, 0.0, 28.95, 30.0)])
-    out = safety_check(o, Action.RLC, NoneBackend(), CFG)
+    out = safety_check(o, Action.RLC, None, CFG)
     assert out.executed_action is Action.LK and out.source is PlanSource.RETRIEVAL and out.llm is None
 
 
@@ -119,7 +118,7 @@ def test_the_gap_rule_vetoes_only_when_it_is_on():
     out = safety_check(o, Action.LLC, judge(0), PlannerConfig(safety_gap_rule=False))
     assert out.executed_action is Action.LLC and not out.gap_acceptance_ok and "has no veto" in out.reason
     # Without an LLM the rule decides whatever the setting.
-    assert safety_check(o, Action.LLC, NoneBackend(), PlannerConfig(safety_gap_rule=False)).executed_action \
+    assert safety_check(o, Action.LLC, None, PlannerConfig(safety_gap_rule=False)).executed_action \
         is Action.LK
 
 

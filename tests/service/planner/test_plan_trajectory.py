@@ -6,7 +6,6 @@ import pytest
 
 from client.models import Action, PlanSource
 from service.llm.base import LLMMalformedError, LLMTask, LLMTimeoutError, LLMUnavailableError
-from service.llm.none import NoneBackend
 from service.planner import PlannerConfig, plan_trajectory
 from service.planner.validation import validate_waypoints
 from tests.service.llm.helpers import ScriptedBackend, neighbour, obs, plan_json
@@ -16,7 +15,7 @@ CFG = PlannerConfig()
 
 def test_none_backend_is_retrieval_never_llm():
     o = obs()
-    out = plan_trajectory(o, Action.LLC, [neighbour(Action.LLC, dy=-3.0)], NoneBackend(), CFG)
+    out = plan_trajectory(o, Action.LLC, [neighbour(Action.LLC, dy=-3.0)], None, CFG)
     assert out.source is PlanSource.RETRIEVAL and out.llm is None
     assert out.validation.passed and out.validation.failed_checks == []
     assert [w.t_s for w in out.waypoints] == [1.0, 2.0, 3.0]

@@ -7,7 +7,7 @@
 #   docker compose --profile experiment run --rm experiment   # Table I against the planner
 #
 # Required variables are written ${VAR:?message}: compose refuses to start without
-# them. Every HIGHWAYLLM_* variable set here is a field of service.settings.Settings
+# them (HIGHWAYLLM_API_KEY and REDIS_PASSWORD). Every HIGHWAYLLM_* variable set here is a field of service.settings.Settings
 # (tests/test_compose.py checks it); the others only parameterise this file.
 # Auth is on: the planning endpoints need header X-API-Key: $HIGHWAYLLM_API_KEY.
 
@@ -19,7 +19,8 @@ x-planner-image: &planner-image
 
 x-planner-env: &planner-env
   HIGHWAYLLM_API_KEY: ${HIGHWAYLLM_API_KEY:?set HIGHWAYLLM_API_KEY (see .env.example); the planner refuses unauthenticated deployments}
-  HIGHWAYLLM_REDIS_URL: redis://redis:6379/0
+  # The cache's Redis needs a password: an entry written by anyone else is a miss at best.
+  HIGHWAYLLM_REDIS_URL: redis://:${REDIS_PASSWORD:?set REDIS_PASSWORD (see .env.example)}@redis:6379/0
   HIGHWAYLLM_CACHE_ENABLED: ${HIGHWAYLLM_CACHE_ENABLED:-true}
   HIGHWAYLLM_CACHE_TTL_S: ${HIGHWAYLLM_CACHE_TTL_S:-3600}
   HIGHWAYLLM_LLM_TIMEOUT_S: ${HIGHWAYLLM_LLM_TIMEOUT_S:-2.5}
@@ -34,7 +35,11 @@ services:
     image: redis:7-alpine
     # A cache, not a store: no persistence, bounded memory, least-recently-used eviction.
     command: ["redis-server", "--save", "", "--appendonly", "no",
-              "--maxmemory", "${REDIS_MAXMEMORY:-256mb}", "--maxmemory-policy", "allkeys-lru"]
+              "--maxmemory", "${REDIS_MAXMEMORY:-256mb}", "--maxmemory-policy", "allkeys-lru",
+              "--requirepass", "${REDIS_PASSWORD:?set REDIS_PASSWORD (see .env.example)}"]
+    environment:
+      # redis-cli (the healthcheck) reads the password from here, not from its command line.
+      REDISCLI_AUTH: ${REDIS_PASSWORD:?set REDIS_PASSWORD (see .env.example)}
     healthcheck:
       test: ["CMD", "redis-cli", "ping"]
       interval: 5s

@@ -45,7 +45,9 @@ class Settings(BaseSettings):
 
     # --- retrieval + Redis cache -----------------------------------------------------
     retrieval_k: int = Field(default=3, ge=1, le=32, description="Neighbours retrieved per /plan.")
-    redis_url: str = Field(default="redis://127.0.0.1:6379/0", description="Redis of the retrieval cache.")
+    redis_url: str = Field(default="redis://127.0.0.1:6379/0",
+                           description="Redis of the retrieval cache: redis://[:password@]host:port/db, rediss:// "
+                                       "for TLS (?ssl_ca_certs=/path for a private CA), or unix:///path.")
     cache_enabled: bool = Field(default=True, description="Cache retrieval results in Redis.")
     cache_ttl_s: int = Field(default=3600, ge=1, le=30 * 24 * 3600, description="Lifetime of a cache entry [s].")
     cache_quantum: float = Field(

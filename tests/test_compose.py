@@ -30,7 +30,7 @@ ENV_EXAMPLE = ROOT / ".env.example"
 DOCKERFILE = ROOT / "Dockerfile"
 PREFIX = "HIGHWAYLLM_"
 PLANNERS = ("planner", "planner-openai")
-REQUIRED = ("HIGHWAYLLM_API_KEY",)
+REQUIRED = ("HIGHWAYLLM_API_KEY", "REDIS_PASSWORD")
 COMPOSE_BIN = shutil.which("docker-compose")
 needs_compose = pytest.mark.skipif(
     COMPOSE_BIN is None, reason="docker-compose not installed (run scripts/ensure-docker-compose.sh)")
@@ -90,6 +90,11 @@ def test_config_succeeds_with_every_service(config: dict[str, Any]) -> None:
     assert set(services) == {"redis", "planner", "llm-server", "planner-openai", "experiment"}
     assert services["redis"]["image"] == "redis:7-alpine"
     assert services["redis"]["healthcheck"]["test"] == ["CMD", "redis-cli", "ping"]
+    # Redis needs the password, and its healthcheck sends it (REDISCLI_AUTH, off the command line).
+    password = _env_file(ENV_EXAMPLE)["REDIS_PASSWORD"]
+    command = services["redis"]["command"]
+    assert command[command.index("--requirepass") + 1] == password
+    assert services["redis"]["environment"]["REDISCLI_AUTH"] == password
     for name in PLANNERS:
         assert services[name]["depends_on"]["redis"] == {"condition": "service_healthy"}
     assert services["planner-openai"]["depends_on"]["llm-server"] == {"condition": "service_healthy"}
@@ -109,7 +114,7 @@ def test_planners_are_configured_with_valid_settings(config: dict[str, Any],
     for name in PLANNERS:
         env = config["services"][name]["environment"]
         assert env["HIGHWAYLLM_API_KEY"] == env_example["HIGHWAYLLM_API_KEY"]  # auth is on
-        assert env["HIGHWAYLLM_REDIS_URL"] == "redis://redis:6379/0"
+        assert env["HIGHWAYLLM_REDIS_URL"] == f"redis://:{env_example['REDIS_PASSWORD']}@redis:6379/0"
         for key in list(os.environ):
             if key.startswith(PREFIX):
                 monkeypatch.delenv(key)

@@ -10,13 +10,17 @@ log at INFO (access log on).  Checked:
 * no error body of the bad-input catalogue carries a traceback or an internal path;
 * neither secret, nor a key a client sent, nor the prompt text appears in the log or in
   the open endpoints' answers;
-* bodies of exactly ``max_body_bytes`` are read, one byte more is a 413.
+* bodies of exactly ``max_body_bytes`` are read, one byte more is a 413;
+* a Redis with a password, and one behind TLS (``rediss://``, a private CA named in the URL),
+  serve the cache with the password kept out of the log.
 """
 
 from __future__ import annotations
 
 import ast
 import json
+import shutil
+import subprocess
 import time
 import uuid
 from collections.abc import Iterator
@@ -25,6 +29,7 @@ from typing import Any
 
 import httpx
 import pytest
+import redis
 
 from tests.reliability.conftest import (
     REDIS_6379_URL,
@@ -33,6 +38,7 @@ from tests.reliability.conftest import (
     PasswordRedis,
     ServiceProcess,
     assert_no_leak,
+    free_port,
 )
 from tests.reliability.counts import count
 from tests.reliability.test_bad_inputs import CATALOGUE, MAX_BODY_BYTES, send
@@ -257,4 +263,58 @@ def test_redis_password_stays_out_of_the_log(kb_dir: Path, tmp_path: Path, examp
         server.stop()
     log = proc.log_text()
     assert "redis cache" in log and "unreachable" in log, log[-2000:]
+    assert password not in log, "the Redis password appears in the service log"
+
+
+def _tls_redis(workdir: Path, password: str) -> tuple[subprocess.Popen[bytes], int, Path]:
+    """A redis-server that speaks only TLS (a self-signed certificate for 127.0.0.1) and needs
+    ``password``; returns the process, its port and the certificate (the CA a client must trust)."""
+    cert, key = workdir / "redis.crt", workdir / "redis.key"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
+                    "-nodes", "-days", "1", "-subj", "/CN=127.0.0.1", "-addext", "subjectAltName=IP:127.0.0.1",
+                    "-keyout", str(key), "-out", str(cert)], check=True, capture_output=True, timeout=30)
+    port = free_port()
+    binary = shutil.which("redis-server")
+    assert binary is not None, "redis-server is not installed"
+    proc = subprocess.Popen([binary, "--port", "0", "--tls-port", str(port), "--bind", "127.0.0.1",
+                             "--tls-cert-file", str(cert), "--tls-key-file", str(key), "--tls-ca-cert-file", str(cert),
+                             "--tls-auth-clients", "no", "--requirepass", password, "--save", "", "--appendonly", "no",
+                             "--dir", str(workdir), "--logfile", str(workdir / "redis.log")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    client = redis.Redis(host="127.0.0.1", port=port, password=password, ssl=True, ssl_ca_certs=str(cert),
+                         socket_timeout=0.5)
+    deadline = time.monotonic() + 10.0
+    while True:
+        try:
+            client.ping()
+            break
+        except redis.RedisError:
+            if time.monotonic() > deadline or proc.poll() is not None:
+                proc.kill()
+                pytest.fail(f"TLS redis-server did not start: {(workdir / 'redis.log').read_text()[-2000:]}")
+            time.sleep(0.05)
+    client.close()
+    return proc, port, cert
+
+
+def test_redis_over_tls_with_a_password_serves_the_cache(kb_dir: Path, tmp_path: Path, example_body: Body) -> None:
+    """``rediss://:PW@host:port/0?ssl_ca_certs=CA`` through the existing setting: the cache works over TLS."""
+    password = f"redis-tls-pw-{uuid.uuid4().hex}"
+    server, port, cert = _tls_redis(tmp_path, password)
+    url = f"rediss://:{password}@127.0.0.1:{port}/0?ssl_ca_certs={cert}"
+    proc = ServiceProcess(tmp_path, {"HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none",
+                                     "HIGHWAYLLM_REDIS_URL": url, "HIGHWAYLLM_CACHE_PREFIX": "security-tls"},
+                          log_level="info")
+    try:
+        proc.start()
+        with httpx.Client(base_url=proc.url, timeout=10.0) as c:
+            count("security requests sent", 3)
+            assert c.get("/readyz").json()["parts"]["redis"] == "ok"  # a write and a read over TLS
+            assert [c.post("/plan", json=example_body).json()["cache"] for _ in range(2)] == ["miss", "hit"]
+    finally:
+        proc.stop()
+        server.terminate()
+        server.wait(timeout=10)
+    log = proc.log_text()
+    assert "rediss://:***@127.0.0.1" in log, log[-2000:]
     assert password not in log, "the Redis password appears in the service log"

@@ -4,7 +4,8 @@ Per backend (``BACKENDS``: the deterministic planner; the local base model with 
 paper prompt; the previous adapter with its guided prompt, as it served; the fine-tuned
 default, fast prompt and the judge; the OpenAI-compatible backend against llama-cpp-python's own
 server on loopback serving the fine-tuned or the base model): p50/p90/p95 latency of
-plan_trajectory (the whole /plan pipeline in-process, under the service's deadline) and safety_check (LLM consulted, and the LK
+plan_trajectory (the whole /plan pipeline in-process, under the service's deadline) and safety_check (LLM consulted,
+and the LK
 fast path), prompt and generated tokens, the share of LLM answers that pass
 validation (and which checks fail), and, on HELD-OUT recordings at lane changes,
 the error of the LLM's waypoints vs the fallback planner vs the raw nearest
@@ -57,18 +58,18 @@ from service.llm import LLMConfig, LLMError, LLMReply, LLMTask, create_backend  
 from service.llm.base import ChatMessage, LLMBackend  # noqa: E402
 from service.llm.local import default_model_path  # noqa: E402
 from service.llm.prompt_styles import plan_spec, safety_spec  # noqa: E402
-from service.scene import speed_aligned_dx_m  # noqa: E402
 from service.planner import PlannerConfig, plan_trajectory  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
 from service.planner.validation import validate_waypoints  # noqa: E402
 from service.ports import Neighbour  # noqa: E402
 from service.retrieval.kb import KBConfig, KnowledgeBase  # noqa: E402
-from training.kb import build_knowledge_base  # noqa: E402
 from service.retrieval.windows import MANEUVER_CODES, WindowConfig  # noqa: E402
-from training.windows import build_windows_many, observation_at  # noqa: E402
 from service.safety import safety_check  # noqa: E402
+from service.scene import speed_aligned_dx_m  # noqa: E402
 from sim.data.highd import read_folder  # noqa: E402
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS  # noqa: E402
+from training.kb import build_knowledge_base  # noqa: E402
+from training.windows import build_windows_many, observation_at  # noqa: E402
 
 log = logging.getLogger("bench.llm")
 
@@ -360,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--backends: unknown {sorted(unknown)}; choose from {', '.join(BACKENDS)}")
 
     load_before = load_avg()
-    print(f"# bench/llm.py  {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M UTC}")
+    print(f"# bench/llm.py  {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M UTC}")
     print(f"machine: {cpu_name()}, {os.cpu_count()} logical CPUs, load average before {load_before}; "
           f"python {platform.python_version()}; llama.cpp threads {args.threads}; OMP_NUM_THREADS "
           f"{os.environ.get('OMP_NUM_THREADS')}")

@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1")
     base = default_model_path()
-    print(f"# bench/llm_quant.py  {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M UTC}")
+    print(f"# bench/llm_quant.py  {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M UTC}")
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores; llama.cpp threads {args.threads}; "
           f"load average {load_average()}")
     print(f"model: {base.name} and copies requantised from it; prompt {args.prompt_tokens} tokens, "

@@ -1,4 +1,4 @@
-"""Load test: 32 simulated clients drive one service on loopback for 60 s; zero failures expected.
+"""Load test: 32, then 64 simulated clients drive one service on loopback for 60 s each; zero failures expected.
 
 A real ``highwayllm serve`` (uvicorn, one worker process, backend ``none``, the Redis
 cache on 127.0.0.1:6379 with a key prefix of its own) runs in a subprocess, unless
@@ -10,10 +10,12 @@ client's response validation included); any exception, non-2xx answer or invalid
 response is a failure.
 
 Baseline in the same run: one client alone for a few seconds (the unloaded latency), so
-the figures read as ratios to it.
+the figures read as ratios to it.  The loaded phases run one after the other against the
+same service (the later ones find the cache the earlier ones filled).
 
-    .venv/bin/python bench/load.py                    # 32 clients, 60 s
-    .venv/bin/python bench/load.py --quick            # 32 clients, 10 s
+    .venv/bin/python bench/load.py                    # 32 then 64 clients, 60 s each
+    .venv/bin/python bench/load.py --quick            # 32 then 64 clients, 10 s each
+    .venv/bin/python bench/load.py --clients 32       # one loaded phase
     .venv/bin/python bench/load.py --json out.json    # also write the figures as JSON
 
 Exit status 1 when any request failed.
@@ -53,8 +55,8 @@ ENDPOINTS = ("/decide", "/plan", "/safety-check")
 class LoadConfig:
     """Sizes of one load run."""
 
-    clients: int = 32  # concurrent simulated clients (one connection each)
-    duration_s: float = 60.0  # loaded phase [s]
+    clients: tuple[int, ...] = (32, 64)  # concurrent simulated clients of each loaded phase (one connection each)
+    duration_s: float = 60.0  # each loaded phase [s]
     baseline_s: float = 5.0  # single-client baseline phase [s]
     ticks_per_client: int = 40  # distinct observations each client replays (then loops)
     tick_frames: int = 10  # frames between ticks (0.4 s at 25 Hz)
@@ -62,8 +64,8 @@ class LoadConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.clients < 1:
-            raise ValueError(f"clients must be >= 1, got {self.clients}")
+        if not self.clients or min(self.clients) < 1:
+            raise ValueError(f"clients must be counts >= 1, got {self.clients}")
         if not self.duration_s > 0 or self.baseline_s < 0:
             raise ValueError("duration_s must be > 0 and baseline_s >= 0")
         if self.ticks_per_client < 1 or self.tick_frames < 1:
@@ -111,12 +113,13 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def client_tracks(cfg: LoadConfig) -> list[list[Observation]]:
-    """One replayed vehicle per client: ``ticks_per_client`` observations ``tick_frames`` apart."""
+    """One replayed vehicle per client of the largest phase: ``ticks_per_client`` observations
+    ``tick_frames`` apart."""
     import random
 
-    from training.windows import observation_at
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
+    from training.windows import observation_at
 
     rng = random.Random(cfg.seed)
     recs = [read_recording(f) for f in sample_recordings("heldout")]
@@ -137,11 +140,11 @@ def client_tracks(cfg: LoadConfig) -> list[list[Observation]]:
                 continue
         if len(obs) >= cfg.ticks_per_client // 2:
             tracks.append(obs)
-        if len(tracks) == cfg.clients:
+        if len(tracks) == max(cfg.clients):
             break
     if not tracks:
         raise RuntimeError("no usable vehicle in the held-out sample recordings")
-    while len(tracks) < cfg.clients:  # more clients than vehicles: share tracks, shifted
+    while len(tracks) < max(cfg.clients):  # more clients than vehicles: share tracks, shifted
         src = tracks[len(tracks) % len(tracks)]
         shift = len(tracks) % len(src)
         tracks.append(src[shift:] + src[:shift])
@@ -217,9 +220,9 @@ def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
     default = ROOT / "artifacts" / "kb"
     if default.is_dir():
         return default, "artifacts/kb"
-    from training.kb import build_knowledge_base
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
+    from training.kb import build_knowledge_base
 
     out = Path(tempfile.mkdtemp(prefix="bench-load-kb-")) / "kb"
     build_knowledge_base([read_recording(f) for f in sample_recordings("train")], progress=False).save(out)
@@ -295,10 +298,21 @@ def _fmt_phase(name: str, s: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _counts(text: str) -> tuple[int, ...]:
+    try:
+        counts = tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected client counts like 32,64, got {text!r}") from None
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"expected client counts >= 1 like 32,64, got {text!r}")
+    return counts
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--clients", type=int, default=32, help="concurrent simulated clients (default %(default)s)")
-    ap.add_argument("--duration-s", type=float, default=None, help="loaded phase [s] (default 60; --quick 10)")
+    ap.add_argument("--clients", type=_counts, default=LoadConfig.clients,
+                    help="concurrent simulated clients of each loaded phase, comma-separated (default 32,64)")
+    ap.add_argument("--duration-s", type=float, default=None, help="each loaded phase [s] (default 60; --quick 10)")
     ap.add_argument("--baseline-s", type=float, default=None, help="single-client phase [s] (default 5; --quick 3)")
     ap.add_argument("--quick", action="store_true", help="10 s loaded, 3 s baseline")
     ap.add_argument("--url", default=None, help="load a running service instead of starting one")
@@ -329,14 +343,15 @@ def main(argv: list[str] | None = None) -> int:
         asyncio.run(run_phase(url, tracks, 1, 1.0, cfg.timeout_s, args.api_key))
         baseline = (asyncio.run(run_phase(url, tracks, 1, cfg.baseline_s, cfg.timeout_s, args.api_key))
                     if cfg.baseline_s > 0 else None)
-        loaded = asyncio.run(run_phase(url, tracks, cfg.clients, cfg.duration_s, cfg.timeout_s, args.api_key))
+        loaded = [asyncio.run(run_phase(url, tracks, n, cfg.duration_s, cfg.timeout_s, args.api_key))
+                  for n in cfg.clients]
     finally:
         if server is not None:
             server.stop()
-    s_load = loaded.summary()
+    s_loads = [phase.summary() for phase in loaded]
     s_base = baseline.summary() if baseline is not None else None
     conditions = {
-        "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "command": "python bench/load.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "machine": f"{cpu_name()}, {os.cpu_count()} cores (shared by the clients and the service), "
                    f"{platform.system()} {platform.release()}, Python {platform.python_version()}; "
@@ -344,25 +359,29 @@ def main(argv: list[str] | None = None) -> int:
         "service": f"{url}: one uvicorn worker, backend {ready.get('versions', {}).get('llm_backend', '?')}, "
                    f"Redis {ready.get('parts', {}).get('redis', '?')}, kb {ready.get('versions', {}).get('kb', '?')} "
                    f"{kb_note}, OMP_NUM_THREADS=1",
-        "clients": f"{cfg.clients} AsyncHighwayClient in one asyncio loop, one connection each, a held-out "
+        "clients": f"{' then '.join(map(str, cfg.clients))} AsyncHighwayClient in one asyncio loop, one "
+                   "connection each, a held-out "
                    f"vehicle replayed every {cfg.tick_frames} frames ({cfg.ticks_per_client} ticks, looped): "
                    "/decide -> /plan -> /safety-check per tick, no think time; client-side wall clock",
     }
     lines = ["Load test (bench/load.py)"] + [f"  {k}: {v}" for k, v in conditions.items()]
     if s_base is not None:
         lines += _fmt_phase("baseline", s_base)
-    lines += _fmt_phase("loaded", s_load)
-    if s_base is not None:
-        ratios = {e: s_load["endpoints"][e]["p50_ms"] / s_base["endpoints"][e]["p50_ms"]
-                  for e in s_load["endpoints"] if e in s_base["endpoints"]}
-        lines.append("p50 loaded / baseline: " + ", ".join(f"{e} {r:.1f}x" for e, r in ratios.items())
-                     + f"; throughput {s_load['req_per_s'] / max(s_base['req_per_s'], 1e-9):.1f}x")
-    verdict = "PASS" if s_load["failed"] == 0 and (s_base is None or s_base["failed"] == 0) else "FAIL"
-    lines.append(f"{verdict}: {s_load['failed']} failed of {s_load['requests']} requests under load "
+    for s_load in s_loads:
+        lines += _fmt_phase("loaded", s_load)
+        if s_base is not None:
+            ratios = {e: s_load["endpoints"][e]["p50_ms"] / s_base["endpoints"][e]["p50_ms"]
+                      for e in s_load["endpoints"] if e in s_base["endpoints"]}
+            lines.append(f"p50 loaded ({s_load['clients']} clients) / baseline: "
+                         + ", ".join(f"{e} {r:.1f}x" for e, r in ratios.items())
+                         + f"; throughput {s_load['req_per_s'] / max(s_base['req_per_s'], 1e-9):.1f}x")
+    failed = sum(s["failed"] for s in s_loads)
+    verdict = "PASS" if failed == 0 and (s_base is None or s_base["failed"] == 0) else "FAIL"
+    lines.append(f"{verdict}: {failed} failed of {sum(s['requests'] for s in s_loads)} requests under load "
                  f"(total wall time {time.perf_counter() - t_start:.0f} s)")
     print("\n".join(lines))
     if args.json is not None:
-        args.json.write_text(json.dumps({"conditions": conditions, "baseline": s_base, "loaded": s_load}, indent=2))
+        args.json.write_text(json.dumps({"conditions": conditions, "baseline": s_base, "loaded": s_loads}, indent=2))
     return 0 if verdict == "PASS" else 1
 
 

@@ -25,7 +25,7 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 import torch
@@ -84,7 +84,7 @@ def main() -> int:
     }
     res = {name: _time(fn, args.n) for name, fn in variants.items()}
 
-    print(f"bench/policy.py  {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC")
+    print(f"bench/policy.py  {datetime.now(UTC):%Y-%m-%d %H:%M} UTC")
     print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, "
           f"python {platform.python_version()}, torch {torch.__version__} threads={torch.get_num_threads()}, "
           f"numpy {np.__version__}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")

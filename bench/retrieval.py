@@ -43,9 +43,9 @@ from service.retrieval.features import FLAG_FEATURES, col  # noqa: E402
 from service.retrieval.index import IndexConfig, build_index  # noqa: E402
 from service.retrieval.kb import STATE_KEYS, KBConfig, KnowledgeBase, build_from_windows  # noqa: E402
 from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows  # noqa: E402
-from training.windows import build_windows_many, observation_at  # noqa: E402
 from sim.data.highd import Recording, read_folder  # noqa: E402
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS  # noqa: E402
+from training.windows import build_windows_many, observation_at  # noqa: E402
 
 log = logging.getLogger("bench.retrieval")
 LC_CODES = (MANEUVER_CODES[Action.LLC], MANEUVER_CODES[Action.RLC])
@@ -147,7 +147,8 @@ def part_accuracy(args: argparse.Namespace, train: list[Recording], held: list[R
           f"windows (query stride {args.query_stride} frames); plan step {args.plan_step_s:g} s")
     print("errors: Euclidean position error [m] at each step, mean over queries (ADE p50: median over "
           "queries); FDE_lat = mean lateral error at the last step; man.ok = the nearest neighbour's "
-          "maneuver is the true one; filtered = only windows of the true maneuver (the oracle command).  Alignment: futures are stored relative to the window's position, "
+          "maneuver is the true one; filtered = only windows of the true maneuver (the oracle command).  "
+          "Alignment: futures are stored relative to the window's position, "
           "so 'nearest' places them at the query's position; 'speed-aligned' also replaces the neighbour's "
           "constant-velocity part by the query's: pred = v_query t + (offset_nb - v_nb t)")
 
@@ -206,7 +207,8 @@ def part_accuracy(args: argparse.Namespace, train: list[Recording], held: list[R
                     acc = None if filtered or variant != "nearest" else float(np.mean(man == tq_w.maneuver))
                     rows.append((f"{name} {variant}, {tag}", pred, acc))
         print(f"\nnumeric vs text embeddings (all-MiniLM-L6-v2, dim 384) on the same {len(small_w)}-window "
-              f"random subset of the knowledge base ({ {a.value: n for a, n in small_w.counts().items()} }); encoding took {enc_kb_s:.1f} s for the knowledge base "
+              f"random subset of the knowledge base ({ {a.value: n for a, n in small_w.counts().items()} }); "
+              f"encoding took {enc_kb_s:.1f} s for the knowledge base "
               f"({len(small_w) / enc_kb_s:.0f} texts/s, {args.threads} torch thread(s)) and {enc_q_s:.1f} s for "
               f"the queries")
         counts = f"{len(tq_w)} random queries from the evaluation set: " + ", ".join(
@@ -301,7 +303,7 @@ def recalls(found: tuple[np.ndarray, np.ndarray], exact: tuple[np.ndarray, np.nd
 def part_speed(args: argparse.Namespace, recordings: list[Recording], kb: KnowledgeBase,
                queries: np.ndarray, rng: np.random.Generator) -> None:
     sizes = [int(s) for s in args.sizes.split(",")]
-    print(f"\n== Part 2: query latency and recall@3 by knowledge-base size ==")
+    print("\n== Part 2: query latency and recall@3 by knowledge-base size ==")
     print(f"one query at a time, faiss.omp_set_num_threads(1) for queries ({args.build_threads} threads to "
           f"build); {len(queries)} held-out windows as queries; dim {queries.shape[1]}; against IndexFlatL2: "
           f"rec@3 id = |top-3 ids found & exact top-3 ids| / 3; rec@3 tie = share of the 3 found whose "
@@ -391,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(args.seed)
-    print(f"bench/retrieval.py  {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC  "
+    print(f"bench/retrieval.py  {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC  "
           f"{'--quick' if q else 'full'}  argv: {' '.join(sys.argv[1:]) or '(none)'}")
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores (shared), Python {platform.python_version()}, "
           f"faiss {faiss.__version__}, numpy {np.__version__}, torch {torch.__version__}; "

@@ -65,7 +65,8 @@ def machine() -> str:
         mem = f", {kb / 2**20:.0f} GiB RAM"
     except (OSError, ValueError, IndexError):
         pass
-    return f"{cpu}, {os.cpu_count()} cores{mem}, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+    return (f"{cpu}, {os.cpu_count()} cores{mem}, {platform.system()} {platform.release()}, "
+            f"Python {platform.python_version()}")
 
 
 def run(cmd: list[str], timeout_s: float) -> tuple[int, str, float]:
@@ -95,7 +96,7 @@ def audit() -> str:
         return (f"pip-audit (exit {rc}) could not audit {len(skipped)} packages: it found no advisory data "
                 "for them (PyPI's JSON API, which it queries, is not reachable from this machine; only the "
                 "package index is). This is NOT a clean bill of health.\n"
-                + (f"Advisories it did report:\n" + "\n".join(vulns) if vulns else "It reported no advisories.")
+                + ("Advisories it did report:\n" + "\n".join(vulns) if vulns else "It reported no advisories.")
                 + f"\nUnaudited: {', '.join(sorted(skipped))}")
     return out
 

@@ -40,17 +40,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
+from conditions import cpu_name, load_average  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from client.models import Action  # noqa: E402
-from conditions import cpu_name, load_average  # noqa: E402
 from service.llm import LLMConfig, create_backend  # noqa: E402
 from service.llm.base import LLMBackend  # noqa: E402
-from training.finetune.judge_data import build_windows, observation_of, read_jsonl, statistics, write_jsonl  # noqa: E402
 from service.planner import PlannerConfig  # noqa: E402
 from service.safety import gap_acceptance, safety_check  # noqa: E402
 from sim.data.highd import read_folder  # noqa: E402
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR  # noqa: E402
+from training.finetune.judge_data import build_windows, observation_of, read_jsonl, statistics, write_jsonl  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

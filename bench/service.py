@@ -70,9 +70,9 @@ def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
     default = ROOT / "artifacts" / "kb"
     if (default / "manifest.json").is_file():
         return default, "artifacts/kb"
-    from training.kb import build_knowledge_base
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
+    from training.kb import build_knowledge_base
 
     out = Path(tempfile.mkdtemp(prefix="bench-kb-")) / "kb"
     kb = build_knowledge_base([read_recording(f) for f in sample_recordings("train")], progress=False)
@@ -82,9 +82,9 @@ def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
 
 def heldout_observations(n: int, seed: int = 0) -> list[dict[str, Any]]:
     """``n`` distinct real observations (JSON) from the held-out sample recordings."""
-    from training.windows import observation_at
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
+    from training.windows import observation_at
 
     rng = random.Random(seed)
     recs = [read_recording(f) for f in sample_recordings("heldout")]
@@ -444,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
     llm = llm_section(kb_dir, observations, n_llm) if n_llm > 0 else None
 
     versions = {p: metadata.version(p) for p in ("fastapi", "uvicorn", "httpx", "pydantic", "uvloop", "httptools")}
-    print(f"# Service benchmark ({dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC)")
+    print(f"# Service benchmark ({dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC)")
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores; load average (1 min) at the start {load_start:.2f}, "
           f"at the end {os.getloadavg()[0]:.2f} (other work on the machine inflates every figure); "
           f"Python {platform.python_version()}")

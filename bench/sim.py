@@ -31,6 +31,8 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from conditions import cpu_name as _cpu  # noqa: E402  (bench/ is sys.path[0] when run as a script)
+
 from client.models import Action  # noqa: E402
 from sim.control.idm import idm_acceleration  # noqa: E402
 from sim.control.pid import PID  # noqa: E402
@@ -39,10 +41,6 @@ from sim.episode import Episode, EpisodeConfig  # noqa: E402
 from sim.policies import MobilPolicy  # noqa: E402
 from sim.scenes import dense_traffic_specs, write_scene  # noqa: E402
 from sim.vehicle import VehicleState, step  # noqa: E402
-
-
-from conditions import cpu_name as _cpu  # noqa: E402  (bench/ is sys.path[0] when run as a script)
-
 
 #: The clock of every rate: CPU time of this (single-threaded) process, so that other
 #: work on a shared machine does not count; ``--wall`` switches to wall-clock time.
@@ -119,7 +117,7 @@ def main() -> int:
         pinned = f"pinned to CPU {min(os.sched_getaffinity(0))}"
     except (AttributeError, OSError):
         pinned = "not pinned"
-    print(f"# bench/sim.py  {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M UTC}")
+    print(f"# bench/sim.py  {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M UTC}")
     print(f"machine: {_cpu()}, {os.cpu_count()} cores ({pinned}), {platform.system()} {platform.release()}; "
           f"Python {platform.python_version()}, numpy {np.__version__}; OMP_NUM_THREADS="
           f"{os.environ.get('OMP_NUM_THREADS')}; dynamics at 25 Hz, decisions every 1 s; "

@@ -27,12 +27,12 @@ import logging
 import time
 from dataclasses import dataclass, field
 
-from client.models import Action, LLMUsage, Observation, PlanSource, Slot
+from client.models import Action, LLMUsage, Observation, PlanSource
 from service.llm.base import LLMBackend, LLMError, LLMTask
 from service.llm.prompt_styles import safety_spec
-from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from service.planner import usage_of
 from service.planner.config import PlannerConfig
+from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 
 log = logging.getLogger(__name__)
 

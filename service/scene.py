@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from client.models import RADAR_RANGE_M, Action, EgoState, Observation, Slot, SurroundingVehicle
 from service.ports import Neighbour
 
-
 #: The slots of the target lane of a lane change: (leader, alongside, follower).
 TARGET_LANE_SLOTS: dict[Action, tuple[Slot, Slot, Slot]] = {
     Action.LLC: (Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),

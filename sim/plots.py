@@ -38,7 +38,7 @@ def plot_episode(episode: Episode, path: Path | str) -> Path:
     ax_y.legend(loc="best", fontsize=8)
     ax_v.plot(tr["t_s"], tr["vx_mps"] * 3.6, color="k", label="ego (simulated)")
     ax_v.plot(human["t_s"], human["vx_mps"] * 3.6, color="tab:red", lw=1, alpha=0.7, label="recorded driver")
-    ax_v.set_xlabel("time t [s]  (dynamics at %g Hz)" % round(1.0 / episode.dt_s, 3))
+    ax_v.set_xlabel(f"time t [s]  (dynamics at {round(1.0 / episode.dt_s, 3):g} Hz)")
     ax_v.set_ylabel("speed [km/h]")
     ax_v.legend(loc="best", fontsize=8)
     fig.suptitle(f"recording {episode.recording_id}, ego {episode.ego_id}: {episode.termination}")

@@ -40,7 +40,8 @@ class DQNConfig:
     double_dqn: bool = True
     """Use the Double-DQN target (online argmax, target value)."""
     n_step: int = 3
-    """Steps of reward summed before bootstrapping (1: the paper's one-step target; 3 carries a collision back to the lane change that caused it)."""
+    """Steps of reward summed before bootstrapping (1: the paper's one-step target; 3 carries a collision back
+    to the lane change that caused it)."""
     hidden: tuple[int, ...] = (128, 128)
     """Hidden layer widths of the Q-network."""
     max_grad_norm: float = 10.0

@@ -34,8 +34,8 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from service.policy.checkpoint import CheckpointConfig, save_checkpoint
-from training.config import DQNConfig
 from service.policy.network import QNetwork
+from training.config import DQNConfig
 
 log = logging.getLogger(__name__)
 

@@ -38,10 +38,10 @@ from typing import Any
 import numpy as np
 
 from client.models import ACTION_ORDER, Action, Observation
-from training.config import RewardConfig
 from service.policy.encoding import OBS_DIM, action_mask, encode
 from sim.data.highd import Recording
 from sim.episode import DecisionOutcome, Episode, EpisodeConfig
+from training.config import RewardConfig
 
 log = logging.getLogger(__name__)
 

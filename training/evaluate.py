@@ -113,7 +113,8 @@ class SelectionScore:
     rear_ended_weight_kmh: float = 50.0
 
     def __call__(self, mean_speed_kmh: float, at_fault_per_ep: float, rear_ended_per_ep: float) -> float:
-        return mean_speed_kmh - self.at_fault_weight_kmh * at_fault_per_ep - self.rear_ended_weight_kmh * rear_ended_per_ep
+        return (mean_speed_kmh - self.at_fault_weight_kmh * at_fault_per_ep
+                - self.rear_ended_weight_kmh * rear_ended_per_ep)
 
 
 def greedy_evaluator(recordings: Mapping[int, Recording], n_episodes: int, seed: int, config: EpisodeConfig,

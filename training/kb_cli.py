@@ -87,11 +87,11 @@ def _quiet_faiss() -> None:
 
 def _build(args: argparse.Namespace) -> int:
     _quiet_faiss()
-    from sim.data.highd import read_folder
     from service.retrieval.index import IndexConfig
     from service.retrieval.kb import KBConfig
-    from training.kb import build_knowledge_base
     from service.retrieval.windows import WindowConfig
+    from sim.data.highd import read_folder
+    from training.kb import build_knowledge_base
 
     folder, train, held = _sample()
     if args.recordings is None:
@@ -123,8 +123,8 @@ def _query(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from client.models import ACTION_ORDER, Action
-    from sim.data.highd import read_recording
     from service.retrieval.kb import KnowledgeBase
+    from sim.data.highd import read_recording
     from training.windows import build_windows, observation_at, row_of
 
     if (args.vehicle is None) != (args.frame is None):

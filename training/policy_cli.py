@@ -68,10 +68,10 @@ def _train(args: argparse.Namespace) -> int:
     import json
     import time
 
+    from sim.data.highd import read_folder
     from training.config import DQNConfig, RewardConfig
     from training.dqn import train_dqn
     from training.env import HighwayEnv
-    from sim.data.highd import read_folder
 
     cfg = dataclass_from_args(DQNConfig, args)
     reward = dataclass_from_args(RewardConfig, args)
@@ -141,8 +141,8 @@ def _jsonable(obj: object) -> object:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from service.policy import DEFAULT_CHECKPOINT, load_policy
-    from training.evaluate import evaluate, print_table, write_json
     from sim.data.highd import read_folder
+    from training.evaluate import evaluate, print_table, write_json
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")

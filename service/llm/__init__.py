@@ -8,7 +8,13 @@ heavy happens at import time.
 from __future__ import annotations
 
 from service.llm.base import (
-    ChatMessage, LLMBackend, LLMError, LLMMalformedError, LLMReply, LLMTask, LLMTimeoutError,
+    ChatMessage,
+    LLMBackend,
+    LLMError,
+    LLMMalformedError,
+    LLMReply,
+    LLMTask,
+    LLMTimeoutError,
     LLMUnavailableError,
 )
 from service.llm.config import LLMConfig

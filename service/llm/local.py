@@ -33,7 +33,12 @@ from pathlib import Path
 from typing import Any
 
 from service.llm.base import (
-    ChatMessage, LLMMalformedError, LLMReply, LLMTask, LLMTimeoutError, LLMUnavailableError,
+    ChatMessage,
+    LLMMalformedError,
+    LLMReply,
+    LLMTask,
+    LLMTimeoutError,
+    LLMUnavailableError,
 )
 from service.llm.config import LLMConfig
 from service.llm.jump_forward import TemplateDecoder

@@ -22,7 +22,12 @@ from typing import Any
 import httpx
 
 from service.llm.base import (
-    ChatMessage, LLMMalformedError, LLMReply, LLMTask, LLMTimeoutError, LLMUnavailableError,
+    ChatMessage,
+    LLMMalformedError,
+    LLMReply,
+    LLMTask,
+    LLMTimeoutError,
+    LLMUnavailableError,
 )
 from service.llm.config import LLMConfig
 from service.llm.schema import DEFAULT_FORMATS, AnswerFormat

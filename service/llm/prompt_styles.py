@@ -25,7 +25,8 @@
   proposed lane change with what deciding it needs (the ego's speed, its leader, the
   target lane's leader, a vehicle alongside and the follower: gap [m], speed relative to
   the ego [m/s], TTC [s] when closing in) and the answer is ``JUDGE``'s verdict
-  ``{"v": 0-4}`` (safe, or the hazard), one generated token; ``judge_reason`` words it.  The judge was trained on counterfactual-rollout labels
+  ``{"v": 0-4}`` (safe, or the hazard), one generated token; ``judge_reason`` words it.  The judge was trained
+  on counterfactual-rollout labels
   (``sim.labels``); unlike the paper's safety prompt it sees the proposal, because the
   question it answers is whether *this* lane change is safe.
 
@@ -47,14 +48,24 @@ from client.models import Action, Observation, Slot
 from service.llm import prompts as paper
 from service.llm.base import ChatMessage
 from service.llm.config import PROMPT_STYLE_NAMES
-from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 from service.llm.prompts import to_absolute
 from service.llm.schema import (
-    JUDGE, PLAN_DM, PLAN_POSITION_KEYS, PLAN_POSITIONS, SAFETY, AnswerFormat, Verdict, parse_dm_answer,
-    parse_judge_answer, parse_plan_answer, parse_safety_answer, plan_dm_for, to_dm,
+    JUDGE,
+    PLAN_DM,
+    PLAN_POSITION_KEYS,
+    PLAN_POSITIONS,
+    SAFETY,
+    AnswerFormat,
+    Verdict,
+    parse_dm_answer,
+    parse_judge_answer,
+    parse_plan_answer,
+    parse_safety_answer,
+    plan_dm_for,
+    to_dm,
 )
 from service.ports import Neighbour
-
+from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 
 #: Three absolute (x, y) waypoints [m] of the deterministic planner, at t_k = k * plan_step_s.
 Reference = Sequence[tuple[float, float]]
@@ -220,7 +231,8 @@ def judge_user_message(obs: Observation, proposed: Action) -> str:
     target = "no lane" if target_lane(obs, proposed) is None else (
         f"ahead {_judge_vehicle(obs, lead, False)}, "
         f"{'alongside, ' if obs.neighbour(along) is not None else ''}behind {_judge_vehicle(obs, follow, True)}")
-    return f"{proposed.value}. vx {obs.ego.vx_mps:.0f}. front {_judge_vehicle(obs, Slot.PRECEDING, False)}. {side} {target}."
+    front = _judge_vehicle(obs, Slot.PRECEDING, False)
+    return f"{proposed.value}. vx {obs.ego.vx_mps:.0f}. front {front}. {side} {target}."
 
 
 def judge_reason(obs: Observation, proposed: Action, verdict: Verdict) -> str:

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 from client.models import Action, Observation, Slot
 from service.llm.base import ChatMessage
 from service.llm.schema import PLAN_POSITION_KEYS
-from service.scene import bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 from service.ports import Neighbour
+from service.scene import bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 
 #: The paper's "LLM role" (Fig. 2), verbatim.
 PLAN_ROLE = (

@@ -26,8 +26,8 @@ import numpy as np
 
 from client.models import Action, Observation, Slot
 from service.planner.config import PlannerConfig
-from service.scene import speed_aligned_dx_m, target_lane
 from service.ports import Neighbour
+from service.scene import speed_aligned_dx_m, target_lane
 
 _DISTANCE_EPS = 1e-2  # added to squared distances before inverting (an exact match would dominate)
 

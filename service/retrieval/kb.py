@@ -3,7 +3,8 @@
 ``build_from_windows(windows, config)`` fits the feature normalisation, vectorises the
 windows (numeric features or text embeddings) and indexes them, one sub-index per
 maneuver (``training.kb.build_knowledge_base`` cuts the windows from recordings first).
-The writer and the reader of the artefact format live here together.  ``KnowledgeBase`` implements ``service.ports.Retriever``.
+The writer and the reader of the artefact format live here together.  ``KnowledgeBase`` implements
+``service.ports.Retriever``.
 
 Artefact folder (default ``artifacts/kb`` relative to the working directory)::
 
@@ -39,7 +40,6 @@ from service.retrieval.embed import TEXT_MODEL_NAME, TextEmbedConfig, TextEmbedd
 from service.retrieval.features import FEATURE_NAMES, Normaliser, col, from_observation
 from service.retrieval.index import IndexConfig, ManeuverIndexes
 from service.retrieval.windows import WindowConfig, Windows
-
 
 log = logging.getLogger(__name__)
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from client.models import ACTION_ORDER, Action
+
 MANEUVER_CODES: dict[Action, int] = {a: i for i, a in enumerate(ACTION_ORDER)}
 """Integer code of each maneuver in the metadata arrays (index in ``ACTION_ORDER``)."""
 

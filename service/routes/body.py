@@ -23,7 +23,6 @@ from fastapi.routing import APIRoute
 
 from service.errors import InvalidField, UnsupportedMediaType
 
-
 #: Most object keys a body may hold, nesting included. The largest valid request has 72 (2 of
 #: the request, 4 of the observation, 8 of the ego, 7 for each of 8 neighbours, 2 of the lanes);
 #: pydantic builds one error per extra key: a body of 7,700 took 33 ms of event loop (mean; 2.5 ms

@@ -11,9 +11,9 @@ from client.models import Action, PlanSource, SafetyCheckRequest, SafetyCheckRes
 from service.deps import ServicesDep
 from service.llm.base import LLMBackend
 from service.routes.body import JSONRoute
+from service.routes.common import ERROR_RESPONSES, elapsed_ms, openapi_examples, timed
 from service.routes.deadline import LLMBusy, with_llm_deadline
 from service.safety import SafetyOutcome
-from service.routes.common import ERROR_RESPONSES, elapsed_ms, openapi_examples, timed
 
 router = APIRouter(tags=["planning"], route_class=JSONRoute)
 

@@ -281,7 +281,9 @@ def recording_statistics(tracks: pd.DataFrame, tracks_meta: pd.DataFrame, frame_
     n_lc = len(events)
     km = float(meta["traveledDistance"].sum()) / 1000.0
     dur = events["duration_s"].dropna().to_numpy()
-    q = (lambda a, p: float(np.quantile(a, p)) if len(a) else float("nan"))
+    def q(a: np.ndarray, p: float) -> float:
+        return float(np.quantile(a, p)) if len(a) else float("nan")
+
     return {
         "vehicles": float(len(meta)), "cars": float(len(cars)), "trucks": float(len(trucks)),
         "section_length_m": section_length_m,

@@ -1,7 +1,8 @@
 """Reader and writer for recordings in the highD format (Krajewski et al., ITSC 2018).
 
 A recording ``NN`` is three CSV files (``NN_recordingMeta.csv``, ``NN_tracksMeta.csv``,
-``NN_tracks.csv``; compressed ``.csv.gz``, ``.csv.xz`` and ``.csv.bz2`` are accepted too).  See ``shared/reference/highd-format.md``.
+``NN_tracks.csv``; compressed ``.csv.gz``, ``.csv.xz`` and ``.csv.bz2`` are accepted too), with the columns
+highD publishes with the dataset.
 
 The reader validates every file and converts all vehicles into the project's road
 frame (docs/architecture.md):

@@ -268,7 +268,8 @@ def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
                       maxSpeedLat=f"{t.max_speed_lat_mps:.2f}",
                       # Less eager overtaking than SUMO's default: highD has ~0.12 lane
                       # changes per vehicle-km.
-                      lcKeepRight=f"{cfg.lc_keep_right:.2f}", lcSpeedGain=f"{cfg.truck_lc_speed_gain if truck else cfg.car_lc_speed_gain:.2f}")
+                      lcKeepRight=f"{cfg.lc_keep_right:.2f}",
+                      lcSpeedGain=f"{cfg.truck_lc_speed_gain if truck else cfg.car_lc_speed_gain:.2f}")
     for cls, dist in (("Car", "cars"), ("Truck", "trucks")):
         members = [t for t in types if t.vehicle_class == cls]
         if members:

@@ -55,9 +55,9 @@ API_KEY = "contract-test-key"
 @pytest.fixture(scope="module")
 def kb_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A knowledge base built from the retrieval tests' synthetic recording (lane changes included)."""
-    from training.kb import build_knowledge_base
     from sim.data.highd import read_recording
     from tests.synth_recording import write_synthetic_recording
+    from training.kb import build_knowledge_base
 
     root = tmp_path_factory.mktemp("contract")
     rec = read_recording(write_synthetic_recording(root / "rec"), 1)

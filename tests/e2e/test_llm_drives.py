@@ -22,15 +22,15 @@ import pytest
 
 from client.http import HighwayClient
 from client.models import Action, CacheStatus, PlanSource
-from service.retrieval.windows import MANEUVER_CODES, WindowConfig
-from training.windows import build_windows_many, observation_at
 from service.llm.tuned import DEFAULT_ADAPTER_NAME, DEFAULT_JUDGE_NAME
+from service.retrieval.windows import MANEUVER_CODES, WindowConfig
 from sim.data.highd import read_folder
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
 from sim.episode import EpisodeConfig
 from sim.experiment.modes import Mode
 from sim.experiment.runner import ExperimentConfig, run_experiment
 from tests.e2e.service import running_service
+from training.windows import build_windows_many, observation_at
 
 #: What /readyz and every llm block name: the planner adapter, then the judge.
 ADAPTERS = f"{DEFAULT_ADAPTER_NAME.removesuffix('.gguf')}+{DEFAULT_JUDGE_NAME.removesuffix('.gguf')}"

@@ -30,7 +30,7 @@ def test_32_clients_for_10_s_without_a_failure(kb_dir: Path, tmp_path: Path) -> 
     print(p.stdout)
     assert out.exists(), f"bench/load.py exited {p.returncode}: {p.stdout[-2000:]}\n{p.stderr[-3000:]}"
     figures = json.loads(out.read_text())
-    loaded = figures["loaded"]
+    (loaded,) = figures["loaded"]  # one loaded phase per --clients count
     count("load requests sent", loaded["requests"] + figures["baseline"]["requests"])
     count("load requests failed", loaded["failed"] + figures["baseline"]["failed"])
     note(f"load, {CLIENTS} clients for {loaded['duration_s']:.0f} s",

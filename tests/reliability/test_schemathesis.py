@@ -19,8 +19,8 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from schemathesis import GenerationMode, checks
 
-from tests.reliability.counts import count
 from tests.reliability.conftest import REDIS_6379_URL
+from tests.reliability.counts import count
 
 pytestmark = pytest.mark.slow
 

@@ -149,8 +149,8 @@ def kb_recording() -> Recording:
 def kb_dir(kb_recording: Recording, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real knowledge base (FAISS indexes + metadata) saved in a session folder."""
     from service.retrieval.kb import KBConfig
-    from training.kb import build_knowledge_base
     from service.retrieval.windows import WindowConfig
+    from training.kb import build_knowledge_base
 
     kb = build_knowledge_base([kb_recording], KBConfig(window=WindowConfig(stride_frames=5)), progress=False)
     return kb.save(tmp_path_factory.mktemp("kb") / "kb")

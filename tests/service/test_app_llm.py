@@ -55,5 +55,6 @@ def test_plan_and_safety_with_the_local_llm(llm_client: TestClient, example_body
     metrics = llm_client.get("/metrics").text
     assert 'highwayllm_llm_calls_total{backend="local",endpoint="/plan"} 1.0' in metrics
     assert 'highwayllm_llm_calls_total{backend="local",endpoint="/safety-check"} 1.0' in metrics
-    prompt_tokens = f'highwayllm_llm_tokens_total{{endpoint="/plan",kind="prompt"}} {float(plan["llm"]["prompt_tokens"])}'
+    prompt_tokens = (f'highwayllm_llm_tokens_total{{endpoint="/plan",kind="prompt"}} '
+                     f'{float(plan["llm"]["prompt_tokens"])}')
     assert prompt_tokens in metrics

@@ -10,9 +10,9 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from client.models import Action, Observation
 from service.app import create_app
-from tests.service.conftest import Body, MakeSettings
 from service.deps import Services, get_services
-from service.llm.base import LLMTimeoutError, LLMTask
+from service.llm.base import LLMTask, LLMTimeoutError
+from tests.service.conftest import Body, MakeSettings
 
 
 def samples(client: TestClient) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:

@@ -10,9 +10,9 @@ import httpx
 import pytest
 
 from service.app import create_app
-from tests.service.conftest import Body, MakeSettings
 from service.deps import WorkerPool, get_services
 from service.errors import Unavailable
+from tests.service.conftest import Body, MakeSettings
 
 
 async def test_runs_off_the_event_loop_thread() -> None:

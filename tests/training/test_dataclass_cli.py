@@ -6,8 +6,8 @@ import argparse
 
 import pytest
 
-from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args, field_docs
 from training.config import DQNConfig
+from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args, field_docs
 
 
 def test_every_dqn_field_has_a_docstring() -> None:

@@ -9,12 +9,12 @@ import pytest
 import torch
 
 from service.policy import load_policy
-from training.config import DQNConfig
-from training.dqn import linear_epsilon, train_dqn
-from training.env import HighwayEnv
 from service.policy.network import QNetwork
 from sim.episode import EpisodeConfig
 from sim.scenes import dense_traffic_specs
+from training.config import DQNConfig
+from training.dqn import linear_epsilon, train_dqn
+from training.env import HighwayEnv
 
 from .conftest import SceneFactory
 

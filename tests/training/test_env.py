@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from client.models import ACTION_ORDER, Action, Observation
-from training.config import RewardConfig
 from service.policy.encoding import OBS_DIM, encode
-from training.env import HighwayEnv, reward_terms
 from sim.collisions import Collision, CollisionKind
 from sim.episode import EpisodeConfig
 from sim.scenes import TrackSpec
+from training.config import RewardConfig
+from training.env import HighwayEnv, reward_terms
 
 from .conftest import LANE_Y, SceneFactory
 

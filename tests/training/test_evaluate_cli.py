@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 from service.policy import load_policy
-from training import policy_cli
-from training.evaluate import evaluate, summary
 from sim.episode import EpisodeConfig
 from sim.scenes import dense_traffic_specs, write_scene
+from training import policy_cli
+from training.evaluate import evaluate, summary
 
 from .conftest import SceneFactory
 

@@ -14,9 +14,9 @@ import shutil
 import time
 from pathlib import Path
 
+from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args
 from training.finetune.data import DataConfig
 from training.finetune.train import TrainConfig
-from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args
 
 log = logging.getLogger(__name__)
 
@@ -90,11 +90,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _train_llm(args: argparse.Namespace) -> int:
     from service.llm.tuned import ADAPTER_DIR, DEFAULT_ADAPTER_NAME
+    from sim.data.highd import read_folder
+    from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS
     from training.finetune.data import build_examples, save_examples
     from training.finetune.export import export_gguf_adapter
     from training.finetune.train import train_lora
-    from sim.data.highd import read_folder
-    from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS
 
     data_cfg = dataclass_from_args(DataConfig, args)
     train_cfg = dataclass_from_args(TrainConfig, args)
@@ -144,11 +144,11 @@ def _labels(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from training.finetune.judge_data import build_windows, statistics, write_jsonl
     from sim.data.highd import read_folder
     from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS
     from sim.episode import EpisodeConfig
     from sim.labels import LabelRule
+    from training.finetune.judge_data import build_windows, statistics, write_jsonl
 
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")

@@ -57,9 +57,13 @@ from tqdm import tqdm
 from client.models import ACTION_ORDER, Action, Observation, Slot
 from service.llm.base import ChatMessage, LLMTask
 from service.llm.prompt_styles import PROMPT_STYLE_NAMES, plan_spec, prompt_style, safety_spec
-from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from service.llm.schema import (
-    DM_MAX_DIGITS, DM_REASON_MAX_CHARS, PLAN_DM, PLAN_POSITION_KEYS, PLAN_REASON_MAX_CHARS, SAFETY_REASON_MAX_CHARS,
+    DM_MAX_DIGITS,
+    DM_REASON_MAX_CHARS,
+    PLAN_DM,
+    PLAN_POSITION_KEYS,
+    PLAN_REASON_MAX_CHARS,
+    SAFETY_REASON_MAX_CHARS,
     to_dm,
 )
 from service.llm.template import clean_text, render
@@ -67,6 +71,7 @@ from service.planner.config import PlannerConfig
 from service.planner.fallback import fallback_plan
 from service.planner.validation import validate_waypoints
 from service.retrieval.windows import MANEUVER_CODES, WindowConfig, Windows
+from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 from training.windows import build_windows_many, observation_at
 
 if TYPE_CHECKING:
@@ -299,7 +304,8 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
         safety: list[Example] = []
         for i in safety_idx:
             obs = _observation(windows, int(i), folds)
-            safety.append(Example(task=LLMTask.SAFETY, messages=safety_fn(obs, action), answer=safety_answer(obs, action),
+            safety.append(Example(task=LLMTask.SAFETY, messages=safety_fn(obs, action),
+                                  answer=safety_answer(obs, action),
                                   maneuver=action, source=windows.source(int(i))))
         plan: list[Example] = []
         rejected = 0

@@ -30,9 +30,9 @@ from tqdm import tqdm
 from client.models import Action, Observation
 from service.llm.base import LLMTask
 from service.llm.prompt_styles import safety_spec
-from service.scene import TARGET_LANE_SLOTS
 from service.llm.schema import JUDGE, Verdict
 from service.llm.template import render
+from service.scene import TARGET_LANE_SLOTS
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.labels import LabelRule, Proposer, label_episode, recorded_driver

@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from training.finetune.data import Example
 from service.llm.schema import template_values
 from service.llm.template import answer_token_ids
+from training.finetune.data import Example
 
 log = logging.getLogger(__name__)
 

@@ -10,7 +10,11 @@ from client.models import Action, Slot
 from service.llm import LLMConfig, create_backend
 from service.llm.base import LLMMalformedError, LLMTask
 from service.llm.prompts import (
-    PLAN_ROLE, plan_messages, plan_system_message, safety_messages, to_absolute,
+    PLAN_ROLE,
+    plan_messages,
+    plan_system_message,
+    safety_messages,
+    to_absolute,
 )
 from service.llm.schema import GBNF, PLAN_POSITION_KEYS, TOOLS, parse_plan_answer, parse_safety_answer
 from tests.service.llm.helpers import car, neighbour, obs

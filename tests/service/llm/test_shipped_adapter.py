@@ -12,12 +12,12 @@ pytestmark = [pytest.mark.llm, pytest.mark.slow]
 
 def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     from service.llm.config import LLMConfig
-    from service.llm.tuned import TunedLocalBackend, adapter_prompt_style, default_adapter_path
     from service.llm.prompt_styles import prompt_style
     from service.llm.schema import parse_safety_answer
-    from training.windows import observation_at
+    from service.llm.tuned import TunedLocalBackend, adapter_prompt_style, default_adapter_path
     from sim.data.highd import read_recording
     from sim.data.sample import sample_recordings
+    from training.windows import observation_at
 
     path = default_adapter_path()
     assert path.stat().st_size < 8_000_000  # an adapter, not a copy of the base model

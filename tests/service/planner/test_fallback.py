@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from client.models import Action, Slot
 from service.planner.config import PlannerConfig
 from service.planner.fallback import fallback_plan, min_jerk_offsets, neighbour_weights, project_to_limits
-from service.planner.validation import validate_waypoints, implied_accels
+from service.planner.validation import implied_accels, validate_waypoints
 from tests.service.llm.helpers import MARKINGS, car, neighbour, obs
-
-import numpy as np
 
 CFG = PlannerConfig()
 

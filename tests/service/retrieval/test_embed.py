@@ -17,7 +17,7 @@ def test_description_says_what_the_features_say(synth_rec) -> None:
     w = build_windows(synth_rec, WindowConfig(stride_frames=25))
     texts = describe_many(w.raw)
     assert len(texts) == len(w)
-    i = int(np.flatnonzero((w.vehicle_id == 4))[0])  # the truck, in the right lane of three
+    i = int(np.flatnonzero(w.vehicle_id == 4)[0])  # the truck, in the right lane of three
     t = texts[i]
     assert t.startswith("A truck in lane 3 of 3") and "No lane to the right." in t
     j = int(np.flatnonzero(w.raw[:, col("preceding_present")] == 1)[0])

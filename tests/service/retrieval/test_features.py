@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from client.models import RADAR_RANGE_M, EgoState, LaneGeometry, Observation, Slot, SurroundingVehicle
-from service.retrieval.features import FEATURE_DIM, FEATURE_NAMES, FLAG_FEATURES, FLAG_SCALE, Normaliser, \
-    col, from_observation
+from service.retrieval.features import (
+    FEATURE_DIM,
+    FEATURE_NAMES,
+    FLAG_FEATURES,
+    FLAG_SCALE,
+    Normaliser,
+    col,
+    from_observation,
+)
 from service.retrieval.windows import WindowConfig
 from training.windows import build_windows, observation_at
 

@@ -6,8 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sim.data.derive import (derive_tracks, derive_tracks_meta, driving_lane_ids, lane_change_events,
-                             lane_ids)
+from sim.data.derive import derive_tracks, derive_tracks_meta, driving_lane_ids, lane_change_events, lane_ids
 
 # Three lanes each way, highD-style markings: upper lanes 2,3,4, median 5, lower 6,7,8.
 UPPER = np.array([8.0, 11.75, 15.5, 19.25])

@@ -9,12 +9,12 @@ import pytest
 
 from client.models import ACTION_ORDER, Action
 from service.llm.base import LLMTask
-from training.finetune.data import DataConfig, build_examples, load_examples, save_examples
 from service.llm.prompt_styles import prompt_style
 from service.llm.prompts import to_absolute
 from service.llm.schema import GBNF, parse_plan_answer, parse_safety_answer
 from service.planner.config import PlannerConfig
 from service.planner.validation import validate_waypoints
+from training.finetune.data import DataConfig, build_examples, load_examples, save_examples
 from training.windows import observation_at
 
 
@@ -160,7 +160,7 @@ def test_guided_examples_carry_the_deterministic_plan(train_recordings) -> None:
     assert len(plans) == 6
     for e in plans:
         rec_id, vid, frame = (int(v) for v in e.source.split("/"))
-        obs = observation_at(recs[rec_id], vid, frame)
+        observation_at(recs[rec_id], vid, frame)  # the source names a real window (raises otherwise)
         user = e.messages[1]["content"]
         assert user.startswith(f"cmd {e.maneuver.value}.") and " ref " in user and "ref none" not in user
         ref = user.rsplit(" ref ", 1)[1].rstrip(".").split(" ")
@@ -171,8 +171,8 @@ def test_guided_examples_carry_the_deterministic_plan(train_recordings) -> None:
 def test_safety_lane_changes_are_decision_windows(train_recordings) -> None:
     """Lane-change safety examples are the first window of their maneuver (vehicle's previous window
     was another maneuver or absent), not windows where the lateral motion already shows it."""
-    from training.finetune.data import decision_windows
     from service.retrieval.windows import WindowConfig
+    from training.finetune.data import decision_windows
     from training.windows import build_windows_many
 
     examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=0, safety_per_maneuver=5,
@@ -194,9 +194,9 @@ def test_safety_lane_changes_are_decision_windows(train_recordings) -> None:
 def test_fast_examples_are_decimetres_tokenised_as_the_decoder_writes_them(train_recordings) -> None:
     """The fast style's /plan target: the human's offsets [dm] in the positions_dm template, a
     short reason, and training ids equal to what the jump-forward decoder produces."""
-    from training.finetune.train import encode
     from service.llm.schema import DM_TEMPLATE, PLAN_DM, dm_values, parse_dm_answer
     from service.llm.template import answer_token_ids
+    from training.finetune.train import encode
 
     examples, _ = build_examples(train_recordings, DataConfig(plan_per_maneuver=2, safety_per_maneuver=0,
                                                               prompt_style="fast"), progress=False)

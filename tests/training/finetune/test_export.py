@@ -65,9 +65,10 @@ def test_export_layout(tmp_path) -> None:
     src = "base_model.model.model.layers.29"
     np.testing.assert_array_equal(np.asarray(a.data).reshape(4, 1536), state[f"{src}.mlp.down_proj.lora_A.weight"])
     q_b = np.asarray(tensors["blk.28.attn_q.weight.lora_b"].data).reshape(576, 4)
-    np.testing.assert_array_equal(q_b, llama_permute(state["base_model.model.model.layers.28.self_attn.q_proj.lora_B.weight"], 9))
+    layer = "base_model.model.model.layers.28.self_attn"
+    np.testing.assert_array_equal(q_b, llama_permute(state[f"{layer}.q_proj.lora_B.weight"], 9))
     k_b = np.asarray(tensors["blk.28.attn_k.weight.lora_b"].data).reshape(192, 4)
-    np.testing.assert_array_equal(k_b, llama_permute(state["base_model.model.model.layers.28.self_attn.k_proj.lora_B.weight"], 3))
+    np.testing.assert_array_equal(k_b, llama_permute(state[f"{layer}.k_proj.lora_B.weight"], 3))
 
 
 def test_export_refuses_a_folder_without_adapter(tmp_path) -> None:

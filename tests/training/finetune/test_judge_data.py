@@ -5,13 +5,18 @@ from __future__ import annotations
 from pathlib import Path
 
 from client.models import Action
-from training.finetune.judge_data import (
-    build_windows, judge_examples, observation_of, read_jsonl, statistics, write_jsonl,
-)
 from service.llm.prompt_styles import safety_spec
 from service.llm.schema import Verdict, parse_judge_answer
 from sim.episode import EpisodeConfig
 from sim.scenes import LOWER_MARKINGS_3, TrackSpec, build_scene
+from training.finetune.judge_data import (
+    build_windows,
+    judge_examples,
+    observation_of,
+    read_jsonl,
+    statistics,
+    write_jsonl,
+)
 
 LEFT, MIDDLE, RIGHT = [(a + b) / 2 for a, b in zip(LOWER_MARKINGS_3, LOWER_MARKINGS_3[1:])]
 

@@ -3,9 +3,8 @@ offline through the local backend with the same effect transformers measures."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -76,10 +75,10 @@ def test_training_changes_the_adapter(tiny_run) -> None:
 
 def test_gguf_adapter_loads_offline_and_agrees_with_transformers(tiny_run) -> None:
     from service.llm.config import LLMConfig
-    from service.llm.tuned import TunedLocalBackend
-    from training.finetune.export import export_gguf_adapter
     from service.llm.local import LocalBackend
     from service.llm.schema import parse_safety_answer
+    from service.llm.tuned import TunedLocalBackend
+    from training.finetune.export import export_gguf_adapter
 
     out, result, p_ids, a_ids = tiny_run
     gguf_path = export_gguf_adapter(out, out / "adapter.gguf")

@@ -184,7 +184,7 @@ class Settings(BaseSettings):
         if parts.scheme not in ("redis", "rediss"):
             raise ValueError(f"redis_url {shown!r} must start with redis://, rediss:// or unix://")
         try:
-            parts.port  # raises ValueError for a non-numeric or out-of-range port
+            _ = parts.port  # raises ValueError for a non-numeric or out-of-range port
         except ValueError as exc:
             raise ValueError(f"redis_url {shown!r} has a bad port") from exc
         if not parts.hostname:

@@ -34,6 +34,13 @@ class CollisionKind(str, Enum):
     SIDE_SWIPE = "side_swipe"  # side-to-side contact
     OFF_ROAD = "off_road"  # the ego leaves the carriageway
 
+    @property
+    def at_fault(self) -> bool:
+        """Whether the ego is to blame: every kind but ``rear_ended``.  Replayed vehicles do not
+        react, so a replayed car running into the ego from behind is not the ego's fault; counting
+        every side swipe against the ego is the conservative choice for a policy's claim."""
+        return self is not CollisionKind.REAR_ENDED
+
 
 @dataclass(frozen=True)
 class Collision:

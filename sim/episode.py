@@ -48,7 +48,7 @@ from sim.control.idm import IDMParams, idm_acceleration
 from sim.control.pid import PID, PIDGains
 from sim.control.waypoints import WaypointTracker, WaypointTrackerParams
 from sim.data.highd import Recording
-from sim.metrics import EpisodeMetrics
+from sim.metrics import EpisodeMetrics, MetricsAccumulator
 from sim.sensors import lane_of, nearest_lane, neighbour_indices, observe
 from sim.vehicle import VehicleLimits, VehicleState, step
 from sim.world import Replay, Traffic, traffic_index
@@ -184,13 +184,8 @@ class Episode:
 
         self._x0_m = self.ego.x_m
         self._collisions: list[Collision] = []
-        self._sum_vx = 0.0
+        self._acc = MetricsAccumulator()
         self._lane_changes = 0
-        self._min_ttc_s = INF
-        self._min_thw_s = INF
-        self._peak_ay = 0.0
-        self._peak_ax = 0.0
-        self._peak_jerk = 0.0
         self._decisions = 0
         self._invalid = 0
         self._trace = _Trace() if config.record_trace else None
@@ -212,6 +207,7 @@ class Episode:
         other._pid = copy.copy(self._pid)
         other._detector = self._detector.copy()
         other._collisions = list(self._collisions)
+        other._acc = self._acc.copy()
         other.plans = list(self.plans)
         other._trace = None
         return other
@@ -417,19 +413,9 @@ class Episode:
                     ttc = gap / closing
                 if ego.vx_mps > 0.0:
                     thw = gap / ego.vx_mps
-        self._sum_vx += ego.vx_mps
-        if ttc < self._min_ttc_s:
-            self._min_ttc_s = ttc
-        if thw < self._min_thw_s:
-            self._min_thw_s = thw
-        if abs(ego.ax_mps2) > self._peak_ax:
-            self._peak_ax = abs(ego.ax_mps2)
-        if abs(ego.ay_mps2) > self._peak_ay:
-            self._peak_ay = abs(ego.ay_mps2)
-        if self.tick > 1:  # the first step's "previous" acceleration is the recorded one
-            jerk = max(abs(ego.ax_mps2 - prev_ax), abs(ego.ay_mps2 - prev_ay)) / dt
-            if jerk > self._peak_jerk:
-                self._peak_jerk = jerk
+        # the first step's "previous" acceleration is the recorded one: no jerk of the ego's own
+        jerk = max(abs(ego.ax_mps2 - prev_ax), abs(ego.ay_mps2 - prev_ay)) / dt if self.tick > 1 else None
+        self._acc.tick(ego.vx_mps, ego.ax_mps2, ego.ay_mps2, ttc, thw, jerk)
         if self._trace is not None:
             self._trace.add(self.time_s, ego, self.target_lane)
         # termination
@@ -448,14 +434,16 @@ class Episode:
     # ------------------------------------------------------------------ results
     def metrics(self) -> EpisodeMetrics:
         """Metrics so far (final once ``done``)."""
+        acc = self._acc
         return EpisodeMetrics(
             recording_id=self.recording_id, ego_id=self.ego_id, termination=self.termination,
             duration_s=self.time_s, distance_m=self.ego.x_m - self._x0_m,
-            mean_speed_kmh=(self._sum_vx / self.tick if self.tick else self.ego.vx_mps) * 3.6,
+            mean_speed_kmh=(acc.sum_vx / self.tick if self.tick else self.ego.vx_mps) * 3.6,
             collisions=tuple(self._collisions), lane_changes=self._lane_changes,
-            min_ttc_s=self._min_ttc_s, min_thw_s=self._min_thw_s, peak_abs_ay_mps2=self._peak_ay,
-            peak_abs_ax_mps2=self._peak_ax, peak_jerk_mps3=self._peak_jerk, decisions=self._decisions,
-            invalid_actions=self._invalid, ticks=self.tick)
+            min_ttc_s=acc.min_ttc_s, min_thw_s=acc.min_thw_s, peak_abs_ay_mps2=acc.peak_ay,
+            peak_abs_ax_mps2=acc.peak_ax, peak_jerk_mps3=acc.peak_jerk, decisions=self._decisions,
+            invalid_actions=self._invalid, ticks=self.tick, near_misses=acc.near_misses,
+            hard_brakes=acc.hard_brakes)
 
     def trace(self) -> dict[str, np.ndarray]:
         """Per-tick ego trace (t_s, x_m, y_m, vx_mps, vy_mps, ax_mps2, ay_mps2, target_lane)."""

@@ -39,21 +39,18 @@ import numpy as np
 
 from client.models import ACTION_ORDER, Action, Observation
 from service.policy.encoding import OBS_DIM, action_mask, encode
+from sim.collisions import CollisionKind
 from sim.data.highd import Recording
 from sim.episode import DecisionOutcome, Episode, EpisodeConfig
 from training.config import RewardConfig
 
 log = logging.getLogger(__name__)
 
-#: Collision kinds the ego is at fault for (replay mode: replayed cars do not react).
-EGO_AT_FAULT_KINDS: frozenset[str] = frozenset({"ego_rear_end", "side_swipe", "off_road"})
-
-
 def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig) -> dict[str, float]:
     """The reward of one decision period, term by term (their sum is the reward)."""
     kinds = [c.kind for c in outcome.collisions]
-    at_fault = any(k in EGO_AT_FAULT_KINDS for k in kinds)
-    rear_ended = (not at_fault) and any(k == "rear_ended" for k in kinds)
+    at_fault = any(k.at_fault for k in kinds)
+    rear_ended = (not at_fault) and any(k is CollisionKind.REAR_ENDED for k in kinds)
     thw = outcome.min_thw_s
     ttc = outcome.min_ttc_s
     return {
@@ -155,7 +152,7 @@ class HighwayEnv:
                 "return": self._ret, "length": float(self._len),
                 "mean_speed_mps": self._speed_sum / max(self._len, 1),
                 "collision": float(bool(kinds)),
-                "at_fault": float(any(k in EGO_AT_FAULT_KINDS for k in kinds)),
+                "at_fault": float(any(k.at_fault for k in kinds)),
                 "lane_changes": float(self._lane_changes),
             }
             info["termination"] = outcome.termination

@@ -30,10 +30,6 @@ from sim.metrics import AggregateMetrics, EpisodeMetrics, Stat, aggregate
 
 log = logging.getLogger(__name__)
 
-EGO_AT_FAULT: tuple[CollisionKind, ...] = (CollisionKind.EGO_REAR_END, CollisionKind.SIDE_SWIPE,
-                                           CollisionKind.OFF_ROAD)
-"""Collision kinds counted as the ego's fault."""
-
 ActionFn = Callable[[Observation], Action]
 
 
@@ -48,7 +44,7 @@ class PolicyReport:
 
     @property
     def at_fault_per_episode(self) -> Stat:
-        return Stat.of([float(sum(m.collisions_by_kind[k] for k in EGO_AT_FAULT)) for m in self.episodes])
+        return self.aggregate.stats["at_fault_collisions"]
 
 
 @dataclass(frozen=True)
@@ -150,6 +146,9 @@ def summary(report: EvaluationReport) -> dict[str, dict[str, object]]:
             "collisions_per_episode": _stat(a.stats["n_collisions"]),
             "collisions_by_kind_per_episode": {k.value: _stat(s) for k, s in a.collisions_by_kind.items()},
             "episodes_with_collision": a.episodes_with_collision,
+            "distance_km": a.distance_km, "hours": a.hours,
+            "per_100km": {k: r.as_dict() for k, r in a.per_100km.items()},
+            "per_hour": {k: r.as_dict() for k, r in a.per_hour.items()},
             "mean_speed_kmh": _stat(a.stats["mean_speed_kmh"]),
             "lane_changes_per_episode": _stat(a.stats["lane_changes"]),
             "min_ttc_s": _stat(a.stats["min_ttc_s"]),
@@ -162,8 +161,8 @@ def summary(report: EvaluationReport) -> dict[str, dict[str, object]]:
     return out
 
 
-def _stat(s: Stat) -> dict[str, float | int]:
-    return {"mean": s.mean, "std": s.std, "n": s.n}
+def _stat(s: Stat) -> dict[str, float]:
+    return s.as_dict()
 
 
 def write_json(report: EvaluationReport, path: Path) -> Path:
@@ -181,7 +180,7 @@ def print_table(report: EvaluationReport) -> None:
 
     kinds = list(CollisionKind)
     t = Table(title=f"{len(report.pairs)} episodes on recordings {list(report.recordings)}, seed {report.seed}: "
-                    "per episode, mean (± std)")
+                    "per episode, mean (± std); per 100 km, rate [exact 95 % Poisson interval]")
     t.add_column("policy")
     t.add_column("at-fault coll./ep", justify="right")
     for k in kinds:
@@ -189,14 +188,20 @@ def print_table(report: EvaluationReport) -> None:
     t.add_column("eps with coll.", justify="right")
     t.add_column("mean v [km/h]", justify="right")
     t.add_column("lane changes/ep", justify="right")
+    t.add_column("km", justify="right")
+    t.add_column("at-fault /100 km", justify="right")
+    t.add_column("rear-ended /100 km", justify="right")
+    t.add_column("near misses /100 km", justify="right")
     for name, pr in report.policies.items():
         a = pr.aggregate
         v, lc = a.stats["mean_speed_kmh"], a.stats["lane_changes"]
         t.add_row(name, f"{pr.at_fault_per_episode.mean:.3f}",
                   *(f"{a.collisions_by_kind[k].mean:.3f}" for k in kinds),
                   f"{a.episodes_with_collision}/{a.episodes}", f"{v.mean:.1f} ± {v.std:.1f}",
-                  f"{lc.mean:.2f} ± {lc.std:.2f}")
-    console = Console(width=160)  # the table must not wrap into unreadable cells
+                  f"{lc.mean:.2f} ± {lc.std:.2f}", f"{a.distance_km:.0f}", str(a.per_100km["at_fault_collisions"]),
+                  str(a.per_100km["rear_ended_by_replay"]), str(a.per_100km["near_misses"]))
+    console = Console(width=220)  # the table must not wrap into unreadable cells
     console.print(t)
     console.print(f"DQN checkpoint: {report.model_version}; ego-at-fault = "
-                  f"{', '.join(k.value for k in EGO_AT_FAULT)}")
+                  f"{', '.join(k.value for k in CollisionKind if k.at_fault)}; near miss = TTC to the leader "
+                  "< 1.5 s (onsets)")

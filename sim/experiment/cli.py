@@ -106,9 +106,9 @@ def _run(args: argparse.Namespace) -> int:
         table.add_row(*(escape(c) for c in row))
     console.print(table)
     for s in summaries:
-        if s.rates:
+        if s.shares:
             console.print(f"{s.mode.paper_label}: " + ", ".join(
-                f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in s.rates.items()))
+                f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in s.shares.items()))
     report = write_report(results, summaries, recordings, args.out, figures=not args.no_figures,
                           meta={"service_url": args.service_url, "llm": llm, "seed": args.seed,
                                 "modes": [m.value for m in modes if isinstance(m, Mode)]})

@@ -16,6 +16,7 @@ from sim.data.highd import Recording
 from sim.experiment.modes import Mode
 from sim.experiment.runner import EpisodeResult, PlanFrame
 from sim.experiment.table import ModeSummary, table_rows
+from sim.metrics import Rate
 
 #: Frames in the lane-change strip (the paper shows six).
 STRIP_FRAMES = 6
@@ -28,8 +29,8 @@ def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def plot_mode_charts(summaries: list[ModeSummary], path: Path) -> Path:
-    """Bars per mode: ego-at-fault collisions and rear-endings per episode, mean velocity,
-    and service time per decision (with standard deviations)."""
+    """Bars per mode: ego-at-fault collisions and rear-endings per 100 km (95 % intervals), mean
+    velocity (± std) and service time per decision."""
     from matplotlib.figure import Figure
 
     labels = [s.mode.paper_label for s in summaries]
@@ -38,27 +39,28 @@ def plot_mode_charts(summaries: list[ModeSummary], path: Path) -> Path:
     a1, a2, a3 = fig.subplots(1, 3)
     w = 0.38
 
-    def err(stats: list[dict[str, float]]) -> list[list[float]]:
-        # Counts cannot go below zero: clip the lower whisker there.
-        return [[min(st["mean"], st["std"]) for st in stats], [st["std"] for st in stats]]
+    def err(rates: list[Rate]) -> list[list[float]]:
+        cis = [r.ci() for r in rates]
+        return [[r.value - lo for r, (lo, _) in zip(rates, cis)], [hi - r.value for r, (_, hi) in zip(rates, cis)]]
 
-    fault = [s.collisions["ego_at_fault"] for s in summaries]
-    rear = [s.collisions["rear_ended"] for s in summaries]
-    a1.bar(x - w / 2, [st["mean"] for st in fault], w, yerr=err(fault), label="ego at fault", color="tab:red")
-    a1.bar(x + w / 2, [st["mean"] for st in rear], w, yerr=err(rear), label="rear-ended", color="tab:gray")
-    a1.set_ylabel("collisions / episode")
+    fault = [s.metrics.per_100km["at_fault_collisions"] for s in summaries]
+    rear = [s.metrics.per_100km["rear_ended_by_replay"] for s in summaries]
+    a1.bar(x - w / 2, [r.value for r in fault], w, yerr=err(fault), label="ego at fault", color="tab:red")
+    a1.bar(x + w / 2, [r.value for r in rear], w, yerr=err(rear), label="rear-ended", color="tab:gray")
+    a1.set_ylabel("collisions / 100 km (95% CI)")
     a1.legend(fontsize=8)
-    a2.bar(x, [s.velocity_kmh["mean"] for s in summaries], yerr=[s.velocity_kmh["std"] for s in summaries],
-           color="tab:blue")
+    speed = [s.metrics.stats["mean_speed_kmh"] for s in summaries]
+    a2.bar(x, [v.mean for v in speed], yerr=[v.std for v in speed], color="tab:blue")
     a2.set_ylim(0, None)
     a2.set_ylabel("mean velocity [km/h]")
-    lat = [s.decision_latency_s["p50"] * 1e3 if s.mode.uses_service else 0.0 for s in summaries]
+    lat = [s.decision_latency_s.median * 1e3 if s.mode.uses_service else 0.0 for s in summaries]
     a3.bar(x, lat, color="tab:green")
     a3.set_yscale("symlog", linthresh=1.0)
     a3.set_ylabel("service time / decision, p50 [ms]")
     for a in (a1, a2, a3):
         a.set_xticks(x, labels, rotation=20, ha="right", fontsize=8)
-    fig.suptitle(f"per mode, N = {summaries[0].n_episodes} episodes each (bars: mean, whiskers: std)")
+    fig.suptitle(f"per mode, N = {summaries[0].n_episodes} episodes each (collisions: rate with its exact "
+                 "Poisson interval; velocity: mean ± std over episodes)")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
@@ -106,13 +108,16 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
         "depend on machine speed; inference time is the wall-clock latency the client saw per decision "
         "(sum of its service calls). Collisions are split: *ego at fault* (the ego hits the vehicle ahead, "
         "side-swipes, or leaves the road) and *rear-ended* (a replayed vehicle, which cannot react, runs "
-        "into the ego). Values are mean ± standard deviation over episodes; the paper's figures in brackets.\n",
+        "into the ego). Values are mean ± standard deviation over episodes; the paper's figures in brackets. "
+        "Rates are events per 100 km (or per hour) driven, summed over the mode's episodes, with Garwood's exact "
+        "95 % Poisson interval: unlike per-episode counts they do not depend on episode length, and an "
+        "episode that stops at its first collision still contributes the distance it drove.\n",
         "## Table I\n",
         _markdown_table(header, rows) + "\n",
     ]
     rate_rows = [[s.mode.paper_label, ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
-                                                  for k, v in s.rates.items())]
-                 for s in summaries if s.rates]
+                                                  for k, v in s.shares.items())]
+                 for s in summaries if s.shares]
     if rate_rows:
         md += ["## LLM validity and fallback\n",
                "`llm_valid_share`: share of /plan answers that came from the LLM and passed validation; "
@@ -122,7 +127,7 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
                "`lane_changes_allowed_share`: those that ran (the LLM agreed and, where it is on, the gap "
                "rule passed).\n",
                _markdown_table(["mode", "rates"], rate_rows) + "\n"]
-    endpoint_rows = [[s.mode.paper_label, e, f"{v['p50']:.2f}", f"{v['p95']:.2f}", str(v["n"])]
+    endpoint_rows = [[s.mode.paper_label, e, f"{v.median:.2f}", f"{v.p95:.2f}", str(v.n)]
                      for s in summaries for e, v in s.endpoint_latency_ms.items()]
     if endpoint_rows:
         md += ["## Per-call latency [ms] (client-seen)\n",

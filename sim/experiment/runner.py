@@ -20,6 +20,7 @@ from client.models import Action
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.experiment.modes import CallRecord, Driver, Mode, baseline_driver, service_driver
+from sim.metrics import EpisodeMetrics
 
 if TYPE_CHECKING:
     from sim.render import Renderer
@@ -60,9 +61,9 @@ class EpisodeResult:
     mode: Mode
     recording_id: int
     ego_id: int
-    metrics: dict[str, object]
-    decision_latency_ms: list[float]
-    calls: list[CallRecord]
+    metrics: EpisodeMetrics
+    decision_latency_ms: list[float] = field(default_factory=list)
+    calls: list[CallRecord] = field(default_factory=list)
     plan_frames: list[PlanFrame] = field(default_factory=list)
     gif_frames: list[np.ndarray] = field(default_factory=list)
     episode: Episode | None = None  # kept only for figure episodes
@@ -82,7 +83,7 @@ def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: Renderer
     With a ``renderer`` (``sim.render.Renderer``) a frame is kept at every decision that
     called /plan, and, when ``gif_every_ticks`` > 0, every that many ticks for a GIF.
     """
-    result = EpisodeResult(mode, episode.recording_id, episode.ego_id, {}, [], [])
+    result = EpisodeResult(mode, episode.recording_id, episode.ego_id, episode.metrics())
     recorder = None
     if renderer is not None and gif_every_ticks > 0:
         from sim.render import FrameRecorder
@@ -102,7 +103,7 @@ def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: Renderer
         episode.apply(decision.action, decision.waypoints, on_tick=recorder)
     if recorder is not None:
         result.gif_frames = recorder.frames
-    result.metrics = episode.metrics().as_dict()
+    result.metrics = episode.metrics()  # final
     return result
 
 

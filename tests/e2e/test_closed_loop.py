@@ -41,17 +41,17 @@ def test_every_mode_drives_an_episode_through_the_service(service_url: str) -> N
     assert [r.mode for r in results] == list(Mode)
     for r in results:
         m = r.metrics
-        assert m["decisions"] >= 5, r.mode
-        assert 20.0 < float(m["mean_speed_kmh"]) < 200.0, (r.mode, m["mean_speed_kmh"])  # type: ignore[arg-type]
-        for k, v in m.items():
+        assert m.decisions >= 5, r.mode
+        assert 20.0 < m.mean_speed_kmh < 200.0, (r.mode, m.mean_speed_kmh)
+        for k, v in m.as_dict().items():
             assert not (isinstance(v, float) and math.isnan(v)), (r.mode, k)
         if r.mode.uses_service:
             # Every decision was answered: one /decide per decision, all with a latency.
             decides = [c for c in r.calls if c.endpoint == "decide"]
-            assert len(decides) == m["decisions"] == len(r.decision_latency_ms)
+            assert len(decides) == m.decisions == len(r.decision_latency_ms)
             assert all(c.latency_ms > 0 for c in r.calls)
         if r.mode is Mode.RL_IDM_LLM_SAFETY:
-            assert len([c for c in r.calls if c.endpoint == "safety-check"]) == m["decisions"]
+            assert len([c for c in r.calls if c.endpoint == "safety-check"]) == m.decisions
     summaries = summarise(results)
     assert {s.mode for s in summaries} == set(Mode)
 

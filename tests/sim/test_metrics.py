@@ -8,7 +8,7 @@ import math
 import pytest
 
 from sim.collisions import Collision, CollisionKind
-from sim.metrics import EpisodeMetrics, Stat, aggregate
+from sim.metrics import EpisodeMetrics, MetricsAccumulator, Rate, Stat, aggregate
 
 
 def _m(speed: float, collisions: tuple[Collision, ...] = (), ttc: float = math.inf,
@@ -44,3 +44,37 @@ def test_stat_edge_cases() -> None:
     assert Stat.of([2.0]).std == 0.0
     with pytest.raises(ValueError, match="at least one"):
         aggregate([])
+
+
+def test_only_rear_ended_is_not_the_egos_fault() -> None:
+    assert [k for k in CollisionKind if not k.at_fault] == [CollisionKind.REAR_ENDED]
+
+
+def test_rates_sum_events_over_the_distance_and_time_driven() -> None:
+    hit = (Collision(CollisionKind.SIDE_SWIPE, 7, 3.0), Collision(CollisionKind.REAR_ENDED, 8, 4.0))
+    a = aggregate([_m(100.0), _m(120.0, hit, termination="collision"), _m(110.0)])
+    assert a.distance_km == pytest.approx(0.9) and a.hours == pytest.approx(30.0 / 3600)
+    fault = a.per_100km["at_fault_collisions"]
+    assert fault.events == 1 and fault.value == pytest.approx(1 / 0.009)
+    assert a.per_hour["rear_ended_by_replay"].value == pytest.approx(1 / (30.0 / 3600))
+    assert a.stats["at_fault_collisions"].mean == pytest.approx(1 / 3)
+
+
+@pytest.mark.parametrize("events,low,high", [(0, 0.0, 3.689), (1, 0.0253, 5.572), (10, 4.795, 18.39)])
+def test_poisson_interval_is_garwoods_exact_one(events: int, low: float, high: float) -> None:
+    """Reference values of the exact 95 % interval of a Poisson count (Garwood, 1936)."""
+    lo, hi = Rate(events, 2.0, "100 km").ci()
+    assert (lo * 2.0, hi * 2.0) == pytest.approx((low, high), rel=1e-3, abs=1e-4)
+
+
+def test_near_misses_and_hard_brakes_count_onsets_not_ticks() -> None:
+    acc = MetricsAccumulator()
+    ttcs = [5.0, 1.2, 1.0, 1.4, 3.0, 1.1, math.inf]  # two near misses: ticks 1-3 and tick 5
+    axs = [0.0, -3.5, -4.0, -1.0, -3.2, 0.0, 0.0]  # two hard brakes
+    for ttc, ax in zip(ttcs, axs):
+        acc.tick(20.0, ax, 0.0, ttc, 2.0, None)
+    assert (acc.near_misses, acc.hard_brakes) == (2, 2)
+    assert acc.min_ttc_s == 1.0 and acc.peak_ax == 4.0 and acc.sum_vx == pytest.approx(140.0)
+    copy = acc.copy()
+    copy.tick(20.0, -5.0, 0.0, 0.5, 2.0, None)
+    assert (acc.near_misses, acc.hard_brakes, copy.near_misses, copy.hard_brakes) == (2, 2, 3, 3)

@@ -16,7 +16,8 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from importlib import metadata
 
-from fastapi import Depends, FastAPI
+from fastapi import APIRouter, Depends, FastAPI
+from fastapi.routing import APIRoute
 
 from service.cache import CacheConfig, RetrievalCache
 from service.deps import Services, WorkerPool
@@ -51,6 +52,17 @@ def _version() -> str:
         return metadata.version("highwayllm")
     except metadata.PackageNotFoundError:
         return "0.0.0"
+
+
+def endpoint_paths(*routers: APIRouter) -> list[str]:
+    """The paths of the routers' endpoints; TypeError for a route that is not one (a mount, a
+    websocket): the API key middleware protects paths, and it would be left out."""
+    paths = []
+    for route in (r for router in routers for r in router.routes):
+        if not isinstance(route, APIRoute):
+            raise TypeError(f"{route!r} is not an endpoint (APIRoute): no path to protect")
+        paths.append(route.path)
+    return paths
 
 
 def set_thread_counts(settings: Settings) -> None:
@@ -160,8 +172,7 @@ def create_app(settings: Settings | None = None, *, services: Services | None = 
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
     if app.state.api_key is not None:  # before the body is read or parsed
         app.add_middleware(ApiKeyMiddleware, api_key=app.state.api_key,
-                           protected=[r.path for r in (*decide.router.routes, *plan.router.routes,
-                                                       *safety.router.routes)])
+                           protected=endpoint_paths(decide.router, plan.router, safety.router))
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     install_cors(app, settings.cors_origins)
     return app

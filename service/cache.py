@@ -120,14 +120,17 @@ def _neighbour(row: object, n_future: int) -> Neighbour:
                      state={_text(k, "state key"): _finite(v, f"state {k!r}") for k, v in state.items()})
 
 
-def decode_neighbours(raw: bytes, k: int, n_future: int) -> list[Neighbour]:
+def decode_neighbours(raw: bytes | str, k: int, n_future: int) -> list[Neighbour]:
     """Inverse of :func:`encode_neighbours`; ValueError when the bytes are not such a value for a
     search of ``k`` neighbours with ``n_future`` future positions each.
 
     Nothing read from Redis is trusted: another version of the service, or anyone who can write
     to an unauthenticated Redis, may have put it there.  So the size, the count, the lengths and
     the finiteness of every number are checked, and a deeply nested value is refused.
+    (redis-py types a read as ``bytes | str``; a str, from a client that decodes, is measured in bytes.)
     """
+    if isinstance(raw, str):
+        raw = raw.encode()
     if len(raw) > MAX_ENTRY_BYTES_PER_NEIGHBOUR * max(1, k):
         raise ValueError(f"malformed cache value: {len(raw)} bytes for at most {k} neighbours")
     try:

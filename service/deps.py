@@ -100,7 +100,7 @@ class SharedProbe:
             inflight.add_done_callback(self._finished)
             self._inflight = inflight
         # shield: a caller that goes away does not cancel the probe the others wait for.
-        return await asyncio.shield(inflight)  # type: ignore[no-any-return]
+        return await asyncio.shield(inflight)
 
     def _finished(self, future: asyncio.Future[Any]) -> None:
         if self._inflight is future:
@@ -147,7 +147,8 @@ ServicesDep = Annotated[Services, Depends(get_services)]
 
 async def get_metrics(request: Request) -> Metrics:
     """The app's metrics (they exist before the lifespan runs: /metrics needs no loaded parts)."""
-    return request.app.state.metrics
+    metrics: Metrics = request.app.state.metrics
+    return metrics
 
 
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]

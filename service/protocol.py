@@ -65,7 +65,8 @@ class GuardedHttpToolsProtocol(HttpToolsProtocol):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self.timeout_keep_alive = self.limits.idle_timeout_s
+        # uvicorn types it int (its config's type); it only goes to loop.call_later, which takes a float
+        self.timeout_keep_alive = self.limits.idle_timeout_s  # type: ignore[assignment]
         self._head_bytes = 0  # bytes of the current head so far
         self._tail = b""  # last bytes seen, for a head end split across reads
         self._headers_seen = 0

@@ -26,6 +26,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import NotRequired, TypedDict, Unpack
 
 from client.models import Action, LLMUsage, Observation, PlanSource
 from service.llm.base import LLMBackend, LLMError, LLMTask
@@ -58,6 +59,20 @@ class SafetyOutcome:
     llm: LLMUsage | None
     timings_ms: dict[str, float] = field(default_factory=dict)  # gap, prompt, llm, total
     failed_checks: tuple[str, ...] = ()  # why the LLM's answer was unusable (llm_timeout, schema, ...)
+
+
+class _OutcomeFields(TypedDict):
+    """The fields of a :class:`SafetyOutcome` but its timings (``safety_check``'s ``done`` adds them)."""
+
+    llm_action: Action | None
+    executed_action: Action
+    agreed: bool
+    gap_acceptance_ok: bool
+    fast_path: bool
+    reason: str
+    source: PlanSource
+    llm: LLMUsage | None
+    failed_checks: NotRequired[tuple[str, ...]]
 
 
 def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig) -> GapAcceptance:
@@ -105,9 +120,9 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
     t_total = time.perf_counter()
     timings: dict[str, float] = {}
 
-    def done(**kw: object) -> SafetyOutcome:
+    def done(**kw: Unpack[_OutcomeFields]) -> SafetyOutcome:
         timings["total"] = _ms(t_total)
-        return SafetyOutcome(timings_ms=timings, **kw)  # type: ignore[arg-type]
+        return SafetyOutcome(timings_ms=timings, **kw)
 
     if proposed is Action.LK:
         return done(llm_action=None, executed_action=Action.LK, agreed=True, gap_acceptance_ok=True,

@@ -15,7 +15,7 @@ import os
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = subparsers.add_parser(
         "serve", help="run the planning service (uvicorn)",
         description="Serve the HighwayLLM planning API. Configure it with HIGHWAYLLM_* environment variables "

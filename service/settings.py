@@ -14,7 +14,7 @@ import logging
 import os
 import re
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 from urllib.parse import urlsplit
 
 from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
@@ -279,7 +279,7 @@ def unknown_env_vars(environ: dict[str, str] | None = None) -> list[str]:
 _NOT_SETTINGS = frozenset({"HIGHWAYLLM_NO_INSTALL"})
 
 
-def load_settings(**overrides: object) -> Settings:
+def load_settings(**overrides: Any) -> Settings:
     """Build the settings from the environment (plus overrides), raising ValueError with a clear message.
 
     Unknown ``HIGHWAYLLM_*`` variables are logged as a warning (a typo would otherwise
@@ -288,6 +288,6 @@ def load_settings(**overrides: object) -> Settings:
     for name in unknown_env_vars():
         log.warning("ignoring %s: not a setting of the service", name)
     try:
-        return Settings(**overrides)  # type: ignore[arg-type]
+        return Settings(**overrides)
     except ValidationError as exc:
         raise ValueError(f"invalid settings: {describe_validation_error(exc)}") from exc

@@ -12,7 +12,7 @@ from pathlib import Path
 from service.llm.config import MERGE_WEIGHTS
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("llm", help="the local LLM: build the merged fine-tuned model")
     lsub = p.add_subparsers(dest="llm_command", metavar="ACTION", required=True)
     m = lsub.add_parser("merge", help="merge a LoRA adapter into the base GGUF and requantise it (cached)",

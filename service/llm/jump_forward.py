@@ -154,8 +154,8 @@ class TemplateDecoder:
                 raise RuntimeError(f"template decoder: no integer of {part} starts with {prefix!r}")
             return np.asarray(ids)
         remaining = part.max_chars - sum(len(c) for c in chars)
-        ids = self._text_ids[self._text_len <= remaining]
-        return np.append(ids, end)
+        text_ids = self._text_ids[self._text_len <= remaining]
+        return np.append(text_ids, end)
 
 
 __all__ = ["Decoded", "TemplateDecoder"]

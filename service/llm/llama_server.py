@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 import runpy
 import sys
+from typing import Any
 
 
 def main() -> None:
@@ -33,7 +34,7 @@ def main() -> None:
         import llama_cpp.llama as llama_module
         original = llama_module.llama_cpp.llama_model_default_params
 
-        def params_without_extra_buffers():  # type: ignore[no-untyped-def]
+        def params_without_extra_buffers() -> Any:
             p = original()
             p.use_extra_bufts = False
             return p

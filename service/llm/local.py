@@ -30,7 +30,7 @@ import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from service.llm.base import (
     ChatMessage,
@@ -43,6 +43,9 @@ from service.llm.base import (
 from service.llm.config import LLMConfig
 from service.llm.jump_forward import TemplateDecoder
 from service.llm.schema import DEFAULT_FORMATS, AnswerFormat
+
+if TYPE_CHECKING:
+    from llama_cpp.llama_types import ChatCompletionRequestMessage
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +134,7 @@ class LocalBackend:
         # Relative positions by default: small numbers are fewer tokens and easier for a small model
         # (bench/llm.py, SmolLM2-135M: 8/8 relative answers valid vs 6/8 absolute ones).
         self.relative_positions = True if cfg.relative_positions is None else cfg.relative_positions
-        self.prompt_style = cfg.prompt_style or "paper"
+        self.prompt_style: str = cfg.prompt_style or "paper"
         self.adapter: str | None = None  # the fine-tuned subclass names its LoRA adapter
         self.weights = "as in the GGUF file"
         t0 = time.perf_counter()
@@ -168,7 +171,9 @@ class LocalBackend:
             if self._closed:
                 raise LLMUnavailableError("the local model was closed")
             llm = self._llms[task]
-            prompt = self._formatter(messages=messages)
+            # llama-cpp-python types messages as its OpenAI request TypedDicts (a literal role per
+            # kind); the template reads role and content of plain dicts the same way.
+            prompt = self._formatter(messages=cast("list[ChatCompletionRequestMessage]", messages))
             tokens = self._prefill(llm, prompt.prompt, deadline, timeout)
             if fmt.template is not None:
                 reply = self._decode_template(task, fmt, tokens, t0, deadline, timeout)

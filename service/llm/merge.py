@@ -24,8 +24,12 @@ import logging
 import os
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from gguf import ReaderField
 
 log = logging.getLogger(__name__)
 
@@ -57,8 +61,8 @@ def merged_path(base: Path, adapter: Path, weights: str, folder: Path | None = N
     return (folder or cache_dir()) / name
 
 
-def _field_value(field: object) -> object:
-    return field.contents()  # type: ignore[attr-defined]
+def _field_value(field: ReaderField) -> Any:
+    return field.contents()
 
 
 def merge_lora(base: Path, adapter: Path, out: Path) -> int:
@@ -70,7 +74,7 @@ def merge_lora(base: Path, adapter: Path, out: Path) -> int:
     lora = gguf.GGUFReader(str(adapter))
     if "adapter.lora.alpha" not in lora.fields:
         raise ValueError(f"{adapter} is not a GGUF LoRA adapter (no adapter.lora.alpha)")
-    alpha = float(_field_value(lora.fields["adapter.lora.alpha"]))  # type: ignore[arg-type]
+    alpha = float(_field_value(lora.fields["adapter.lora.alpha"]))
     pairs: dict[str, dict[str, np.ndarray]] = {}
     for t in lora.tensors:
         name, _, ab = t.name.rpartition(".lora_")
@@ -91,11 +95,11 @@ def merge_lora(base: Path, adapter: Path, out: Path) -> int:
         raise ValueError(f"adapter {adapter.name} adapts tensors the base {base.name} lacks: {missing[:3]}")
     merged = 0
     for t in reader.tensors:
-        ab = pairs.get(t.name)
-        if ab is None:
+        pair = pairs.get(t.name)
+        if pair is None:
             writer.add_tensor(t.name, t.data, raw_shape=t.data.shape, raw_dtype=t.tensor_type)
             continue
-        a, b = ab["a"], ab["b"]  # (r, in), (out, r) in numpy order
+        a, b = pair["a"], pair["b"]  # (r, in), (out, r) in numpy order
         w = gguf.quants.dequantize(t.data, t.tensor_type).astype(np.float32)  # (out, in)
         if w.shape != (b.shape[0], a.shape[1]):
             raise ValueError(f"{t.name}: adapter shapes {a.shape}, {b.shape} do not fit the base {w.shape}")

@@ -54,7 +54,7 @@ class OpenAIBackend:
         # llama.cpp's server, 3/8 relative answers passed validation vs 0/8 absolute ones
         # (bench/llm.py); absolute (the paper's framing) stays one setting away.
         self.relative_positions = True if cfg.relative_positions is None else cfg.relative_positions
-        self.prompt_style = cfg.prompt_style or "paper"
+        self.prompt_style: str = cfg.prompt_style or "paper"
         headers = {"Authorization": f"Bearer {cfg.openai_api_key}"} if cfg.openai_api_key else {}
         self._client = httpx.Client(base_url=cfg.openai_base_url.rstrip("/") + "/", headers=headers,
                                     timeout=cfg.timeout_s, transport=transport)

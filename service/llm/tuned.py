@@ -29,12 +29,16 @@ import json
 import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from service.llm.base import LLMTask
 from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
 from service.llm.local import LocalBackend, check_gguf, default_model_path
 from service.llm.merge import merged_model
 from service.llm.prompt_styles import prompt_style as _prompt_style
+
+if TYPE_CHECKING:
+    from llama_cpp import Llama
 
 log = logging.getLogger(__name__)
 
@@ -58,20 +62,20 @@ def default_judge_path() -> Path | None:
     return path if path.is_file() else None
 
 
-def attach_lora(llm: object, lora_path: Path, scale: float = 1.0) -> object:
+def attach_lora(llm: Llama, lora_path: Path, scale: float = 1.0) -> object:
     """Attach a GGUF LoRA adapter to a loaded ``llama_cpp.Llama``; returns the adapter handle.
 
     ValueError when llama.cpp refuses the file (wrong architecture, shapes, not an adapter).
     """
     import llama_cpp
 
-    adapter = llama_cpp.llama_adapter_lora_init(llm._model.model, str(lora_path).encode("utf-8"))  # type: ignore[attr-defined]
+    adapter = llama_cpp.llama_adapter_lora_init(llm._model.model, str(lora_path).encode("utf-8"))
     if adapter is None:
         raise ValueError(f"llama.cpp could not load the LoRA adapter {str(lora_path)!r}")
-    llm._stack.callback(lambda: llama_cpp.llama_adapter_lora_free(adapter))  # type: ignore[attr-defined]
+    llm._stack.callback(lambda: llama_cpp.llama_adapter_lora_free(adapter))
     adapters = (llama_cpp.llama_adapter_lora_p_ctypes * 1)(adapter)
     scales = (ctypes.c_float * 1)(scale)
-    if llama_cpp.llama_set_adapters_lora(llm._ctx.ctx, adapters, 1, scales):  # type: ignore[attr-defined]
+    if llama_cpp.llama_set_adapters_lora(llm._ctx.ctx, adapters, 1, scales):
         raise ValueError(f"llama.cpp could not apply the LoRA adapter {str(lora_path)!r}")
     return adapter
 

@@ -50,11 +50,11 @@ def usage_of(backend: LLMBackend, reply: LLMReply | None) -> LLMUsage:
 
     ``adapter`` is an optional backend attribute (the fine-tuned local backend has one).
     """
-    named = dict(adapter=getattr(backend, "adapter", None), prompt_style=backend.prompt_style)
+    adapter: str | None = getattr(backend, "adapter", None)
     if reply is None:
-        return LLMUsage(model=backend.model, **named)
+        return LLMUsage(model=backend.model, adapter=adapter, prompt_style=backend.prompt_style)
     return LLMUsage(model=reply.model or backend.model, prompt_tokens=reply.prompt_tokens,
-                    completion_tokens=reply.completion_tokens, **named)
+                    completion_tokens=reply.completion_tokens, adapter=adapter, prompt_style=backend.prompt_style)
 
 
 def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neighbour],

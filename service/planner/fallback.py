@@ -43,7 +43,8 @@ class FallbackPlan:
 def neighbour_weights(neighbours: Sequence[Neighbour]) -> np.ndarray:
     """Inverse-distance weights summing to 1."""
     w = 1.0 / (np.array([max(0.0, nb.distance) for nb in neighbours], dtype=float) + _DISTANCE_EPS)
-    return w / w.sum()
+    weights: np.ndarray = w / w.sum()
+    return weights
 
 
 def min_jerk_offsets(distance_m: float, v0_mps: float, duration_s: float, ts: np.ndarray) -> np.ndarray:
@@ -129,6 +130,12 @@ def _leader_limit(obs: Observation, xs: np.ndarray, ys: np.ndarray, ts: np.ndarr
     return out, limited
 
 
+def _three(values: np.ndarray) -> tuple[float, float, float]:
+    """The plan's values at its three steps, as floats."""
+    a, b, c = (float(v) for v in values)
+    return a, b, c
+
+
 def fallback_plan(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
                   cfg: PlannerConfig) -> FallbackPlan:
     """The deterministic plan for ``action`` (module docstring)."""
@@ -155,5 +162,4 @@ def fallback_plan(obs: Observation, action: Action, neighbours: Sequence[Neighbo
               f"at y {y_t:.1f} m.")
     if notes:
         reason += " Note: " + "; ".join(notes) + "."
-    return FallbackPlan(xs_m=tuple(float(v) for v in xs), ys_m=tuple(float(v) for v in ys),  # type: ignore[arg-type]
-                        action=planned, reason=reason)
+    return FallbackPlan(xs_m=_three(xs), ys_m=_three(ys), action=planned, reason=reason)

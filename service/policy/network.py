@@ -38,7 +38,8 @@ class QNetwork(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Q-values of shape ``(batch, n_actions)`` for observations ``(batch, obs_dim)``."""
-        return self.net(x)
+        q: torch.Tensor = self.net(x)
+        return q
 
 
 class NumpyQNetwork:

@@ -14,11 +14,15 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from client.models import RADAR_RANGE_M
 from service.retrieval.features import FEATURE_DIM, col
+
+if TYPE_CHECKING:
+    from sentence_transformers import SentenceTransformer
 
 log = logging.getLogger(__name__)
 
@@ -106,10 +110,10 @@ class TextEmbedder:
 
     def __init__(self, config: TextEmbedConfig = TextEmbedConfig()) -> None:
         self.config = config
-        self._model = None
+        self._model: SentenceTransformer | None = None
         self._lock = threading.Lock()
 
-    def _load(self):  # noqa: ANN202 - SentenceTransformer, imported lazily
+    def _load(self) -> SentenceTransformer:
         with self._lock:
             if self._model is None:
                 import torch

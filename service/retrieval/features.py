@@ -194,7 +194,8 @@ def feature_inputs_from_observation(obs: Observation) -> FeatureInputs:
 
 def from_observation(obs: Observation) -> np.ndarray:
     """Raw feature vector of one observation, shape (FEATURE_DIM,), float32."""
-    return compute_features(feature_inputs_from_observation(obs))[0]
+    row: np.ndarray = compute_features(feature_inputs_from_observation(obs))[0]
+    return row
 
 
 #: Scale used for 0/1 flags instead of their standard deviation: the largest std a
@@ -238,7 +239,8 @@ class Normaliser:
         raw = np.asarray(raw, dtype=np.float64)
         if raw.shape[-1] != FEATURE_DIM:
             raise ValueError(f"expected {FEATURE_DIM} features in the last axis, got shape {raw.shape}")
-        return ((raw - self.mean) / self.std * self.weights).astype(np.float32)
+        out: np.ndarray = ((raw - self.mean) / self.std * self.weights).astype(np.float32)
+        return out
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {"mean": self.mean, "std": self.std, "weights": self.weights,

@@ -112,10 +112,9 @@ def index_kind(index: faiss.Index) -> str:
 
 def set_search_params(index: faiss.Index, config: IndexConfig) -> None:
     """Apply the query-time parameters of ``config`` (efSearch / nprobe) to an index."""
-    kind = index_kind(index)
-    if kind == "hnsw":
-        faiss.downcast_index(index).hnsw.efSearch = config.hnsw_ef_search
-    elif kind == "ivf":
+    if isinstance(index, faiss.IndexHNSW):  # index_kind "hnsw"
+        index.hnsw.efSearch = config.hnsw_ef_search
+    elif index_kind(index) == "ivf":
         ivf = faiss.extract_index_ivf(index)
         ivf.nprobe = min(config.ivf_nprobe, ivf.nlist)
 
@@ -179,7 +178,8 @@ class ManeuverIndexes:
         faiss.write_index(self.all, str(folder / "index_all.faiss"))
         for a, index in self.sub.items():
             faiss.write_index(index, str(folder / f"index_{a.value}.faiss"))
-        np.savez(folder / "maneuver_ids.npz", **{a.value: v for a, v in self.ids.items()})
+        # allow_pickle named (np.load reads with it off anyway): numpy's stubs match a ** dict to it
+        np.savez(folder / "maneuver_ids.npz", allow_pickle=False, **{a.value: v for a, v in self.ids.items()})
 
     @classmethod
     def load(cls, folder: Path) -> ManeuverIndexes:

@@ -185,8 +185,9 @@ class KnowledgeBase:
             shutil.rmtree(tmp)
         tmp.mkdir()
         self.indexes.save(tmp)
-        np.savez(tmp / "normalisation.npz", **self.normaliser.to_arrays())
-        np.savez(tmp / "meta.npz", **self.meta, state_keys=np.array(STATE_KEYS))
+        # allow_pickle named (np.load reads with it off anyway): numpy's stubs match a ** dict to it
+        np.savez(tmp / "normalisation.npz", allow_pickle=False, **self.normaliser.to_arrays())
+        np.savez(tmp / "meta.npz", allow_pickle=False, **self.meta, state_keys=np.array(STATE_KEYS))
         manifest = dict(self.manifest, format_version=FORMAT_VERSION, version=self.version,
                         config=self.config.to_dict(), feature_names=list(FEATURE_NAMES), dim=self.dim,
                         n_windows=len(self), index_kinds=self.indexes.kinds())

@@ -55,9 +55,13 @@ class _Objects:
         obj = dict(pairs)
         if len(obj) == len(pairs):
             return obj
-        seen: set[str] = set()
         dup = _Duplicated(obj)
-        dup.duplicate = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+        seen: set[str] = set()
+        for k, _ in pairs:  # the first key seen twice (there is one: fewer keys than pairs)
+            if k in seen:
+                dup.duplicate = k
+                break
+            seen.add(k)
         self.marked.append(dup)
         return dup
 

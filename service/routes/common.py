@@ -29,9 +29,9 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 def openapi_examples(model: type[BaseModel]) -> dict[str, dict[str, Any]]:
     """The model's own examples as named OpenAPI examples (Swagger UI offers them to send)."""
     extra = model.model_config.get("json_schema_extra")
-    examples = extra.get("examples", []) if isinstance(extra, dict) else []
+    examples = extra.get("examples") if isinstance(extra, dict) else None
     out: dict[str, dict[str, Any]] = {}
-    for i, value in enumerate(examples):
+    for i, value in enumerate(examples if isinstance(examples, list) else []):
         action = value.get("action") or value.get("proposed_action") if isinstance(value, dict) else None
         name = f"action {action}" if action else ("policy's action" if i else "example")
         out[name] = {"summary": name, "value": value}

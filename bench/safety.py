@@ -204,7 +204,7 @@ def main() -> int:
         f"{load_average()} at the end; latency = service.safety.safety_check in-process (prompt + LLM + "
         f"parse), without the gap rule's veto; {time.perf_counter() - t_start:.0f} s in all.",
         "Command: `.venv/bin/python bench/safety.py " + " ".join(sys.argv[1:]) + "`"
-        + (" (the labels file is what `highwayllm finetune labels --split heldout --episodes 100 --seed 1234` "
+        + (" (the labels file is what `highwayllm finetune labels --episodes 100 --seed 1234` "
            "writes, and what this bench builds itself without --labels)" if args.labels else ""), ""])
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,16 @@ import os
 import time
 from pathlib import Path
 
+from sim.cli_args import (
+    add_episode_options,
+    add_recording_options,
+    check_candidates,
+    episode_config,
+    positive_int,
+    read_recordings,
+    resolve_recordings,
+)
+
 log = logging.getLogger(__name__)
 
 POLICIES = ("idm", "mobil")
@@ -18,88 +28,33 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="simulator: replay recordings around a controlled ego")
     ssub = p.add_subparsers(dest="sim_command", metavar="ACTION", required=True)
     run = ssub.add_parser("run", help="run a baseline policy on seeded episodes and print the metrics table")
-    run.add_argument("--recording", type=Path, default=None,
-                     help="folder with highD-format recordings (default: the shipped sample)")
-    run.add_argument("--ids", type=_ids, default=None,
-                     help="comma-separated recording ids, e.g. 5,6 (default: the sample's held-out ids "
-                          "for the sample, otherwise every recording of the folder)")
+    add_recording_options(run, "heldout")
     run.add_argument("--policy", choices=POLICIES, default="mobil", help="idm: keep lane; mobil: IDM + MOBIL")
-    run.add_argument("--episodes", type=_positive_int, default=20, help="number of episodes")
+    run.add_argument("--episodes", type=positive_int, default=20, help="number of episodes")
     run.add_argument("--seed", type=int, default=0, help="seed of the episode draw")
-    run.add_argument("--max-time", type=_positive_float, default=60.0, help="episode time limit [s]")
-    run.add_argument("--decision-period", type=_positive_float, default=1.0, help="time between decisions [s]")
-    run.add_argument("--min-road-ahead", type=float, default=300.0,
-                     help="ego candidates need this much road ahead at their start [m]")
-    run.add_argument("--continue-after-collision", action="store_true",
-                     help="do not stop an episode at its first collision")
+    add_episode_options(run, max_time_s=60.0)
     run.add_argument("--render", type=Path, default=None, metavar="DIR",
                      help="write a GIF, PNG frames and plots of the first episode into DIR")
     run.add_argument("--render-episode", type=int, default=0, metavar="INDEX",
                      help="which episode of the draw to render (0 = the first)")
-    run.add_argument("--render-every", type=_positive_int, default=5,
+    run.add_argument("--render-every", type=positive_int, default=5,
                      help="keep one frame every N dynamics ticks (25 Hz recordings: 5 gives 5 fps)")
     run.add_argument("--json", type=Path, default=None, help="also write per-episode and aggregate metrics here")
     run.set_defaults(handler=_run)
-
-
-def _ids(text: str) -> list[int]:
-    try:
-        ids = [int(t) for t in text.split(",") if t.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers like 5,6, got {text!r}") from None
-    if not ids:
-        raise argparse.ArgumentTypeError("expected at least one recording id")
-    return ids
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
-
-
-def _recordings(folder: Path | None, ids: list[int] | None) -> tuple[Path, list[int] | None]:
-    """The folder and ids to read: the shipped sample's held-out split by default."""
-    from sim.data import sample
-
-    if folder is None:
-        folder = sample.SAMPLE_DIR
-    if ids is None and folder.resolve() == Path(sample.SAMPLE_DIR).resolve():
-        ids = list(sample.HELDOUT_IDS)
-    return folder, ids
 
 
 def _run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from tqdm import tqdm
 
-    from sim.data.highd import read_folder
-    from sim.episode import Episode, EpisodeConfig
+    from sim.episode import Episode
     from sim.metrics import aggregate
     from sim.policies import IDMKeepLane, MobilPolicy
 
-    if args.min_road_ahead < 0:
-        raise ValueError(f"--min-road-ahead must be >= 0, got {args.min_road_ahead}")
-    folder, ids = _recordings(args.recording, args.ids)
-    recordings = read_folder(folder, ids)
+    recordings = read_recordings(args, "heldout")
     by_id = {r.recording_id: r for r in recordings}
-    config = EpisodeConfig(decision_period_s=args.decision_period, max_time_s=args.max_time,
-                           min_road_ahead_m=args.min_road_ahead,
-                           stop_on_collision=not args.continue_after_collision)
+    config = episode_config(args)
+    check_candidates(recordings, config)
     policy = IDMKeepLane() if args.policy == "idm" else MobilPolicy()
     pairs = Episode.sample(recordings, args.episodes, args.seed, config)
     if args.render is not None and not 0 <= args.render_episode < len(pairs):
@@ -142,7 +97,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
-            "policy": args.policy, "seed": args.seed, "recordings": sorted(by_id), "folder": str(folder),
+            "policy": args.policy, "seed": args.seed, "recordings": sorted(by_id),
+            "folder": str(resolve_recordings(args.recordings, args.ids, "heldout")[0]),
             "episodes": [m.as_dict() for m in results],
             "aggregate": {k: _stat_json(s) for k, s in agg.stats.items()},
             "collisions_by_kind": {k.value: _stat_json(s) for k, s in agg.collisions_by_kind.items()},

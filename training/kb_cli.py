@@ -6,32 +6,12 @@ import argparse
 import logging
 from pathlib import Path
 
+from sim.cli_args import add_recording_options, read_recordings, resolve_recordings
+
 log = logging.getLogger(__name__)
 
-_DEFAULT_TRAIN_IDS = (1, 2, 3, 4)
-_DEFAULT_HELDOUT_IDS = (5, 6)
 # Same as service.retrieval.index.INDEX_KINDS, spelled out so `--help` does not import faiss.
 _INDEX_KINDS = ("auto", "flat", "ivf", "hnsw")
-
-
-def _sample() -> tuple[Path, tuple[int, ...], tuple[int, ...]]:
-    """(folder, training ids, held-out ids) of the shipped sample."""
-    try:
-        from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS
-        return Path(SAMPLE_DIR), tuple(TRAIN_IDS), tuple(HELDOUT_IDS)
-    except ImportError:  # the sample module has not landed: same folder, documented ids
-        from sim.data.cli import DEFAULT_SAMPLE_DIR
-        return DEFAULT_SAMPLE_DIR, _DEFAULT_TRAIN_IDS, _DEFAULT_HELDOUT_IDS
-
-
-def _ids(text: str) -> list[int]:
-    try:
-        ids = [int(p) for p in text.split(",") if p.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--ids must be comma-separated integers, got {text!r}") from None
-    if not ids:
-        raise argparse.ArgumentTypeError("--ids names no recording")
-    return ids
 
 
 def _weight(text: str) -> tuple[str, float]:
@@ -49,11 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ksub = p.add_subparsers(dest="kb_command", metavar="ACTION", required=True)
 
     b = ksub.add_parser("build", help="cut windows from recordings, index them, save the artefacts")
-    b.add_argument("--recordings", type=Path, default=None,
-                   help="folder of highD-format recordings (default: the shipped sample)")
-    b.add_argument("--ids", type=_ids, default=None,
-                   help="comma-separated recording ids (default: the sample's training ids; never "
-                        "the held-out ones)")
+    add_recording_options(b, "train")
     b.add_argument("--out", type=Path, default=Path("artifacts/kb"), help="artefact folder")
     b.add_argument("--stride", type=int, default=10, help="one window per vehicle every N frames")
     b.add_argument("--plan-step-s", type=float, default=1.0, help="spacing of the future positions [s]")
@@ -68,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     q = ksub.add_parser("query", help="print the nearest windows of a recorded state")
     q.add_argument("--kb", type=Path, default=Path("artifacts/kb"), help="artefact folder")
-    q.add_argument("--recording", type=Path, default=None,
+    q.add_argument("--recordings", type=Path, default=None, metavar="DIR",
                    help="folder of recordings (default: the shipped sample)")
     q.add_argument("--id", type=int, default=None, help="recording id (default: a held-out one)")
     q.add_argument("--vehicle", type=int, default=None, help="vehicle id (with --frame)")
@@ -90,23 +66,18 @@ def _build(args: argparse.Namespace) -> int:
     from service.retrieval.index import IndexConfig
     from service.retrieval.kb import KBConfig
     from service.retrieval.windows import WindowConfig
-    from sim.data.highd import read_folder
+    from sim.data.sample import HELDOUT_IDS, TRAIN_IDS
     from training.kb import build_knowledge_base
 
-    folder, train, held = _sample()
-    if args.recordings is None:
-        args.recordings = folder
-        ids = args.ids or list(train)
-        if set(ids) & set(held):
-            raise ValueError(f"recordings {sorted(set(ids) & set(held))} of the sample are held out for "
-                             f"evaluation; build from {list(train)}")
-    else:
-        ids = args.ids
+    _, ids = resolve_recordings(args.recordings, args.ids, "train")
+    if args.recordings is None and set(ids or ()) & set(HELDOUT_IDS):
+        raise ValueError(f"--ids: recordings {sorted(set(ids or ()) & set(HELDOUT_IDS))} of the sample are held "
+                         f"out for evaluation; build from {list(TRAIN_IDS)}")
     config = KBConfig(window=WindowConfig(plan_step_s=args.plan_step_s, horizon_steps=args.horizon_steps,
                                           stride_frames=args.stride),
                       index=IndexConfig(kind=args.index), embedding=args.embedding,
                       feature_weights=tuple(args.weight))
-    recordings = read_folder(args.recordings, ids)
+    recordings = read_recordings(args, "train")
     kb = build_knowledge_base(recordings, config, progress=True)
     kb.save(args.out)
     counts = kb.manifest.get("counts", {})
@@ -125,6 +96,7 @@ def _query(args: argparse.Namespace) -> int:
     from client.models import ACTION_ORDER, Action
     from service.retrieval.kb import KnowledgeBase
     from sim.data.highd import read_recording
+    from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
     from training.windows import build_windows, observation_at, row_of
 
     if (args.vehicle is None) != (args.frame is None):
@@ -132,9 +104,8 @@ def _query(args: argparse.Namespace) -> int:
     if args.k < 1:
         raise ValueError(f"-k must be >= 1, got {args.k}")
     kb = KnowledgeBase.load(args.kb)
-    folder, _, held = _sample()
-    folder = args.recording or folder
-    rid = args.id if args.id is not None else held[0]
+    folder = args.recordings or SAMPLE_DIR
+    rid = args.id if args.id is not None else HELDOUT_IDS[0]
     rec = read_recording(folder, rid)
     truth = None
     if args.vehicle is None:

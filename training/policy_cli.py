@@ -6,15 +6,17 @@ import argparse
 import logging
 from pathlib import Path
 
+from sim.cli_args import (
+    add_episode_options,
+    add_recording_options,
+    check_candidates,
+    positive_int,
+    read_recordings,
+    resolve_recordings,
+)
 from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args
 
 log = logging.getLogger(__name__)
-
-
-def _sample_defaults() -> tuple[Path, tuple[int, ...], tuple[int, ...]]:
-    from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR, TRAIN_IDS
-
-    return Path(SAMPLE_DIR), tuple(TRAIN_IDS), tuple(HELDOUT_IDS)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,68 +28,56 @@ def register(sub: argparse._SubParsersAction) -> None:
     dqn = tsub.add_parser("dqn", help="train the DQN on the training recordings")
     dqn.add_argument("--out", type=Path, default=Path("runs/dqn"),
                      help="folder for dqn.pt, training_curve.png and history.json (default: runs/dqn)")
-    dqn.add_argument("--data", type=Path, default=None,
-                     help="folder of highD-format recordings (default: the shipped sample)")
-    dqn.add_argument("--train-ids", type=int, nargs="+", default=None, metavar="ID",
-                     help="recording ids to train on (default: the sample's training ids)")
-    dqn.add_argument("--max-time-s", type=float, default=None,
-                     help="episode time limit [s] (default: the simulator's EpisodeConfig)")
+    add_recording_options(dqn, "train")
+    add_episode_options(dqn, decision_period=False)
     add_dataclass_arguments(dqn.add_argument_group("DQN hyper-parameters"), DQNConfig)
     add_dataclass_arguments(dqn.add_argument_group("reward"), RewardConfig)
     dqn.set_defaults(handler=_train)
 
     ev = tsub.add_parser("evaluate", help="DQN vs IDM keep-lane vs IDM + MOBIL on held-out recordings")
-    ev.add_argument("--episodes", type=int, default=100, help="episodes per policy (default: 100)")
+    ev.add_argument("--episodes", type=positive_int, default=100, help="episodes per policy (default: 100)")
     ev.add_argument("--checkpoint", type=Path, default=None,
                     help="DQN checkpoint (default: the shipped one)")
     ev.add_argument("--seed", type=int, default=1234, help="seed of the episode list (default: 1234)")
-    ev.add_argument("--data", type=Path, default=None,
-                    help="folder of highD-format recordings (default: the shipped sample)")
-    ev.add_argument("--ids", type=int, nargs="+", default=None, metavar="ID",
-                    help="recording ids to evaluate on (default: the sample's held-out ids)")
-    ev.add_argument("--max-time-s", type=float, default=None,
-                    help="episode time limit [s] (default: the simulator's EpisodeConfig)")
+    add_recording_options(ev, "heldout")
+    add_episode_options(ev, decision_period=False)
     ev.add_argument("--json", type=Path, default=None, help="also write the aggregated figures here")
     ev.set_defaults(handler=_evaluate)
 
 
-def _episode_config(max_time_s: float | None):  # -> EpisodeConfig
-    import dataclasses
-
+def _episode_config(args: argparse.Namespace):  # -> EpisodeConfig
+    from sim.cli_args import episode_config
     from sim.episode import EpisodeConfig
 
-    cfg = EpisodeConfig(record_trace=False)  # no per-tick trace: nothing here plots or renders it
-    if max_time_s is not None:
-        if max_time_s <= 0:
-            raise ValueError(f"--max-time-s must be positive, got {max_time_s}")
-        cfg = dataclasses.replace(cfg, max_time_s=max_time_s)
-    return cfg
+    # No per-tick trace: nothing here plots or renders it.
+    return episode_config(args, EpisodeConfig(record_trace=False))
 
 
 def _train(args: argparse.Namespace) -> int:
     import json
     import time
 
-    from sim.data.highd import read_folder
     from training.config import DQNConfig, RewardConfig
     from training.dqn import train_dqn
     from training.env import HighwayEnv
 
     cfg = dataclass_from_args(DQNConfig, args)
     reward = dataclass_from_args(RewardConfig, args)
-    sample_dir, train_ids, heldout_ids = _sample_defaults()
-    folder = args.data or sample_dir
-    ids = list(args.train_ids or train_ids)
-    if args.data is None and set(ids) & set(heldout_ids):
-        raise ValueError(f"--train-ids {sorted(set(ids) & set(heldout_ids))} are held-out recordings; "
-                         "held-out recordings are never trained on")
-    ep_cfg = _episode_config(args.max_time_s)
+    from sim.data.sample import HELDOUT_IDS
+
+    folder, ids = resolve_recordings(args.recordings, args.ids, "train")
+    if args.recordings is None and set(ids or ()) & set(HELDOUT_IDS):
+        raise ValueError(f"--ids {sorted(set(ids or ()) & set(HELDOUT_IDS))} are held-out recordings of the "
+                         "sample; held-out recordings are never trained on")
+    ep_cfg = _episode_config(args)
     t0 = time.perf_counter()
-    recordings = {r.recording_id: r for r in read_folder(folder, ids)}
+    listed = read_recordings(args, "train")
+    check_candidates(listed, ep_cfg)
+    recordings = {r.recording_id: r for r in listed}
     env = HighwayEnv(recordings, seed=cfg.seed, episode_config=ep_cfg, reward=reward)
-    log.info("training on recordings %s of %s: %d candidate egos", ids, folder, len(env.pool))
+    log.info("training on recordings %s of %s: %d candidate egos", sorted(recordings), folder, len(env.pool))
     extra = {"reward": dataclasses_asdict(reward), "episode": _jsonable(ep_cfg),
-             "train_recordings": ids, "data": str(folder)}
+             "train_recordings": sorted(recordings), "data": str(folder)}
     evaluator = None
     if cfg.eval_interval > 0:
         from training.evaluate import greedy_evaluator
@@ -141,21 +131,19 @@ def _jsonable(obj: object) -> object:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from service.policy import DEFAULT_CHECKPOINT, load_policy
-    from sim.data.highd import read_folder
+    from sim.data.sample import TRAIN_IDS
     from training.evaluate import evaluate, print_table, write_json
 
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    sample_dir, train_ids, heldout_ids = _sample_defaults()
-    folder = args.data or sample_dir
-    ids = list(args.ids or heldout_ids)
-    if args.data is None and set(ids) & set(train_ids):
+    _, ids = resolve_recordings(args.recordings, args.ids, "heldout")
+    if args.recordings is None and set(ids or ()) & set(TRAIN_IDS):
         log.warning("evaluating on training recordings %s: the figures are not held-out figures",
-                    sorted(set(ids) & set(train_ids)))
+                    sorted(set(ids or ()) & set(TRAIN_IDS)))
     policy = load_policy(args.checkpoint or DEFAULT_CHECKPOINT)
-    recordings = {r.recording_id: r for r in read_folder(folder, ids)}
-    report = evaluate(policy, recordings, n_episodes=args.episodes, seed=args.seed,
-                      episode_config=_episode_config(args.max_time_s))
+    listed = read_recordings(args, "heldout")
+    ep_cfg = _episode_config(args)
+    check_candidates(listed, ep_cfg)
+    recordings = {r.recording_id: r for r in listed}
+    report = evaluate(policy, recordings, n_episodes=args.episodes, seed=args.seed, episode_config=ep_cfg)
     print_table(report)
     if args.json is not None:
         write_json(report, args.json)

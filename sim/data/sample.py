@@ -20,6 +20,14 @@ HELDOUT_IDS: tuple[int, ...] = (5, 6)
 Split = Literal["train", "heldout", "all"]
 
 
+def split_ids(split: Split) -> tuple[int, ...]:
+    """Recording ids of one split of the sample; ValueError for an unknown split."""
+    wanted = {"train": TRAIN_IDS, "heldout": HELDOUT_IDS, "all": TRAIN_IDS + HELDOUT_IDS}
+    if split not in wanted:
+        raise ValueError(f"split must be one of {sorted(wanted)}, got {split!r}")
+    return wanted[split]
+
+
 def sample_recordings(split: Split = "all", folder: Path | str | None = None) -> list[RecordingFiles]:
     """Files of the shipped sample's recordings of one split, sorted by id.
 
@@ -27,15 +35,13 @@ def sample_recordings(split: Split = "all", folder: Path | str | None = None) ->
     same ids).  Raises ``ValueError`` for an unknown split and ``FileNotFoundError``
     when a recording of the split is missing.
     """
-    wanted = {"train": TRAIN_IDS, "heldout": HELDOUT_IDS, "all": TRAIN_IDS + HELDOUT_IDS}
-    if split not in wanted:
-        raise ValueError(f"split must be one of {sorted(wanted)}, got {split!r}")
+    ids = split_ids(split)
     base = Path(folder) if folder is not None else SAMPLE_DIR
     found = {f.recording_id: f for f in find_recordings(base)}
-    missing = [i for i in wanted[split] if i not in found]
+    missing = [i for i in ids if i not in found]
     if missing:
         raise FileNotFoundError(f"sample recordings {missing} ({split}) not in {base}")
-    return [found[i] for i in wanted[split]]
+    return [found[i] for i in ids]
 
 
 def pooled_statistics(files: list[RecordingFiles]) -> dict[str, float]:

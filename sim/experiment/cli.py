@@ -6,6 +6,15 @@ import argparse
 import os
 from pathlib import Path
 
+from sim.cli_args import (
+    add_episode_options,
+    add_recording_options,
+    check_candidates,
+    episode_config,
+    positive_int,
+    read_recordings,
+)
+
 
 def _modes(text: str) -> tuple[object, ...]:
     from sim.experiment.modes import Mode
@@ -16,13 +25,6 @@ def _modes(text: str) -> tuple[object, ...]:
     if bad or not names:
         raise argparse.ArgumentTypeError(f"unknown mode(s) {bad or text!r}; choose from {', '.join(valid)}")
     return tuple(Mode(n) for n in names)
-
-
-def _ids(text: str) -> list[int]:
-    try:
-        return [int(t) for t in text.split(",") if t.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--ids takes comma-separated integers, got {text!r}") from None
 
 
 class ExperimentError(ValueError):
@@ -37,15 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="base URL of a running planning service (default %(default)s)")
     p.add_argument("--api-key", default=os.environ.get("HIGHWAYLLM_API_KEY"),
                    help="X-API-Key for a service with auth on (default: $HIGHWAYLLM_API_KEY)")
-    p.add_argument("--episodes", type=int, default=10, help="episodes per mode (default %(default)s)")
+    p.add_argument("--episodes", type=positive_int, default=10, help="episodes per mode (default %(default)s)")
     p.add_argument("--modes", type=_modes, default=None,
                    help="comma-separated modes (default: rl-idm,rl-llm-trajectory,rl-idm-llm-safety,idm,mobil)")
     p.add_argument("--seed", type=int, default=0, help="seed of the episode draw (default %(default)s)")
-    p.add_argument("--recordings", type=Path, default=None,
-                   help="folder of highD-format recordings (default: the shipped sample)")
-    p.add_argument("--ids", type=_ids, default=None,
-                   help="recording ids to draw episodes from (default: the sample's held-out ids)")
-    p.add_argument("--max-time-s", type=float, default=60.0, help="episode time limit [s] (default %(default)s)")
+    add_recording_options(p, "heldout")
+    add_episode_options(p, max_time_s=60.0)
     p.add_argument("--out", type=Path, default=Path("out/experiment"), help="output folder (default %(default)s)")
     p.add_argument("--timeout-s", type=float, default=30.0,
                    help="client read timeout per call [s] (default %(default)s)")
@@ -59,22 +58,17 @@ def _run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from client.http import HighwayClient, HighwayError
-    from sim.data.highd import read_folder
-    from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
-    from sim.episode import EpisodeConfig
     from sim.experiment.modes import Mode
     from sim.experiment.report import write_report
     from sim.experiment.runner import ExperimentConfig, run_experiment
     from sim.experiment.table import summarise, table_rows, write_results
 
-    if args.episodes < 1:
-        raise ExperimentError("--episodes must be at least 1")
-    folder = args.recordings or SAMPLE_DIR
-    ids = args.ids if args.ids is not None else (list(HELDOUT_IDS) if args.recordings is None else None)
-    recordings = read_folder(folder, ids)
+    recordings = read_recordings(args, "heldout")
     modes = args.modes or ExperimentConfig().modes
-    config = ExperimentConfig(modes=modes, episodes=args.episodes, seed=args.seed,
-                              episode=EpisodeConfig(max_time_s=args.max_time_s), figures=not args.no_figures)
+    episode = episode_config(args)
+    check_candidates(recordings, episode)
+    config = ExperimentConfig(modes=modes, episodes=args.episodes, seed=args.seed, episode=episode,
+                              figures=not args.no_figures)
     console = Console(width=160)  # Table I has six columns; a pipe gets 80 otherwise
     client = None
     llm = "none (no mode asked the service)"

@@ -24,8 +24,8 @@ def folder(tmp_path: Path) -> Path:
 def test_sim_run_prints_table_and_writes_render_and_json(folder: Path, tmp_path: Path,
                                                          capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
-    code = main(["sim", "run", "--recording", str(folder), "--policy", "mobil", "--episodes", "3", "--seed", "1",
-                 "--min-road-ahead", "100", "--render", str(out), "--render-every", "10",
+    code = main(["sim", "run", "--recordings", str(folder), "--policy", "mobil", "--episodes", "3", "--seed", "1",
+                 "--min-road-ahead-m", "100", "--render", str(out), "--render-every", "10",
                  "--json", str(tmp_path / "m.json")])
     assert code == 0
     text = capsys.readouterr().out
@@ -46,19 +46,19 @@ def test_sim_run_prints_table_and_writes_render_and_json(folder: Path, tmp_path:
 def test_sim_run_rejects_bad_arguments(folder: Path, argv: list[str], message: str,
                                        capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
-        main(["sim", "run", "--recording", str(folder), *argv])
+        main(["sim", "run", "--recordings", str(folder), *argv])
     assert exc.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_sim_run_names_missing_recordings(folder: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["sim", "run", "--recording", str(folder), "--ids", "3"]) == 2
+    assert main(["sim", "run", "--recordings", str(folder), "--ids", "3"]) == 2
     assert "recordings [3] not in" in capsys.readouterr().err
-    assert main(["sim", "run", "--recording", str(folder / "nope")]) == 2
+    assert main(["sim", "run", "--recordings", str(folder / "nope")]) == 2
     assert "does not exist" in capsys.readouterr().err
 
 
 def test_sim_run_render_episode_must_exist(folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    argv = ["sim", "run", "--recording", str(folder), "--episodes", "2", "--min-road-ahead", "100",
+    argv = ["sim", "run", "--recordings", str(folder), "--episodes", "2", "--min-road-ahead-m", "100",
             "--render", str(tmp_path / "r"), "--render-episode", "5"]
     assert main(argv) == 2
     assert "--render-episode must be in 0..1" in capsys.readouterr().err

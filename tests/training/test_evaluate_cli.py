@@ -39,7 +39,7 @@ def test_evaluate_runs_all_policies_on_the_same_episodes(scene: SceneFactory, tm
 def test_train_then_evaluate_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     data = write_scene(tmp_path / "data", dense_traffic_specs(24), 25 * 40)
     out = tmp_path / "run"
-    args = _parser().parse_args(["train", "dqn", "--data", str(data), "--train-ids", "1", "--out", str(out),
+    args = _parser().parse_args(["train", "dqn", "--recordings", str(data), "--ids", "1", "--out", str(out),
                                  "--total-steps", "120", "--learning-starts", "60", "--hidden", "16",
                                  "--max-time-s", "8", "--eval-episodes", "2"])
     assert args.handler(args) == 0
@@ -47,7 +47,7 @@ def test_train_then_evaluate_commands(tmp_path: Path, capsys: pytest.CaptureFixt
     assert (out / "dqn.pt").is_file() and (out / "training_curve.png").is_file()
     assert json.loads((out / "history.json").read_text())
     args = _parser().parse_args(["train", "evaluate", "--episodes", "2", "--checkpoint", str(out / "dqn.pt"),
-                                 "--data", str(data), "--ids", "1", "--max-time-s", "8",
+                                 "--recordings", str(data), "--ids", "1", "--max-time-s", "8",
                                  "--json", str(tmp_path / "eval.json")])
     assert args.handler(args) == 0
     text = capsys.readouterr().out
@@ -59,6 +59,6 @@ def test_bad_cli_values_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="gamma"):
         args = _parser().parse_args(["train", "dqn", "--gamma", "2", "--out", str(tmp_path)])
         args.handler(args)
-    args = _parser().parse_args(["train", "evaluate", "--episodes", "0"])
-    with pytest.raises(ValueError, match="--episodes"):
-        args.handler(args)
+    with pytest.raises(SystemExit) as exc:  # argparse refuses it, naming the option
+        _parser().parse_args(["train", "evaluate", "--episodes", "0"])
+    assert exc.value.code == 2

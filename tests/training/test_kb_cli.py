@@ -28,7 +28,7 @@ def test_build_saves_a_loadable_knowledge_base(built: Path, capsys) -> None:
 
 
 def test_query_prints_the_neighbours(built: Path, synth_dir: Path, capsys) -> None:
-    assert main(["kb", "query", "--kb", str(built), "--recording", str(synth_dir), "--id", "1",
+    assert main(["kb", "query", "--kb", str(built), "--recordings", str(synth_dir), "--id", "1",
                  "--vehicle", "3", "--frame", "100", "--maneuver", "RLC"]) == 0
     out = capsys.readouterr().out
     assert "query 1/3/100" in out and "maneuver filter RLC" in out
@@ -37,17 +37,17 @@ def test_query_prints_the_neighbours(built: Path, synth_dir: Path, capsys) -> No
 
 
 def test_query_random_window(built: Path, synth_dir: Path, capsys) -> None:
-    assert main(["kb", "query", "--kb", str(built), "--recording", str(synth_dir), "--id", "1",
+    assert main(["kb", "query", "--kb", str(built), "--recordings", str(synth_dir), "--id", "1",
                  "--seed", "4"]) == 0
     out = capsys.readouterr().out
     assert "what the driver did:" in out and out.count("│ 1/") >= 3
 
 
 def test_user_errors_get_one_line_and_exit_2(built: Path, synth_dir: Path, tmp_path: Path, capsys) -> None:
-    assert main(["kb", "query", "--kb", str(built), "--recording", str(synth_dir), "--id", "1",
+    assert main(["kb", "query", "--kb", str(built), "--recordings", str(synth_dir), "--id", "1",
                  "--vehicle", "3"]) == 2
     assert "--vehicle and --frame together" in capsys.readouterr().err
-    assert main(["kb", "query", "--kb", str(built), "--recording", str(synth_dir), "--id", "1",
+    assert main(["kb", "query", "--kb", str(built), "--recordings", str(synth_dir), "--id", "1",
                  "--vehicle", "3", "--frame", "9999"]) == 2
     assert "not in frame 9999" in capsys.readouterr().err
     assert main(["kb", "query", "--kb", str(tmp_path / "none")]) == 2
@@ -76,7 +76,7 @@ def test_feature_weights_reach_the_normalisation(synth_dir: Path, tmp_path: Path
 def test_real_subprocess(built: Path, synth_dir: Path) -> None:
     env = dict(os.environ, OMP_NUM_THREADS="1")
     r = subprocess.run([sys.executable, "-m", "highwayllm.cli", "kb", "query", "--kb", str(built),
-                        "--recording", str(synth_dir), "--id", "1", "--vehicle", "1", "--frame", "200"],
+                        "--recordings", str(synth_dir), "--id", "1", "--vehicle", "1", "--frame", "200"],
                        capture_output=True, text=True, env=env, timeout=120,
                        cwd=Path(__file__).resolve().parents[3])
     assert r.returncode == 0, r.stderr

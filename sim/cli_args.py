@@ -1,0 +1,155 @@
+"""Command-line options shared by every command that reads recordings or drives episodes.
+
+One spelling everywhere (``tests/test_cli_conventions.py`` walks every sub-command):
+
+* ``--recordings DIR``: a folder of highD-format recordings (default: the shipped sample);
+* ``--ids 5,6``: comma-separated recording ids (default: the command's split of the
+  sample, or every recording of another folder);
+* ``--max-time-s S``, ``--decision-period-s S``: episode time limit and decision period [s];
+* ``--min-road-ahead-m M``: road an ego candidate needs ahead of it at its start [m];
+* ``--continue-after-collision``: episodes go on after a collision (for rates per distance).
+
+``read_recordings`` turns bad input into one line that names the fix: a folder without
+recordings, ids that are not in it, a recording with no ego candidate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported by the handlers only: `highwayllm --help` reads no pandas
+    from sim.data.highd import Recording
+    from sim.data.sample import Split
+    from sim.episode import EpisodeConfig
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def non_negative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not (v >= 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def recording_ids(text: str) -> list[int]:
+    """argparse type: comma-separated recording ids, e.g. ``5,6``."""
+    try:
+        ids = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers like 5,6, got {text!r}") from None
+    if not ids:
+        raise argparse.ArgumentTypeError("expected at least one recording id, e.g. 5,6")
+    return ids
+
+
+_SPLIT_WORDS = {"train": "training", "heldout": "held-out", "all": "all"}
+
+
+def add_recording_options(parser: argparse.ArgumentParser, split: Split) -> None:
+    """``--recordings`` and ``--ids``; with the shipped sample, ``split`` picks the default ids."""
+    parser.add_argument("--recordings", type=Path, default=None, metavar="DIR",
+                        help="folder of highD-format recordings (default: the shipped sample)")
+    parser.add_argument("--ids", type=recording_ids, default=None, metavar="5,6",
+                        help=f"comma-separated recording ids (default: the sample's {_SPLIT_WORDS[split]} ids, "
+                             "or every recording of another folder)")
+
+
+def add_episode_options(parser: argparse.ArgumentParser, max_time_s: float | None = None,
+                        decision_period: bool = True) -> None:
+    """Episode options; ``max_time_s`` None = the simulator's default (``EpisodeConfig``)."""
+    from sim.episode import EpisodeConfig
+
+    default = EpisodeConfig()
+    parser.add_argument("--max-time-s", type=positive_float, default=max_time_s,
+                        help=f"episode time limit [s] (default: {max_time_s or default.max_time_s:g})")
+    if decision_period:
+        parser.add_argument("--decision-period-s", type=positive_float, default=None,
+                            help=f"time between decisions [s] (default: {default.decision_period_s:g})")
+    parser.add_argument("--min-road-ahead-m", type=non_negative_float, default=None,
+                        help=f"road an ego candidate needs ahead at its start [m] "
+                             f"(default: {default.min_road_ahead_m:g}; lower it for short recorded sections)")
+    parser.add_argument("--continue-after-collision", action="store_true",
+                        help="go on after a collision instead of ending the episode (rates per distance)")
+
+
+def episode_config(args: argparse.Namespace, base: EpisodeConfig | None = None) -> EpisodeConfig:
+    """``base`` (default ``EpisodeConfig()``) with the episode options that were given."""
+    from sim.episode import EpisodeConfig
+
+    cfg = base if base is not None else EpisodeConfig()
+    changes: dict[str, object] = {}
+    if getattr(args, "max_time_s", None) is not None:
+        changes["max_time_s"] = args.max_time_s
+    if getattr(args, "decision_period_s", None) is not None:
+        changes["decision_period_s"] = args.decision_period_s
+    if getattr(args, "min_road_ahead_m", None) is not None:
+        changes["min_road_ahead_m"] = args.min_road_ahead_m
+    if getattr(args, "continue_after_collision", False):
+        changes["stop_on_collision"] = False
+    return dataclasses.replace(cfg, **changes) if changes else cfg
+
+
+def resolve_recordings(folder: Path | None, ids: list[int] | None, split: Split) -> tuple[Path, list[int] | None]:
+    """The folder and ids to read: the sample's ``split`` by default; None ids = every recording."""
+    from sim.data import sample
+
+    if folder is None:
+        folder = Path(sample.SAMPLE_DIR)
+    if ids is None and folder.resolve() == Path(sample.SAMPLE_DIR).resolve():
+        ids = list(sample.split_ids(split))
+    return folder, ids
+
+
+def read_recordings(args: argparse.Namespace, split: Split) -> list[Recording]:
+    """The recordings ``--recordings`` / ``--ids`` name; ValueError naming the fix."""
+    from sim.data.highd import find_recordings, read_folder
+
+    folder, ids = resolve_recordings(args.recordings, args.ids, split)
+    try:
+        present = [f.recording_id for f in find_recordings(folder)]
+    except FileNotFoundError as exc:  # no folder, or no recordings in it
+        raise ValueError(f"--recordings: {exc}") from None
+    if ids is not None:
+        missing = sorted(set(ids) - set(present))
+        if missing:
+            raise ValueError(f"--ids: recordings {missing} not in {folder}, which has {present}")
+    return read_folder(folder, ids)
+
+
+def check_candidates(recordings: list[Recording], config: EpisodeConfig) -> None:
+    """ValueError when no recording has an ego candidate under ``config``, naming the flag to lower."""
+    from sim.episode import Episode
+
+    if not any(len(Episode.candidate_egos(r, config)) for r in recordings):
+        raise ValueError(f"no ego candidates in recordings {[r.recording_id for r in recordings]} with "
+                         f"{config.min_road_ahead_m:g} m of road ahead: the sections are too short; lower "
+                         "--min-road-ahead-m")

@@ -8,6 +8,7 @@ import logging
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sim.cli_args import (
     add_episode_options,
@@ -19,12 +20,19 @@ from sim.cli_args import (
     resolve_recordings,
 )
 
+if TYPE_CHECKING:  # imported where they are used: `highwayllm --help` loads none of them
+    from rich.table import Table
+
+    from sim.episode import Episode, EpisodeConfig
+    from sim.metrics import AggregateMetrics, Stat
+    from sim.render import FrameRecorder
+
 log = logging.getLogger(__name__)
 
 POLICIES = ("idm", "mobil")
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("sim", help="simulator: replay recordings around a controlled ego")
     ssub = p.add_subparsers(dest="sim_command", metavar="ACTION", required=True)
     run = ssub.add_parser("run", help="run a baseline policy on seeded episodes and print the metrics table")
@@ -60,7 +68,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.render is not None and not 0 <= args.render_episode < len(pairs):
         raise ValueError(f"--render-episode must be in 0..{len(pairs) - 1}, got {args.render_episode}")
 
-    renderer = recorder = None
+    recorder: FrameRecorder | None = None
     if args.render is not None:
         from sim.render import FrameRecorder, Renderer
 
@@ -82,8 +90,8 @@ def _run(args: argparse.Namespace) -> int:
         if hook is None:
             sim_s += time.perf_counter() - t0
             ticks += ep.tick
-        if rendered:
-            _write_render(ep, recorder, args.render, args.render_every)  # type: ignore[arg-type]
+        else:  # the rendered episode
+            _write_render(ep, hook, args.render, args.render_every)
     agg = aggregate(results)
     console = Console()
     console.print(_table(agg, args.policy, sorted(by_id), args.seed, config))
@@ -106,37 +114,36 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stat_json(s: object) -> dict[str, float | int | None]:
+def _stat_json(s: Stat) -> dict[str, float | int | None]:
     def num(v: float) -> float | None:
         return v if v == v and abs(v) != float("inf") else None
 
-    return {"mean": num(s.mean), "std": num(s.std), "median": num(s.median), "n": s.n}  # type: ignore[attr-defined]
+    return {"mean": num(s.mean), "std": num(s.std), "median": num(s.median), "n": s.n}
 
 
-def _write_render(ep: object, recorder: object, out: Path, every: int) -> None:
+def _write_render(ep: Episode, recorder: FrameRecorder, out: Path, every: int) -> None:
     from sim.plots import plot_episode, plot_trajectory
     from sim.render import write_gif, write_png
 
-    frames = recorder.frames  # type: ignore[attr-defined]
+    frames = recorder.frames
     frame_dir = out / "frames"
     for k, f in enumerate(frames):
         write_png(f, frame_dir / f"frame_{k:04d}.png")
-    fps = 1.0 / (ep.dt_s * every)  # type: ignore[attr-defined]
+    fps = 1.0 / (ep.dt_s * every)
     write_gif(frames, out / "episode.gif", fps=fps)
-    plot_episode(ep, out / "episode.png")  # type: ignore[arg-type]
-    plot_trajectory(ep, out / "trajectory.png")  # type: ignore[arg-type]
+    plot_episode(ep, out / "episode.png")
+    plot_trajectory(ep, out / "trajectory.png")
     log.info("wrote %d frames, episode.gif, episode.png and trajectory.png to %s", len(frames), out)
 
 
-def _table(agg: object, policy: str, ids: list[int], seed: int, config: object) -> object:
+def _table(a: AggregateMetrics, policy: str, ids: list[int], seed: int, config: EpisodeConfig) -> Table:
     from rich.markup import escape
     from rich.table import Table
 
     from sim.collisions import CollisionKind
 
-    a = agg  # AggregateMetrics
-    t = Table(title=f"policy {policy}: {a.episodes} episodes of recordings {ids}, seed {seed}, "  # type: ignore[attr-defined]
-                    f"decisions every {config.decision_period_s:g} s, limit {config.max_time_s:g} s")  # type: ignore[attr-defined]
+    t = Table(title=f"policy {policy}: {a.episodes} episodes of recordings {ids}, seed {seed}, "
+                    f"decisions every {config.decision_period_s:g} s, limit {config.max_time_s:g} s")
     t.add_column("metric (per episode)")
     t.add_column("mean", justify="right")
     t.add_column("std", justify="right")
@@ -148,14 +155,14 @@ def _table(agg: object, policy: str, ids: list[int], seed: int, config: object) 
               "peak_abs_ax_mps2": "peak |ax| [m/s²]", "peak_jerk_mps3": "peak jerk [m/s³]",
               "decisions": "decisions", "invalid_actions": "invalid actions"}
     for key, label in labels.items():
-        s = a.stats[key]  # type: ignore[attr-defined]
+        s = a.stats[key]
         t.add_row(escape(label), _f(s.mean), _f(s.std), _f(s.median), str(s.n))
         if key == "n_collisions":
             for kind in CollisionKind:
-                k = a.collisions_by_kind[kind]  # type: ignore[attr-defined]
+                k = a.collisions_by_kind[kind]
                 t.add_row(f"  {kind.value}", _f(k.mean), _f(k.std), _f(k.median), str(k.n))
-    t.add_row("episodes with a collision", str(a.episodes_with_collision), "", "", str(a.episodes))  # type: ignore[attr-defined]
-    t.add_row("terminations", ", ".join(f"{k} {v}" for k, v in sorted(a.terminations.items())), "", "", "")  # type: ignore[attr-defined]
+    t.add_row("episodes with a collision", str(a.episodes_with_collision), "", "", str(a.episodes))
+    t.add_row("terminations", ", ".join(f"{k} {v}" for k, v in sorted(a.terminations.items())), "", "", "")
     return t
 
 

@@ -19,7 +19,7 @@ import argparse
 import dataclasses
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # imported by the handlers only: `highwayllm --help` reads no pandas
     from sim.data.highd import Recording
@@ -106,7 +106,7 @@ def episode_config(args: argparse.Namespace, base: EpisodeConfig | None = None) 
     from sim.episode import EpisodeConfig
 
     cfg = base if base is not None else EpisodeConfig()
-    changes: dict[str, object] = {}
+    changes: dict[str, Any] = {}  # EpisodeConfig fields: the parsed options
     if getattr(args, "max_time_s", None) is not None:
         changes["max_time_s"] = args.max_time_s
     if getattr(args, "decision_period_s", None) is not None:

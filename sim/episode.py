@@ -142,7 +142,7 @@ class Episode:
         self.recording_id = int(recording.recording_id)
         self.ego_id = int(ego_id)
         self.config = config
-        self.direction = int(recording.vehicles.loc[ego_id, "drivingDirection"])
+        self.direction = int(recording.vehicles["drivingDirection"].loc[ego_id])
         cw = recording.carriageways[self.direction]
         self.markings_y_m: list[float] = [float(m) for m in cw.lane_markings_y_m]
         self.lane_centres_y_m: list[float] = [float(c) for c in cw.lane_centres_y_m]

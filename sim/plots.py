@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
     from sim.episode import Episode
 
 
@@ -68,8 +70,8 @@ def plot_trajectory(episode: Episode, path: Path | str) -> Path:
     return _save(fig, path)
 
 
-def _save(fig: object, path: Path | str) -> Path:
+def _save(fig: Figure, path: Path | str) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)  # type: ignore[attr-defined]
+    fig.savefig(path, dpi=110)
     return path

@@ -104,8 +104,8 @@ class Renderer:
 
         tr = episode.traffic()
         visible = (tr.x_m > x0 - 20.0) & (tr.x_m < x1 + 20.0)
-        for i in np.flatnonzero(visible):
-            box(float(tr.x_m[i]), float(tr.y_m[i]), float(tr.length_m[i]), float(tr.width_m[i]), _RED)
+        for j in np.flatnonzero(visible):
+            box(float(tr.x_m[j]), float(tr.y_m[j]), float(tr.length_m[j]), float(tr.width_m[j]), _RED)
         ego = episode.ego
         if c.radar_lines:
             ids = episode.neighbour_ids()

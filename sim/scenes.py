@@ -93,10 +93,13 @@ def write_scene(folder: Path | str, specs: Sequence[TrackSpec], n_frames: int, r
     return Path(folder)
 
 
-def build_scene(folder: Path | str, specs: Sequence[TrackSpec], n_frames: int, **kwargs: object) -> Recording:
-    """Write a crafted scene and read it back as a :class:`Recording`."""
-    write_scene(folder, specs, n_frames, **kwargs)  # type: ignore[arg-type]
-    return read_recording(folder, recording_id=int(kwargs.get("recording_id", 1)))  # type: ignore[arg-type]
+def build_scene(folder: Path | str, specs: Sequence[TrackSpec], n_frames: int, recording_id: int = 1,
+                frame_rate_hz: float = 25.0, upper_markings: Sequence[float] = UPPER_MARKINGS_3,
+                lower_markings: Sequence[float] = LOWER_MARKINGS_3) -> Recording:
+    """Write a crafted scene (the arguments of :func:`write_scene`) and read it back as a :class:`Recording`."""
+    write_scene(folder, specs, n_frames, recording_id=recording_id, frame_rate_hz=frame_rate_hz,
+                upper_markings=upper_markings, lower_markings=lower_markings)
+    return read_recording(folder, recording_id=int(recording_id))
 
 
 def dense_traffic_specs(n_vehicles: int, road_lanes: Sequence[float] = LOWER_MARKINGS_3,

@@ -41,7 +41,7 @@ class Traffic(NamedTuple):
     width_m: np.ndarray
     lane: np.ndarray  # lane index by the box centre (0 = leftmost), -1 off the road
 
-    def __len__(self) -> int:  # type: ignore[override]  # number of vehicles, not of fields
+    def __len__(self) -> int:  # number of vehicles, not of fields
         return int(self.ids.shape[0])
 
 
@@ -146,6 +146,6 @@ class Replay:
         j = np.minimum(j, max(len(b.ids) - 1, 0))
         matched = (b.ids[j] == a.ids) if len(b.ids) else np.zeros(len(a.ids), dtype=bool)
         w = np.where(matched, frac, 0.0)
-        cols = [ca + w * (cb[j] - ca) if len(b.ids) else ca
-                for ca, cb in zip(a[1:7], b[1:7])]
-        return Traffic(a.ids, *cols, a.lane)
+        x_m, y_m, vx_mps, vy_mps, length_m, width_m = (ca + w * (cb[j] - ca) if len(b.ids) else ca
+                                                       for ca, cb in zip(a[1:7], b[1:7]))
+        return Traffic(a.ids, x_m, y_m, vx_mps, vy_mps, length_m, width_m, a.lane)

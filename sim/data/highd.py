@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import logging
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -355,7 +357,7 @@ def read_folder(folder: Path | str, ids: list[int] | None = None) -> list[Record
 # Writing
 # ---------------------------------------------------------------------------------
 
-def write_recording(folder: Path | str, recording_meta: dict[str, object], tracks_meta: pd.DataFrame,
+def write_recording(folder: Path | str, recording_meta: Mapping[str, Any], tracks_meta: pd.DataFrame,
                     tracks: pd.DataFrame, compress: bool = False) -> RecordingFiles:
     """Write a recording in the official highD layout (column order as published).
 
@@ -364,12 +366,12 @@ def write_recording(folder: Path | str, recording_meta: dict[str, object], track
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    rid = int(recording_meta["id"])  # type: ignore[arg-type]
+    rid = int(recording_meta["id"])
     meta = dict(recording_meta)
     for key in ("upperLaneMarkings", "lowerLaneMarkings"):
         v = meta[key]
         if not isinstance(v, str):
-            meta[key] = ";".join(f"{float(m):.2f}" for m in v)  # type: ignore[union-attr]
+            meta[key] = ";".join(f"{float(m):.2f}" for m in v)
     for name, cols in (("tracks", TRACKS_COLUMNS), ("tracksMeta", TRACKS_META_COLUMNS)):
         df = tracks if name == "tracks" else tracks_meta
         missing = [c for c in cols if c not in df.columns]

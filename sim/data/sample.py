@@ -68,6 +68,7 @@ def pooled_statistics(files: list[RecordingFiles]) -> dict[str, float]:
         m["id"] += offset
         tracks.append(t)
         metas.append(m)
+    assert rate is not None and length is not None  # files is not empty
     stats = recording_statistics(pd.concat(tracks, ignore_index=True), pd.concat(metas, ignore_index=True),
                                  float(rate), float(length))
     stats["recordings"] = float(len(files))

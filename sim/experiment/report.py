@@ -136,12 +136,12 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
         md.append("## Figures\n")
         md.append(f"![per-mode charts]({plot_mode_charts(summaries, fig_dir / 'modes.png').relative_to(out)})\n")
         lc = _pick_lane_change(results)
-        kept = [r for r in results if r.episode is not None]
+        kept = [r.episode for r in results if r.episode is not None]
         if kept:
             from sim.plots import plot_trajectory
 
-            best = lc if lc is not None and lc.episode is not None else kept[0]
-            p = plot_trajectory(best.episode, fig_dir / "planned_vs_driven.png")  # type: ignore[arg-type]
+            best = lc.episode if lc is not None and lc.episode is not None else kept[0]
+            p = plot_trajectory(best, fig_dir / "planned_vs_driven.png")
             md.append("Planned waypoints (green) vs the driven path (black) and the recorded human "
                       f"(red), the paper's Fig. 4:\n\n![planned vs driven]({p.relative_to(out)})\n")
         if lc is not None:

@@ -130,7 +130,11 @@ def run_experiment(recordings: Sequence[Recording], config: ExperimentConfig,
     kept = 0
     with tqdm(total=len(picks) * len(config.modes), desc="episodes", unit="ep") as bar:
         for mode in config.modes:
-            driver = service_driver(mode, client) if mode.uses_service else baseline_driver(mode)  # type: ignore[arg-type]
+            if mode.uses_service:
+                assert client is not None  # refused above
+                driver = service_driver(mode, client)
+            else:
+                driver = baseline_driver(mode)
             for i, (rid, ego_id) in enumerate(picks):
                 bar.set_postfix_str(f"{mode.value} rec {rid} ego {ego_id}")
                 episode = Episode(by_id[rid], ego_id, config.episode)

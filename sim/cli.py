@@ -142,8 +142,10 @@ def _table(a: AggregateMetrics, policy: str, ids: list[int], seed: int, config: 
 
     from sim.collisions import CollisionKind
 
+    traffic = "reactive" if config.reactive else "replayed"
     t = Table(title=f"policy {policy}: {a.episodes} episodes of recordings {ids}, seed {seed}, "
-                    f"decisions every {config.decision_period_s:g} s, limit {config.max_time_s:g} s")
+                    f"decisions every {config.decision_period_s:g} s, limit {config.max_time_s:g} s, "
+                    f"{traffic} traffic")
     t.add_column("metric (per episode)")
     t.add_column("mean", justify="right")
     t.add_column("std", justify="right")
@@ -163,6 +165,14 @@ def _table(a: AggregateMetrics, policy: str, ids: list[int], seed: int, config: 
                 t.add_row(f"  {kind.value}", _f(k.mean), _f(k.std), _f(k.median), str(k.n))
     t.add_row("episodes with a collision", str(a.episodes_with_collision), "", "", str(a.episodes))
     t.add_row("terminations", ", ".join(f"{k} {v}" for k, v in sorted(a.terminations.items())), "", "", "")
+    t.add_row("distance [km] / time [h], all episodes", f"{a.distance_km:.1f} / {a.hours:.2f}", "", "", "")
+    names = {"at_fault_collisions": "at-fault collisions", "rear_ended_by_replay": "rear-ended by a replayed car",
+             "near_misses": "near misses (TTC < 1.5 s)", "hard_brakes": "hard braking (< -3 m/s²)"}
+    for key, label in names.items():
+        t.add_row(escape(f"{label} / 100 km [95% CI]"), str(a.per_100km[key]), "", "", "")
+    if config.reactive:
+        s = a.stats["takeovers"]
+        t.add_row("replayed vehicles that switched to IDM", _f(s.mean), _f(s.std), _f(s.median), str(s.n))
     return t
 
 

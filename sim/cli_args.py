@@ -7,7 +7,8 @@ One spelling everywhere (``tests/test_cli_conventions.py`` walks every sub-comma
   sample, or every recording of another folder);
 * ``--max-time-s S``, ``--decision-period-s S``: episode time limit and decision period [s];
 * ``--min-road-ahead-m M``: road an ego candidate needs ahead of it at its start [m];
-* ``--continue-after-collision``: episodes go on after a collision (for rates per distance).
+* ``--continue-after-collision``: episodes go on after a collision (for rates per distance);
+* ``--reactive``: replayed vehicles switch to IDM once their replay is implausible (``sim.reactive``).
 
 ``read_recordings`` turns bad input into one line that names the fix: a folder without
 recordings, ids that are not in it, a recording with no ego candidate.
@@ -99,6 +100,9 @@ def add_episode_options(parser: argparse.ArgumentParser, max_time_s: float | Non
                              f"(default: {default.min_road_ahead_m:g}; lower it for short recorded sections)")
     parser.add_argument("--continue-after-collision", action="store_true",
                         help="go on after a collision instead of ending the episode (rates per distance)")
+    parser.add_argument("--reactive", action="store_true",
+                        help="reactive traffic: a replayed vehicle that would drive into the ego (or into a "
+                             "vehicle that already reacted) switches to IDM (sim.reactive)")
 
 
 def episode_config(args: argparse.Namespace, base: EpisodeConfig | None = None) -> EpisodeConfig:
@@ -115,6 +119,8 @@ def episode_config(args: argparse.Namespace, base: EpisodeConfig | None = None) 
         changes["min_road_ahead_m"] = args.min_road_ahead_m
     if getattr(args, "continue_after_collision", False):
         changes["stop_on_collision"] = False
+    if getattr(args, "reactive", False):
+        changes["reactive"] = True
     return dataclasses.replace(cfg, **changes) if changes else cfg
 
 

@@ -49,6 +49,7 @@ from sim.control.pid import PID, PIDGains
 from sim.control.waypoints import WaypointTracker, WaypointTrackerParams
 from sim.data.highd import Recording
 from sim.metrics import EpisodeMetrics, MetricsAccumulator
+from sim.reactive import ReactiveAgents
 from sim.sensors import lane_of, nearest_lane, neighbour_indices, observe
 from sim.vehicle import VehicleLimits, VehicleState, step
 from sim.world import Replay, Traffic, traffic_index
@@ -78,6 +79,7 @@ class EpisodeConfig:
     lane_change_done_m: float = 0.3  # a lane change ends this close to the target centre [m]
     sim_rate_hz: float | None = None  # dynamics rate [Hz]; None = the recording's frame rate
     radar_range_m: float = RADAR_RANGE_M  # sensor range along x [m]
+    reactive: bool = False  # replayed vehicles switch to IDM once their replay is implausible (sim.reactive)
     record_trace: bool = True  # keep the per-tick ego trace (plots, rendering)
 
     def __post_init__(self) -> None:
@@ -178,6 +180,7 @@ class Episode:
         # Per-row sums of half sizes with the ego's, for the overlap and gap tests of every tick.
         self._half_len_all = (self.replay.column("length_m") + self.ego.length_m) / 2.0
         self._half_wid_all = (self.replay.column("width_m") + self.ego.width_m) / 2.0
+        self._reactive = ReactiveAgents(config.idm) if config.reactive else None
         self._traffic = self.replay.at(0)
         hits = self._scan()
         self._detector.check(self.ego, self._traffic, 0.0, hits)  # prime: contacts at the start are not reported
@@ -208,6 +211,7 @@ class Episode:
         other._detector = self._detector.copy()
         other._collisions = list(self._collisions)
         other._acc = self._acc.copy()
+        other._reactive = self._reactive.copy() if self._reactive is not None else None
         other.plans = list(self.plans)
         other._trace = None
         return other
@@ -346,13 +350,20 @@ class Episode:
         (the tests check both against each other), with the half sizes precomputed.
         """
         tr, ego = self._traffic, self.ego
-        lo, hi = self.replay.rows_at(self.tick)
-        if hi == lo:
-            self._leader, self._gap_m = -1, INF
-            return _NO_HITS
-        half_len = self._half_len_all[lo:hi]
+        if self._reactive is not None and len(self._reactive):  # agents joined: rows no longer the replay's
+            if len(tr) == 0:
+                self._leader, self._gap_m = -1, INF
+                return _NO_HITS
+            half_len = (tr.length_m + ego.length_m) / 2.0
+            half_wid = (tr.width_m + ego.width_m) / 2.0
+        else:
+            lo, hi = self.replay.rows_at(self.tick)
+            if hi == lo:
+                self._leader, self._gap_m = -1, INF
+                return _NO_HITS
+            half_len, half_wid = self._half_len_all[lo:hi], self._half_wid_all[lo:hi]
         dx = tr.x_m - ego.x_m
-        lateral = np.abs(tr.y_m - ego.y_m) < self._half_wid_all[lo:hi]
+        lateral = np.abs(tr.y_m - ego.y_m) < half_wid
         hits = lateral & (np.abs(dx) < half_len)
         lane = tr.lane
         follow = lateral | (lane == self.lane)
@@ -386,6 +397,8 @@ class Episode:
         self.tick += 1
         self.time_s = self.tick * dt
         self._traffic = tr = self.replay.at(self.tick)
+        if self._reactive is not None:
+            self._traffic = tr = self._reactive.apply(tr, ego, self.time_s, dt)
         # bookkeeping of lanes (the leader search below needs them)
         lane = lane_of(ego.y_m, self.markings_y_m)
         if lane >= 0 and lane != self.lane:
@@ -443,7 +456,12 @@ class Episode:
             min_ttc_s=acc.min_ttc_s, min_thw_s=acc.min_thw_s, peak_abs_ay_mps2=acc.peak_ay,
             peak_abs_ax_mps2=acc.peak_ax, peak_jerk_mps3=acc.peak_jerk, decisions=self._decisions,
             invalid_actions=self._invalid, ticks=self.tick, near_misses=acc.near_misses,
-            hard_brakes=acc.hard_brakes)
+            hard_brakes=acc.hard_brakes, takeovers=len(self.takeovers))
+
+    @property
+    def takeovers(self) -> list[tuple[int, float]]:
+        """Replayed vehicles that switched to IDM (reactive mode): (vehicle id, episode time [s])."""
+        return list(self._reactive.takeovers) if self._reactive is not None else []
 
     def trace(self) -> dict[str, np.ndarray]:
         """Per-tick ego trace (t_s, x_m, y_m, vx_mps, vy_mps, ax_mps2, ay_mps2, target_lane)."""

@@ -101,6 +101,7 @@ class EpisodeMetrics:
     ticks: int
     near_misses: int = 0  # onsets of TTC < NEAR_MISS_TTC_S to the leader
     hard_brakes: int = 0  # onsets of ax < -HARD_BRAKE_MPS2
+    takeovers: int = 0  # replayed vehicles that switched to IDM (reactive traffic, sim.reactive)
 
     @property
     def n_collisions(self) -> int:
@@ -198,7 +199,7 @@ class Rate:
 AGGREGATED_FIELDS: tuple[str, ...] = (
     "n_collisions", "at_fault_collisions", "rear_ended_collisions", "mean_speed_kmh", "distance_m",
     "duration_s", "lane_changes", "min_ttc_s", "min_thw_s", "peak_abs_ay_mps2", "peak_abs_ax_mps2",
-    "peak_jerk_mps3", "decisions", "invalid_actions", "near_misses", "hard_brakes",
+    "peak_jerk_mps3", "decisions", "invalid_actions", "near_misses", "hard_brakes", "takeovers",
 )
 
 #: Events that :func:`aggregate` reports as rates: name -> per-episode count field.

@@ -16,7 +16,7 @@ LEGACY = {"--recording", "--data", "--train-ids", "--max-time", "--min-road-ahea
           "--split", "--horizon"}
 #: Commands that drive episodes: each has every episode option.
 EPISODE_COMMANDS = {"sim run", "experiment", "train evaluate", "train dqn", "finetune labels"}
-EPISODE_OPTIONS = {"--max-time-s", "--min-road-ahead-m", "--continue-after-collision"}
+EPISODE_OPTIONS = {"--max-time-s", "--min-road-ahead-m", "--continue-after-collision", "--reactive"}
 
 
 def _commands(parser: argparse.ArgumentParser, prefix: str = "") -> dict[str, argparse.ArgumentParser]:

@@ -93,7 +93,8 @@ def _run(args: argparse.Namespace) -> int:
     write_results(results, summaries, args.out)
     header, rows = table_rows(summaries)
     table = Table(title=f"Table I (measured; the paper's figure in brackets), seed {args.seed}, "
-                        f"recordings {[r.recording_id for r in recordings]}")
+                        f"recordings {[r.recording_id for r in recordings]}, "
+                        f"{'reactive' if episode.reactive else 'replayed'} traffic")
     for h in header:
         table.add_column(escape(h))
     for row in rows:
@@ -105,6 +106,7 @@ def _run(args: argparse.Namespace) -> int:
                 f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}" for k, v in s.shares.items()))
     report = write_report(results, summaries, recordings, args.out, figures=not args.no_figures,
                           meta={"service_url": args.service_url, "llm": llm, "seed": args.seed,
+                                "traffic": "reactive (sim.reactive)" if episode.reactive else "replayed",
                                 "modes": [m.value for m in modes if isinstance(m, Mode)]})
     console.print(f"report: {report}")
     return 0

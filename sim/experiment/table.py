@@ -122,6 +122,8 @@ def table_rows(summaries: list[ModeSummary]) -> tuple[list[str], list[list[str]]
                                                    for s in summaries)],
         ["near misses (TTC < 1.5 s) / 100 km", *(str(s.metrics.per_100km["near_misses"]) for s in summaries)],
         ["hard braking (< -3 m/s²) / 100 km", *(str(s.metrics.per_100km["hard_brakes"]) for s in summaries)],
+        ["replayed vehicles that switched to IDM / episode (reactive traffic)",
+         *(_pm(s.metrics.stats["takeovers"]) for s in summaries)],
         ["lane changes / episode", *(_pm(s.metrics.stats["lane_changes"], ".2f") for s in summaries)],
         ["proposed lane changes allowed (safety layer)",
          *(f"{s.shares['lane_changes_allowed_share']:.0%} of {s.shares['llm_consulted']:.0f}"

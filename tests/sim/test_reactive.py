@@ -1,0 +1,66 @@
+"""Reactive traffic: a replayed vehicle that would drive into the ego switches to IDM (sim.reactive)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from client.models import Action
+from sim.collisions import CollisionKind
+from sim.episode import Episode, EpisodeConfig
+from sim.scenes import TrackSpec
+from tests.sim.conftest import LANE_Y, SceneFactory
+
+FREE = EpisodeConfig(min_road_ahead_m=0.0, max_time_s=10.0)
+REACTIVE = dataclasses.replace(FREE, reactive=True)
+
+
+def _drive(ep: Episode) -> Episode:
+    while not ep.done:
+        ep.apply(Action.LK)
+    return ep
+
+
+def test_a_fast_follower_brakes_for_the_ego_instead_of_hitting_it(scene: SceneFactory) -> None:
+    rec = scene([TrackSpec(1, 100.0, LANE_Y[1], 30.0), TrackSpec(2, 70.0, LANE_Y[1], 45.0)], n_frames=300)
+    replayed = _drive(Episode(rec, 1, FREE))
+    assert [c.kind for c in replayed.metrics().collisions] == [CollisionKind.REAR_ENDED]
+    assert replayed.takeovers == []
+    reactive = _drive(Episode(rec, 1, REACTIVE))
+    m = reactive.metrics()
+    assert m.collisions == () and m.takeovers == 1
+    (vid, t), = reactive.takeovers
+    assert vid == 2 and 0.0 < t < 2.0  # as soon as its gap fell below IDM's desired gap
+    follower = reactive.traffic()
+    i = list(follower.ids).index(2)
+    assert follower.vx_mps[i] < 45.0 - 5.0  # it slowed down towards the ego's speed
+
+
+def test_a_recorded_merge_into_the_gap_behind_the_ego_is_called_off(scene: SceneFactory) -> None:
+    # Vehicle 2 starts in the left lane, just behind the ego, and moves right into the ego's lane.
+    merge = TrackSpec(2, 88.0, LANE_Y[0], 36.0, y_velocity_mps=1.5)
+    rec = scene([TrackSpec(1, 100.0, LANE_Y[1], 30.0), merge], n_frames=300)
+    assert _drive(Episode(rec, 1, FREE)).metrics().collisions != ()  # the replay drives into the ego
+    reactive = _drive(Episode(rec, 1, REACTIVE))
+    assert reactive.metrics().collisions == () and [v for v, _ in reactive.takeovers] == [2]
+
+
+def test_vehicles_that_never_come_close_keep_their_replay(scene: SceneFactory) -> None:
+    specs = [TrackSpec(1, 100.0, LANE_Y[1], 30.0), TrackSpec(2, 20.0, LANE_Y[1], 30.0),
+             TrackSpec(3, 150.0, LANE_Y[0], 25.0)]
+    rec = scene(specs, n_frames=300)
+    a, b = _drive(Episode(rec, 1, FREE)), _drive(Episode(rec, 1, REACTIVE))
+    assert b.takeovers == []
+    assert a.metrics() == b.metrics()
+    ta, tb = a.traffic(), b.traffic()
+    assert list(ta.x_m) == list(tb.x_m) and list(ta.ids) == list(tb.ids)
+
+
+def test_a_fork_carries_the_agents(scene: SceneFactory) -> None:
+    rec = scene([TrackSpec(1, 100.0, LANE_Y[1], 30.0), TrackSpec(2, 70.0, LANE_Y[1], 45.0)], n_frames=300)
+    ep = Episode(rec, 1, REACTIVE)
+    for _ in range(3):
+        ep.apply(Action.LK)
+    fork = ep.fork()
+    assert fork.takeovers == ep.takeovers != []
+    _drive(fork)
+    assert len(ep.takeovers) <= len(fork.takeovers) and ep.time_s == 3.0  # the original did not move

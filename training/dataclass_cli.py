@@ -21,15 +21,21 @@ import dataclasses
 import inspect
 import textwrap
 import typing
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def field_docs(cls: type) -> dict[str, str]:
     """The attribute docstrings of a class, by field name (empty when there is none)."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body  # type: ignore[attr-defined]
+    node = tree.body[0]
+    if not isinstance(node, ast.ClassDef):
+        raise TypeError(f"{cls!r}: its source is not a class definition")
+    body = node.body
     docs: dict[str, str] = {}
     for node, nxt in zip(body, body[1:]):
         if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
@@ -43,12 +49,18 @@ def _option(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
-    """Add one option per field of dataclass ``cls``; defaults are the field defaults."""
+def add_dataclass_arguments(parser: argparse._ActionsContainer, cls: type[DataclassInstance]) -> None:
+    """Add one option per field of dataclass ``cls`` to a parser or an argument group; defaults
+    are the field defaults."""
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        if f.default is not dataclasses.MISSING:
+            default: Any = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name} has no default: it cannot be an option")
         help_ = f"{docs.get(f.name, '')} (default: {default})".strip()
         tp = hints[f.name]
         if tp is bool:
@@ -67,7 +79,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
 def dataclass_from_args(cls: type[T], args: argparse.Namespace) -> T:
     """Build ``cls`` from the parsed options that ``add_dataclass_arguments`` added."""
     kw: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+    for f in dataclasses.fields(cls):
         v = getattr(args, f.name)
         kw[f.name] = tuple(v) if isinstance(v, list) else v
     return cls(**kw)

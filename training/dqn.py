@@ -179,7 +179,8 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
     def run_evaluation(at_step: int) -> None:
         nonlocal best_score, best_state
         q_net.eval()
-        figures = {"step": float(at_step), **evaluator(q_net)}  # type: ignore[misc]
+        assert evaluator is not None  # run only when evaluating (below)
+        figures = {"step": float(at_step), **evaluator(q_net)}
         q_net.train()
         result.evaluations.append(figures)
         log.info("evaluation at step %d: %s", at_step, {k: round(v, 3) for k, v in figures.items()})

@@ -94,6 +94,7 @@ class HighwayEnv:
             pool = [(rid, int(e)) for rid, rec in sorted(self.recordings.items())
                     for e in Episode.candidate_egos(rec, self.episode_config)]
         elif pool is None:
+            assert n_episodes is not None  # the branch above
             pool = Episode.sample(list(self.recordings.values()), n_episodes, seed, self.episode_config)
         self.pool = [(int(r), int(e)) for r, e in pool]
         if not self.pool:

@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tqdm.auto import tqdm
 
@@ -27,6 +28,9 @@ from sim.collisions import CollisionKind
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.metrics import AggregateMetrics, EpisodeMetrics, Stat, aggregate
+
+if TYPE_CHECKING:
+    from service.policy.network import QNetwork
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +118,7 @@ class SelectionScore:
 
 
 def greedy_evaluator(recordings: Mapping[int, Recording], n_episodes: int, seed: int, config: EpisodeConfig,
-                     score: SelectionScore = SelectionScore()) -> Callable[[object], dict[str, float]]:
+                     score: SelectionScore = SelectionScore()) -> Callable[[QNetwork], dict[str, float]]:
     """``evaluator(q_net)`` for ``train_dqn``: the greedy policy of a torch Q-network on a fixed,
     seeded list of episodes of ``recordings`` (give it TRAINING recordings only)."""
     from service.policy.network import NumpyQNetwork
@@ -122,8 +126,8 @@ def greedy_evaluator(recordings: Mapping[int, Recording], n_episodes: int, seed:
 
     pairs = [(int(r), int(e)) for r, e in Episode.sample(list(recordings.values()), n_episodes, seed, config)]
 
-    def run(q_net: object) -> dict[str, float]:
-        policy = DQNPolicy(NumpyQNetwork(q_net.state_dict()), version="training")  # type: ignore[attr-defined]
+    def run(q_net: QNetwork) -> dict[str, float]:
+        policy = DQNPolicy(NumpyQNetwork(q_net.state_dict()), version="training")
         pr = run_policy("eval", lambda obs: policy.decide(obs).action, recordings, pairs, config, progress=False)
         a = pr.aggregate
         v = a.stats["mean_speed_kmh"].mean

@@ -24,7 +24,7 @@ def _weight(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"--weight must look like FEATURE=NUMBER, got {text!r}") from None
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("kb", help="retrieval knowledge base: build, query")
     ksub = p.add_subparsers(dest="kb_command", metavar="ACTION", required=True)
 

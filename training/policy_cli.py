@@ -19,7 +19,7 @@ from training.dataclass_cli import add_dataclass_arguments, dataclass_from_args
 log = logging.getLogger(__name__)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from training.config import DQNConfig, RewardConfig
 
     p = sub.add_parser("train", help="DQN decision policy: train, evaluate")
@@ -105,10 +105,12 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def dataclasses_asdict(obj: object) -> dict:
+def dataclasses_asdict(obj: object) -> dict[str, object]:
+    """A dataclass instance as a JSON-able dict ({} for anything else)."""
     import dataclasses
 
-    return _jsonable(obj) if dataclasses.is_dataclass(obj) else {}
+    out = _jsonable(obj) if dataclasses.is_dataclass(obj) else {}
+    return out if isinstance(out, dict) else {}  # a dataclass class (not an instance) is a str
 
 
 def _jsonable(obj: object) -> object:

@@ -9,7 +9,7 @@ DEFAULT_SAMPLE_DIR = Path(__file__).resolve().parent / "sample"
 """The generated sample shipped with the package (see its README)."""
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("data", help="highD-format recordings: inspect, generate")
     dsub = p.add_subparsers(dest="data_command", metavar="ACTION", required=True)
     info = dsub.add_parser("info", help="validate recordings and print a summary of each")

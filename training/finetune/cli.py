@@ -55,7 +55,7 @@ def _add_train_llm(tsub: argparse._SubParsersAction, name: str) -> None:
     p.set_defaults(handler=_train_llm)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     train = sub.choices.get("train")
     tsub = _subparsers_of(train) if train is not None else None
     if tsub is not None:

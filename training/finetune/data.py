@@ -56,7 +56,8 @@ from tqdm import tqdm
 
 from client.models import ACTION_ORDER, Action, Observation, Slot
 from service.llm.base import ChatMessage, LLMTask
-from service.llm.prompt_styles import PROMPT_STYLE_NAMES, plan_spec, prompt_style, safety_spec
+from service.llm.config import PROMPT_STYLE_NAMES
+from service.llm.prompt_styles import plan_spec, prompt_style, safety_spec
 from service.llm.schema import (
     DM_MAX_DIGITS,
     DM_REASON_MAX_CHARS,

@@ -24,6 +24,7 @@ import json
 import logging
 import re
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -40,21 +41,30 @@ def llama_permute(rows: np.ndarray, n_head: int) -> np.ndarray:
     return rows.reshape(n_head, 2, shape[0] // n_head // 2, *shape[1:]).swapaxes(1, 2).reshape(shape)
 
 
-def read_base_info(base_gguf: Path) -> dict[str, int | str]:
+class BaseInfo(TypedDict):
+    """What the export needs to know of the base GGUF."""
+
+    arch: str
+    n_head: int
+    n_head_kv: int
+    tensors: set[str]
+
+
+def read_base_info(base_gguf: Path) -> BaseInfo:
     """Architecture and head counts of the base GGUF, and its tensor names."""
     import gguf
 
     r = gguf.GGUFReader(str(base_gguf))
 
-    def field(key: str) -> object:
+    def field(key: str) -> int | str:
         f = r.fields[key]
         v = f.parts[f.data[0]]
         return bytes(v).decode() if f.types and f.types[0] == gguf.GGUFValueType.STRING else int(v[0])
 
     arch = str(field("general.architecture"))
-    return {"arch": arch, "n_head": int(field(f"{arch}.attention.head_count")),  # type: ignore[arg-type]
-            "n_head_kv": int(field(f"{arch}.attention.head_count_kv")),  # type: ignore[arg-type]
-            "tensors": {t.name for t in r.tensors}}  # type: ignore[dict-item]
+    return {"arch": arch, "n_head": int(field(f"{arch}.attention.head_count")),
+            "n_head_kv": int(field(f"{arch}.attention.head_count_kv")),
+            "tensors": {t.name for t in r.tensors}}
 
 
 def export_gguf_adapter(adapter_dir: Path | str, out_path: Path | str, base_gguf: Path | None = None,
@@ -90,7 +100,7 @@ def export_gguf_adapter(adapter_dir: Path | str, out_path: Path | str, base_gguf
     writer.add_string(gguf.Keys.Adapter.TYPE, "lora")
     writer.add_float32(gguf.Keys.Adapter.LORA_ALPHA, float(acfg["lora_alpha"]))
     for name in sorted(pairs):
-        if name not in info["tensors"]:  # type: ignore[operator]
+        if name not in info["tensors"]:
             raise ValueError(f"the base GGUF {base_gguf.name} has no tensor {name!r}")
         ab = pairs[name]
         if set(ab) != {"A", "B"}:

@@ -217,7 +217,9 @@ def train_lora(examples: Sequence[Example], cfg: TrainConfig, out_dir: Path | st
     n_layers = int(model.config.num_hidden_layers)
     if cfg.lora_layers > n_layers:
         raise ValueError(f"TrainConfig.lora_layers={cfg.lora_layers} but the model has {n_layers} blocks")
-    lcfg = LoraConfig(r=cfg.lora_rank, lora_alpha=cfg.lora_alpha, lora_dropout=0.0, bias="none",
+    # peft types lora_alpha int, but only divides by it (scaling = alpha / r): a float alpha works
+    lcfg = LoraConfig(r=cfg.lora_rank, lora_alpha=cfg.lora_alpha,  # type: ignore[arg-type]
+                      lora_dropout=0.0, bias="none",
                       target_modules=cfg.modules(),
                       layers_to_transform=list(range(n_layers - cfg.lora_layers, n_layers)))
     model = get_peft_model(model, lcfg)

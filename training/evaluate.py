@@ -60,6 +60,7 @@ class EvaluationReport:
     recordings: tuple[int, ...]
     policies: dict[str, PolicyReport] = field(default_factory=dict)
     model_version: str = ""
+    episode_config: EpisodeConfig = field(default_factory=EpisodeConfig)
 
 
 def run_episode(recording: Recording, ego_id: int, act: ActionFn, config: EpisodeConfig) -> EpisodeMetrics:
@@ -98,7 +99,7 @@ def evaluate(policy: DecisionPolicy, recordings: Mapping[int, Recording], *, n_e
     if include_baselines:
         acts.update(baselines())
     report = EvaluationReport(pairs=pairs, seed=seed, recordings=tuple(sorted(recordings)),
-                              model_version=policy.version)
+                              model_version=policy.version, episode_config=cfg)
     for name, act in acts.items():
         report.policies[name] = run_policy(name, act, recordings, pairs, cfg, progress)
         log.info("%s: %d episodes in %.1f s", name, len(pairs), report.policies[name].wall_time_s)
@@ -158,6 +159,7 @@ def summary(report: EvaluationReport) -> dict[str, dict[str, object]]:
             "min_ttc_s": _stat(a.stats["min_ttc_s"]),
             "duration_s": _stat(a.stats["duration_s"]),
             "invalid_actions_per_episode": _stat(a.stats["invalid_actions"]),
+            "takeovers_per_episode": _stat(a.stats["takeovers"]),
             "terminations": dict(a.terminations),
             "wall_time_s": round(pr.wall_time_s, 1),
         }
@@ -171,8 +173,12 @@ def _stat(s: Stat) -> dict[str, float]:
 
 def write_json(report: EvaluationReport, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
+    cfg = report.episode_config
     path.write_text(json.dumps({"seed": report.seed, "recordings": list(report.recordings),
                                 "episodes": len(report.pairs), "model_version": report.model_version,
+                                "episode": {"max_time_s": cfg.max_time_s, "reactive": cfg.reactive,
+                                            "stop_on_collision": cfg.stop_on_collision,
+                                            "min_road_ahead_m": cfg.min_road_ahead_m},
                                 "policies": summary(report)}, indent=2))
     return path
 

@@ -1,0 +1,89 @@
+"""Render the README's result tables from the committed result files in docs/results/.
+
+Each table sits in README.md between ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->``;
+the text between them is what ``TABLES[NAME]`` renders from its JSON files, never typed by
+hand.  ``--check`` (run by the tests) fails when the README and the files disagree.
+
+    .venv/bin/python scripts/render_results.py          # rewrite the tables in README.md
+    .venv/bin/python scripts/render_results.py --check  # exit 1 when a table is stale
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results"
+README = ROOT / "README.md"
+
+
+def _rate(r: dict) -> str:
+    return f"{r['rate']:.2f} [{r['ci95_low']:.2f}, {r['ci95_high']:.2f}]"
+
+
+def _pm(s: dict, fmt: str = ".2f") -> str:
+    return f"{s['mean']:{fmt}} ± {s['std']:{fmt}}"
+
+
+def traffic_modes() -> str:
+    """``train evaluate`` in replayed and in reactive traffic (evaluate_replay.json, evaluate_reactive.json)."""
+    runs = {name: json.loads((RESULTS / f"evaluate_{name}.json").read_text()) for name in ("replay", "reactive")}
+    first = runs["replay"]
+    lines = [
+        "| policy | traffic | at-fault collisions / episode | at-fault / 100 km [95% CI] | rear-ended by a replayed "
+        "car / 100 km | near misses / 100 km | mean speed [km/h] | vehicles that switched to IDM / episode |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for policy in first["policies"]:
+        for name, run in runs.items():
+            p = run["policies"][policy]
+            lines.append(f"| {policy} | {name} | {_pm(p['at_fault_collisions_per_episode'], '.3f')} | "
+                         f"{_rate(p['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(p['per_100km']['rear_ended_by_replay'])} | {_rate(p['per_100km']['near_misses'])} | "
+                         f"{_pm(p['mean_speed_kmh'], '.1f')} | {p['takeovers_per_episode']['mean']:.2f} |")
+    km = first["policies"][next(iter(first["policies"]))]["distance_km"]
+    lines.append("")
+    lines.append(f"{first['episodes']} episodes per policy and traffic mode (the same ones), held-out recordings "
+                 f"{first['recordings']}, seed {first['seed']}, episodes go on after a collision, about {km:.0f} km "
+                 f"per row; DQN checkpoint `{first['model_version']}`. Source: `docs/results/evaluate_replay.json`, "
+                 "`docs/results/evaluate_reactive.json`.")
+    return "\n".join(lines)
+
+
+TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes}
+
+
+def render(text: str) -> str:
+    """``text`` with every results block re-rendered; ValueError when a block has no renderer."""
+    def block(m: re.Match[str]) -> str:
+        name = m.group(1)
+        if name not in TABLES:
+            raise ValueError(f"README block results:{name} has no renderer; known: {sorted(TABLES)}")
+        return f"<!-- results:{name} -->\n{TABLES[name]()}\n<!-- /results:{name} -->"
+
+    return re.sub(r"<!-- results:(\w+) -->\n(?:.*?\n)?<!-- /results:\1 -->", block, text, flags=re.S)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 when README.md's tables are stale")
+    args = ap.parse_args()
+    text = README.read_text()
+    new = render(text)
+    if args.check:
+        if new != text:
+            print("README.md's result tables differ from docs/results/: run scripts/render_results.py",
+                  file=sys.stderr)
+            return 1
+        return 0
+    README.write_text(new)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -39,6 +39,7 @@ from sim.control.pid import PID  # noqa: E402
 from sim.data.highd import Recording, read_recording  # noqa: E402
 from sim.episode import Episode, EpisodeConfig  # noqa: E402
 from sim.policies import MobilPolicy  # noqa: E402
+from sim.sampling import sample_episodes  # noqa: E402
 from sim.scenes import dense_traffic_specs, write_scene  # noqa: E402
 from sim.vehicle import VehicleState, step  # noqa: E402
 
@@ -151,7 +152,7 @@ def main() -> int:
     pick = next((f for f in files if f.recording_id in sample.HELDOUT_IDS), files[0])
     rec = read_recording(pick)
     n_eps = 10 if args.quick else 30
-    pairs = Episode.sample([rec], n_eps, seed=0, config=EpisodeConfig())
+    pairs = sample_episodes([rec], n_eps, seed=0, config=EpisodeConfig())
     lk = [run_episode(rec, e, EpisodeConfig(), False) for _, e in pairs]
     mob = [run_episode(rec, e, EpisodeConfig(), True) for _, e in pairs]
     per_frame = {d: vehicles_per_frame(rec, d) for d in (1, 2)}

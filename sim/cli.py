@@ -58,13 +58,14 @@ def _run(args: argparse.Namespace) -> int:
     from sim.episode import Episode
     from sim.metrics import aggregate
     from sim.policies import IDMKeepLane, MobilPolicy
+    from sim.sampling import sample_episodes
 
     recordings = read_recordings(args, "heldout")
     by_id = {r.recording_id: r for r in recordings}
     config = episode_config(args)
     check_candidates(recordings, config)
     policy = IDMKeepLane() if args.policy == "idm" else MobilPolicy()
-    pairs = Episode.sample(recordings, args.episodes, args.seed, config)
+    pairs = sample_episodes(recordings, args.episodes, args.seed, config)
     if args.render is not None and not 0 <= args.render_episode < len(pairs):
         raise ValueError(f"--render-episode must be in 0..{len(pairs) - 1}, got {args.render_episode}")
 

@@ -153,9 +153,9 @@ def read_recordings(args: argparse.Namespace, split: Split) -> list[Recording]:
 
 def check_candidates(recordings: list[Recording], config: EpisodeConfig) -> None:
     """ValueError when no recording has an ego candidate under ``config``, naming the flag to lower."""
-    from sim.episode import Episode
+    from sim.sampling import candidate_egos
 
-    if not any(len(Episode.candidate_egos(r, config)) for r in recordings):
+    if not any(len(candidate_egos(r, config)) for r in recordings):
         raise ValueError(f"no ego candidates in recordings {[r.recording_id for r in recordings]} with "
                          f"{config.min_road_ahead_m:g} m of road ahead: the sections are too short; lower "
                          "--min-road-ahead-m")

@@ -42,6 +42,7 @@ from service.policy.encoding import OBS_DIM, action_mask, encode
 from sim.collisions import CollisionKind
 from sim.data.highd import Recording
 from sim.episode import DecisionOutcome, Episode, EpisodeConfig
+from sim.sampling import candidate_egos, sample_episodes
 from training.config import RewardConfig
 
 log = logging.getLogger(__name__)
@@ -92,10 +93,10 @@ class HighwayEnv:
         self.reward_config = reward or RewardConfig()
         if pool is None and n_episodes is None:  # every candidate ego
             pool = [(rid, int(e)) for rid, rec in sorted(self.recordings.items())
-                    for e in Episode.candidate_egos(rec, self.episode_config)]
+                    for e in candidate_egos(rec, self.episode_config)]
         elif pool is None:
             assert n_episodes is not None  # the branch above
-            pool = Episode.sample(list(self.recordings.values()), n_episodes, seed, self.episode_config)
+            pool = sample_episodes(list(self.recordings.values()), n_episodes, seed, self.episode_config)
         self.pool = [(int(r), int(e)) for r, e in pool]
         if not self.pool:
             raise ValueError("no candidate ego vehicles in the given recordings")

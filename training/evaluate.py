@@ -1,7 +1,7 @@
 """Closed-loop evaluation of the DQN beside the rule-based baselines, on the same episodes.
 
 Every policy drives the same seeded list of (recording, ego) episodes of the held-out
-recordings (``Episode.sample(recordings, n, seed, config)``); the simulator carries the
+recordings (``sample_episodes(recordings, n, seed, config)``); the simulator carries the
 actions out (IDM longitudinal, PID lateral) and ``sim.metrics`` aggregates.
 
 Collisions are split as the replay world requires: replayed cars do not
@@ -28,6 +28,7 @@ from sim.collisions import CollisionKind
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.metrics import AggregateMetrics, EpisodeMetrics, Stat, aggregate
+from sim.sampling import sample_episodes
 
 if TYPE_CHECKING:
     from service.policy.network import QNetwork
@@ -92,7 +93,7 @@ def evaluate(policy: DecisionPolicy, recordings: Mapping[int, Recording], *, n_e
              include_baselines: bool = True, progress: bool = True) -> EvaluationReport:
     """The DQN (and the baselines) on ``n_episodes`` seeded episodes of ``recordings``."""
     cfg = episode_config or EpisodeConfig()
-    pairs = tuple((int(r), int(e)) for r, e in Episode.sample(list(recordings.values()), n_episodes, seed, cfg))
+    pairs = tuple((int(r), int(e)) for r, e in sample_episodes(list(recordings.values()), n_episodes, seed, cfg))
     if not pairs:
         raise ValueError("no candidate ego vehicles in the evaluation recordings")
     acts: dict[str, ActionFn] = {"DQN": lambda obs: policy.decide(obs).action}
@@ -125,7 +126,7 @@ def greedy_evaluator(recordings: Mapping[int, Recording], n_episodes: int, seed:
     from service.policy.network import NumpyQNetwork
     from service.policy.policy import DQNPolicy
 
-    pairs = [(int(r), int(e)) for r, e in Episode.sample(list(recordings.values()), n_episodes, seed, config)]
+    pairs = [(int(r), int(e)) for r, e in sample_episodes(list(recordings.values()), n_episodes, seed, config)]
 
     def run(q_net: QNetwork) -> dict[str, float]:
         policy = DQNPolicy(NumpyQNetwork(q_net.state_dict()), version="training")

@@ -2,7 +2,7 @@
 
 Lockstep: at each decision tick the episode waits for the driver's answer, so the
 results do not depend on machine speed; the latency the client saw is recorded per
-call.  The episode set is drawn once (``Episode.sample``) and reused by every mode.
+call.  The episode set is drawn once (``sim.sampling.sample_episodes``) and reused by every mode.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.experiment.modes import CallRecord, Driver, Mode, baseline_driver, service_driver
 from sim.metrics import EpisodeMetrics
+from sim.sampling import sample_episodes
 
 if TYPE_CHECKING:
     from sim.render import Renderer
@@ -118,7 +119,7 @@ def run_experiment(recordings: Sequence[Recording], config: ExperimentConfig,
     if any(m.uses_service for m in config.modes) and client is None:
         raise ValueError("service-backed modes need a client (--service-url)")
     by_id = {r.recording_id: r for r in recordings}
-    picks = Episode.sample(list(recordings), config.episodes, config.seed, config.episode)
+    picks = sample_episodes(list(recordings), config.episodes, config.seed, config.episode)
     renderer = None
     if config.figures:
         from sim.render import Renderer

@@ -20,6 +20,7 @@ from sim.episode import Episode, EpisodeConfig
 from sim.experiment.modes import Mode
 from sim.experiment.runner import ExperimentConfig, run_experiment
 from sim.experiment.table import summarise
+from sim.sampling import sample_episodes
 from tests.e2e.service import running_service
 
 pytestmark = [pytest.mark.slow, pytest.mark.llm, pytest.mark.redis]
@@ -59,7 +60,7 @@ def test_every_mode_drives_an_episode_through_the_service(service_url: str) -> N
 def test_lane_change_plan_and_safety_check_through_the_local_llm(service_url: str) -> None:
     """The DQN may never change lanes in a short episode: ask for one explicitly."""
     rec = read_folder(SAMPLE_DIR, [HELDOUT_IDS[0]])[0]
-    (rid, ego), = Episode.sample([rec], 1, seed=1)
+    (rid, ego), = sample_episodes([rec], 1, seed=1)
     episode = Episode(rec, ego)
     obs = episode.observe()
     action = next(a for a in episode.valid_actions() if a is not Action.LK)

@@ -8,6 +8,7 @@ import pytest
 from client.models import Action, Slot, Waypoint
 from sim.collisions import CollisionKind
 from sim.episode import Episode, EpisodeConfig
+from sim.sampling import candidate_egos, sample_episodes
 from sim.scenes import TrackSpec
 from tests.sim.conftest import LANE_Y, SceneFactory
 
@@ -217,12 +218,12 @@ def test_candidates_and_seeded_sampling(scene: SceneFactory) -> None:
              TrackSpec(5, 600.0, LANE_Y[2], 0.0, n_frames=2)]  # marks the road's end (x = 602.25)
     rec = scene(specs, n_frames=600)
     cfg = EpisodeConfig(min_road_ahead_m=300.0)
-    np.testing.assert_array_equal(Episode.candidate_egos(rec, cfg), [1, 2])
-    a = Episode.sample([rec], 2, seed=7, config=cfg)
-    assert sorted(a) == [(1, 1), (1, 2)] and a == Episode.sample([rec], 2, seed=7, config=cfg)
-    assert len(Episode.sample([rec], 5, seed=7, config=cfg)) == 5
+    np.testing.assert_array_equal(candidate_egos(rec, cfg), [1, 2])
+    a = sample_episodes([rec], 2, seed=7, config=cfg)
+    assert sorted(a) == [(1, 1), (1, 2)] and a == sample_episodes([rec], 2, seed=7, config=cfg)
+    assert len(sample_episodes([rec], 5, seed=7, config=cfg)) == 5
     with pytest.raises(ValueError, match="no ego candidates"):
-        Episode.sample([rec], 1, seed=0, config=EpisodeConfig(min_road_ahead_m=1e4))
+        sample_episodes([rec], 1, seed=0, config=EpisodeConfig(min_road_ahead_m=1e4))
     with pytest.raises(ValueError, match="ego_id 99"):
         Episode(rec, 99)
 

@@ -10,6 +10,7 @@ from sim.data.highd import read_recording
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
 from sim.episode import Episode, EpisodeConfig
 from sim.policies import MobilPolicy
+from sim.sampling import candidate_egos
 
 pytestmark = pytest.mark.slow
 
@@ -24,7 +25,7 @@ def recording():  # type: ignore[no-untyped-def]
 
 @pytest.mark.parametrize("direction", [1, 2])
 def test_mobil_episodes_on_each_carriageway(recording, direction: int) -> None:  # type: ignore[no-untyped-def]
-    cands = Episode.candidate_egos(recording, EpisodeConfig())
+    cands = candidate_egos(recording, EpisodeConfig())
     dirs = recording.vehicles.loc[cands, "drivingDirection"].to_numpy()
     egos = cands[dirs == direction][:3]
     assert len(egos) == 3

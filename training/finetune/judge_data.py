@@ -36,6 +36,7 @@ from service.scene import TARGET_LANE_SLOTS
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.labels import LabelRule, Proposer, label_episode, recorded_driver
+from sim.sampling import candidate_egos, sample_episodes
 
 log = logging.getLogger(__name__)
 
@@ -65,14 +66,14 @@ def build_windows(recordings: Mapping[int, Recording], n_episodes: int, seed: in
     recs = list(recordings.values())
     dqn = proposer or dqn_proposer()
     rows: list[dict[str, Any]] = []
-    pairs = Episode.sample(recs, n_episodes, seed, config)
+    pairs = sample_episodes(recs, n_episodes, seed, config)
     for r, e in tqdm(pairs, desc="labels: DQN episodes", unit="ep", disable=not progress, leave=False):
         rows += [w.to_json() for w in label_episode(Episode(recordings[r], e, config), dqn, "dqn", rule)]
     # The drivers who changed lanes, among the ego candidates (seeded, without replacement).
     pool = []
     for rec in recs:
         changers = _changers(rec)
-        pool += [(int(rec.recording_id), int(e)) for e in Episode.candidate_egos(rec, config) if int(e) in changers]
+        pool += [(int(rec.recording_id), int(e)) for e in candidate_egos(rec, config) if int(e) in changers]
     rng = np.random.default_rng(seed)
     chosen = [pool[i] for i in rng.permutation(len(pool))[:n_episodes]]
     human = recorded_driver()

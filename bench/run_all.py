@@ -38,6 +38,7 @@ BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
     "llm_levers": ("llm_finetune.py", ["--levers", "--quick", "--no-safety"], ["--levers"]),
     "llm_quant": ("llm_quant.py", ["--repeats", "1"], []),
     "safety": ("safety.py", ["--quick"], []),
+    "safety_margin": ("safety_margin.py", [], []),
 }
 
 

@@ -55,7 +55,42 @@ def traffic_modes() -> str:
     return "\n".join(lines)
 
 
-TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes}
+def table_i() -> str:
+    """The main job's Table I (main_job_summary.json, the experiment's summary.json)."""
+    sys.path.insert(0, str(ROOT))
+    from sim.experiment.modes import Mode
+
+    modes = json.loads((RESULTS / "main_job_summary.json").read_text())["modes"]
+
+    def paper(m: dict, key: str, fmt: str) -> str:
+        return f" (paper {m['paper'][key]:{fmt}})" if m.get("paper") else ""
+
+    def latency(m: dict) -> str:
+        lat = m["decision_latency_s"]
+        if not Mode(m["mode"]).uses_service:
+            return "in-process"
+        return f"{lat['p50']:.4f}" + paper(m, "inference_s", ".3f")
+
+    rows = [
+        ("episodes N", lambda m: str(m["n_episodes"])),
+        ("collisions / episode, ego at fault",
+         lambda m: _pm(m["collisions"]["ego_at_fault"]) + paper(m, "collisions", ".2f")),
+        ("at-fault collisions / 100 km [95% CI]", lambda m: _rate(m["per_100km"]["at_fault_collisions"])),
+        ("rear-ended by a replayed car / episode", lambda m: _pm(m["collisions"]["rear_ended"])),
+        ("mean velocity [km/h]", lambda m: _pm(m["velocity_kmh"], ".1f") + paper(m, "velocity_kmh", ".1f")),
+        ("lane changes / episode", lambda m: _pm(m["lane_changes"])),
+        ("inference time / decision, p50 [s]", latency),
+    ]
+    lines = ["| metric | " + " | ".join(Mode(m["mode"]).paper_label for m in modes) + " |",
+             "|---|" + "---|" * len(modes)]
+    lines += [f"| {name} | " + " | ".join(cell(m) for m in modes) + " |" for name, cell in rows]
+    km = sum(m["distance_km"] for m in modes) / len(modes)
+    lines += ["", f"About {km:.0f} km per mode. Source: `docs/results/main_job_summary.json` "
+                  "(the report: `docs/results/main_job.md`)."]
+    return "\n".join(lines)
+
+
+TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i}
 
 
 def render(text: str) -> str:

@@ -19,6 +19,7 @@ from enum import Enum
 from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic.config import JsonDict
 
 # A finite float that refuses bools and numeric strings.
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -162,7 +163,7 @@ class Observation(_Strict):
         return None
 
 
-_EXAMPLE_OBSERVATION = {
+_EXAMPLE_OBSERVATION: JsonDict = {
     "ego": {"x_m": 120.0, "y_m": 25.0, "vx_mps": 30.0, "vy_mps": 0.0, "ax_mps2": 0.0,
             "ay_mps2": 0.0, "length_m": 4.6, "width_m": 1.9},
     "surrounding": [

@@ -261,14 +261,18 @@ def test_non_finite_numbers_are_rejected(client: TestClient, example_body: Body,
 def test_a_422_stays_small_however_many_errors_the_body_has(client: TestClient, example_body: Body) -> None:
     from service.errors import MAX_FIELD_CHARS, MAX_VALIDATION_ITEMS
 
+    # 150 unknown keys: under the body's key bound (service.routes.body), so pydantic reports each.
     many = {**example_body, "observation": {**example_body["observation"],
-                                            **{f"k{i}": 0 for i in range(3000)}}}  # ~30 KB of unknown keys
+                                            **{f"k{i}": 0 for i in range(150)}}}
     r = client.post("/decide", json=many)
     assert r.status_code == 422 and len(r.content) < 8_000, len(r.content)
     detail = r.json()["detail"]
     assert len(detail) == MAX_VALIDATION_ITEMS + 1
     assert detail[0]["field"] == "observation.k0" and detail[-1] == {
-        "field": "body", "reason": f"and {3000 - MAX_VALIDATION_ITEMS} more errors", "type": "too_many_errors"}
+        "field": "body", "reason": f"and {150 - MAX_VALIDATION_ITEMS} more errors", "type": "too_many_errors"}
+    # 3,000: refused before pydantic runs, in one small error.
+    r = client.post("/decide", json={**example_body, **{f"k{i}": 0 for i in range(3000)}})
+    assert r.status_code == 422 and len(r.content) < 1_000 and r.json()["detail"][0]["type"] == "too_many_keys"
     long_key = {**example_body, "x" * 40_000: 1}
     r = client.post("/decide", json=long_key)
     assert r.status_code == 422 and len(r.content) < 2_000

@@ -94,6 +94,14 @@ class SurroundingVehicle(_Strict):
     width_m: Num = Field(default=1.9, gt=0.5, le=4.0, description="Box width [m].")
 
 
+def lane_after(lane: int, n_lanes: int, action: Action) -> int | None:
+    """The target-lane rule: the lane ``action`` leads to from ``lane`` (0 = leftmost) on a road of
+    ``n_lanes`` lanes, or None when that lane does not exist.  The service, the simulator and the
+    policy's action mask all ask this one function."""
+    target = lane + {Action.LLC: -1, Action.RLC: 1, Action.LK: 0}[action]
+    return target if 0 <= target < n_lanes else None
+
+
 class LaneGeometry(_Strict):
     """The carriageway the ego drives on."""
 
@@ -122,8 +130,7 @@ class LaneGeometry(_Strict):
 
     def target_lane(self, action: Action) -> int | None:
         """Index of the lane ``action`` leads to from the ego lane, or None when it does not exist."""
-        lane = self.ego_lane + {Action.LLC: -1, Action.RLC: 1, Action.LK: 0}[action]
-        return lane if 0 <= lane < self.n_lanes else None
+        return lane_after(self.ego_lane, self.n_lanes, action)
 
 
 class Observation(_Strict):

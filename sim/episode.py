@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from client.models import RADAR_RANGE_M, Action, Observation, Waypoint
+from client.models import ACTION_ORDER, RADAR_RANGE_M, Action, Observation, Waypoint, lane_after
 from sim.collisions import Collision, CollisionDetector
 from sim.control.idm import IDMParams, idm_acceleration
 from sim.control.pid import PID, PIDGains
@@ -239,13 +239,7 @@ class Episode:
         continues it and the other aborts it: both valid)."""
         if self.lane_change_in_progress:
             return (Action.LLC, Action.RLC, Action.LK)
-        out = []
-        if self._origin_lane - 1 >= 0:
-            out.append(Action.LLC)
-        if self._origin_lane + 1 < self.n_lanes:
-            out.append(Action.RLC)
-        out.append(Action.LK)
-        return tuple(out)
+        return tuple(a for a in ACTION_ORDER if lane_after(self._origin_lane, self.n_lanes, a) is not None)
 
     # ------------------------------------------------------------------ acting
     def _set_target(self, action: Action) -> tuple[bool, bool, bool]:
@@ -260,8 +254,8 @@ class Episode:
             self._pid.integral_ms = 0.0
             self._pid.gains = self.config.abort_pid  # until the ego is back on the lane centre
             return False, False, True
-        new = self._origin_lane + d
-        if not 0 <= new < self.n_lanes:
+        new = lane_after(self._origin_lane, self.n_lanes, action)
+        if new is None:
             return True, False, False
         self.target_lane = new
         self._pid.integral_ms = 0.0  # the old lane's integral means nothing for the new one

@@ -40,11 +40,12 @@ def openapi_examples(model: type[BaseModel]) -> dict[str, dict[str, Any]]:
 
 def check_feasible(obs: Observation, action: Action, field: str) -> None:
     """422 when ``action`` changes into a lane that does not exist."""
+    if obs.lanes.target_lane(action) is not None:
+        return
     lane, n = obs.lanes.ego_lane, obs.lanes.n_lanes
-    if action is Action.LLC and lane == 0:
+    if action is Action.LLC:
         raise InvalidField(field, "LLC is impossible from lane 0 (the leftmost lane): there is no lane to the left")
-    if action is Action.RLC and lane >= n - 1:
-        raise InvalidField(field, f"RLC is impossible from lane {lane}, the rightmost of {n} lanes")
+    raise InvalidField(field, f"RLC is impossible from lane {lane}, the rightmost of {n} lanes")
 
 
 def timed(fn: Callable[..., T], *args: Any) -> tuple[T, float]:

@@ -85,7 +85,12 @@ def test_the_llm_plans_held_out_lane_changes_and_the_cache_serves_repeats(tuned_
             assert p.llm.completion_tokens > 0
             assert p.validation.passed and p.reason.startswith(p.action.value), p.reason
     assert again.cache is CacheStatus.HIT  # the same state again: retrieval came from Redis
-    assert again.source is PlanSource.LLM and again.waypoints == plans[0].waypoints  # greedy: reproducible
+    # Greedy decoding of the same prompt, but llama.cpp reuses the KV state of the prompt prefix the
+    # previous call left, and a different batch split rounds the logits differently: the last digit
+    # of a decimetre position may flip. Same plan up to that, not bit for bit.
+    assert again.source is PlanSource.LLM
+    for w, w0 in zip(again.waypoints, plans[0].waypoints, strict=True):
+        assert abs(w.x_m - w0.x_m) < 0.5 and abs(w.y_m - w0.y_m) < 0.5, (again.waypoints, plans[0].waypoints)
 
 
 def test_in_the_closed_loop_the_llm_waypoints_drive(tuned_service: str) -> None:

@@ -18,8 +18,9 @@ import math
 from enum import Enum
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic.config import JsonDict
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
 # A finite float that refuses bools and numeric strings.
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -33,6 +34,14 @@ MAX_MARKING_ABS_M = 1e4
 #: How far the ego's centre may lie outside the markings of its ``ego_lane`` [m]: the lane is
 #: the one of the centre (as the simulator reports it, also mid lane change), up to rounding.
 EGO_LANE_TOLERANCE_M = 0.5
+#: How far a surrounding vehicle's centre may lie outside the lane its slot names [m]: the slot
+#: comes from the lane of the vehicle's centre (:class:`Slot`), so only rounding, or a lane read
+#: off a recorded frame while the position is interpolated towards the next, puts it outside.
+SLOT_LANE_TOLERANCE_M = 0.5
+#: How far a surrounding vehicle may lie on the wrong side of its slot's longitudinal boundary
+#: [m] (:class:`Slot`): positions rounded to decimetres, or box lengths estimated by a sensor,
+#: put a vehicle near a boundary on either side of it; half a metre is a tenth of a car.
+SLOT_X_TOLERANCE_M = 0.5
 
 # A lane marking's lateral position [m]: finite and within MAX_MARKING_ABS_M.
 Marking = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-MAX_MARKING_ABS_M, le=MAX_MARKING_ABS_M)]
@@ -51,7 +60,22 @@ ACTION_ORDER: tuple[Action, ...] = (Action.LLC, Action.RLC, Action.LK)
 
 
 class Slot(str, Enum):
-    """Where a surrounding vehicle is, relative to the ego (as highD's neighbour ids)."""
+    """Where a surrounding vehicle is, relative to the ego (as highD's neighbour ids).
+
+    With ``dx`` the vehicle's centre x minus the ego's and ``half`` the sum of the two
+    half lengths (:meth:`Observation._slots_coherent` checks it, with the tolerances
+    :data:`SLOT_LANE_TOLERANCE_M` and :data:`SLOT_X_TOLERANCE_M`):
+
+    * ``preceding`` / ``following``: centre in the ego lane, ``dx >= 0`` / ``dx < 0``;
+    * ``left_*`` / ``right_*``: centre in the lane left (``ego_lane - 1``, smaller y) /
+      right of the ego lane; ``alongside`` when the boxes overlap along x
+      (``|dx| < half``), else ``preceding`` (``dx >= half``) or ``following``
+      (``dx <= -half``).
+
+    A box overlapping the ego's is not refused: the simulator goes on after a collision
+    (``--continue-after-collision``) and reports the vehicles the ego overlaps, by up to a
+    whole car width.
+    """
 
     PRECEDING = "preceding"
     FOLLOWING = "following"
@@ -162,12 +186,58 @@ class Observation(_Strict):
                              f"+/- {EGO_LANE_TOLERANCE_M:g} m): lanes.ego_lane must be the lane of the ego's centre")
         return self
 
+    @model_validator(mode="after")
+    def _slots_coherent(self) -> Observation:
+        errors = [InitErrorDetails(type=PydanticCustomError("slot_incoherent", "{reason}", {"reason": reason}),
+                                   loc=("surrounding", i, name), input=getattr(v, name))
+                  for i, v in enumerate(self.surrounding)
+                  for name, reason in _slot_violations(v, self.ego, self.lanes)]
+        if errors:  # a ValidationError keeps the location: the 422 names observation.surrounding.<i>.<field>
+            raise ValidationError.from_exception_data("Observation", errors)
+        return self
+
     def neighbour(self, slot: Slot) -> SurroundingVehicle | None:
         """The vehicle in ``slot``, or None."""
         for v in self.surrounding:
             if v.slot is slot:
                 return v
         return None
+
+
+_CLEAR_AHEAD = "clear ahead of the ego's box (dx >= {half:g} m, the half lengths)"
+_BESIDE = "beside the ego's box (|dx| < {half:g} m, the half lengths)"
+_CLEAR_BEHIND = "clear behind the ego's box (dx <= -{half:g} m, the half lengths)"
+#: Per slot (see :class:`Slot`): its lane relative to the ego lane, its rule along x, and the
+#: range of ``dx`` the rule allows, in units of the two vehicles' half lengths.
+_SLOT_RULES: dict[Slot, tuple[int, str, float, float]] = {
+    Slot.PRECEDING: (0, "ahead of the ego's centre (dx >= 0 m)", 0.0, math.inf),
+    Slot.FOLLOWING: (0, "behind the ego's centre (dx < 0 m)", -math.inf, 0.0),
+    Slot.LEFT_PRECEDING: (-1, _CLEAR_AHEAD, 1.0, math.inf),
+    Slot.LEFT_ALONGSIDE: (-1, _BESIDE, -1.0, 1.0),
+    Slot.LEFT_FOLLOWING: (-1, _CLEAR_BEHIND, -math.inf, -1.0),
+    Slot.RIGHT_PRECEDING: (1, _CLEAR_AHEAD, 1.0, math.inf),
+    Slot.RIGHT_ALONGSIDE: (1, _BESIDE, -1.0, 1.0),
+    Slot.RIGHT_FOLLOWING: (1, _CLEAR_BEHIND, -math.inf, -1.0),
+}
+
+
+def _slot_violations(v: SurroundingVehicle, ego: EgoState, lanes: LaneGeometry) -> list[tuple[str, str]]:
+    """(field, reason) of each rule of :class:`Slot` that ``v`` breaks."""
+    out = []
+    offset, rule, lo, hi = _SLOT_RULES[v.slot]
+    lane, m = lanes.ego_lane + offset, lanes.markings_y_m
+    if not 0 <= lane < len(m) - 1:
+        side = "left" if offset < 0 else "right"
+        out.append(("slot", f"a {v.slot.value} vehicle must be in the lane to the {side} of ego_lane "
+                            f"{lanes.ego_lane}, and lane {lanes.ego_lane} is the {side}most lane"))
+    elif not m[lane] - SLOT_LANE_TOLERANCE_M <= v.y_m <= m[lane + 1] + SLOT_LANE_TOLERANCE_M:
+        out.append(("y_m", f"a {v.slot.value} vehicle's centre must lie in lane {lane} ({m[lane]:g} to "
+                           f"{m[lane + 1]:g} m, +/- {SLOT_LANE_TOLERANCE_M:g} m), not at y_m {v.y_m:g} m"))
+    dx, half = v.x_m - ego.x_m, (v.length_m + ego.length_m) / 2.0
+    if not lo * half - SLOT_X_TOLERANCE_M <= dx <= hi * half + SLOT_X_TOLERANCE_M:
+        out.append(("x_m", f"a {v.slot.value} vehicle's centre must be {rule.format(half=half)}, "
+                           f"+/- {SLOT_X_TOLERANCE_M:g} m; it is at dx {dx:g} m"))
+    return out
 
 
 _EXAMPLE_OBSERVATION: JsonDict = {

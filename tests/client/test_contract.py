@@ -34,6 +34,8 @@ from client.http import (  # noqa: E402
 )
 from client.models import (  # noqa: E402
     ACTION_ORDER,
+    SLOT_LANE_TOLERANCE_M,
+    SLOT_X_TOLERANCE_M,
     Action,
     DecideResponse,
     EgoState,
@@ -50,6 +52,14 @@ from client.models import (  # noqa: E402
 from service.settings import Settings  # noqa: E402
 
 API_KEY = "contract-test-key"
+
+#: Where a vehicle in each slot may be in the ``observation`` fixture's scene (ego at x 120 m,
+#: 4.5 m long, in lane 1; lanes 0, 1 and 2 between the markings 19.2, 23.2, 27.0 and 30.9 m).
+IN_SLOT: dict[Slot, tuple[float, float]] = {
+    Slot.PRECEDING: (160.0, 25.1), Slot.FOLLOWING: (80.0, 25.1),
+    Slot.LEFT_PRECEDING: (150.0, 21.2), Slot.LEFT_ALONGSIDE: (122.0, 21.2), Slot.LEFT_FOLLOWING: (90.0, 21.2),
+    Slot.RIGHT_PRECEDING: (150.0, 29.0), Slot.RIGHT_ALONGSIDE: (118.0, 29.0), Slot.RIGHT_FOLLOWING: (90.0, 29.0),
+}
 
 
 @pytest.fixture(scope="module")
@@ -171,7 +181,7 @@ def test_answers_refuse_non_finite_numbers(answer: Any) -> None:
 
 async def test_an_oversized_body_raises_payload_too_large(kb_dir: Path, observation: Observation) -> None:
     crowded = observation.model_copy(update={"surrounding": [
-        SurroundingVehicle(slot=slot, x_m=100.0 + 10.0 * i, y_m=25.0, vx_mps=28.0) for i, slot in enumerate(Slot)]})
+        SurroundingVehicle(slot=slot, x_m=x, y_m=y, vx_mps=28.0) for slot, (x, y) in IN_SLOT.items()]})
     assert len(crowded.model_dump_json()) > 1024
     async for app in _started(app_module.create_app(_settings(kb_dir, max_body_bytes=1024))):
         async with AsyncHighwayClient.for_asgi_app(app, api_key=API_KEY) as c:
@@ -223,3 +233,62 @@ def test_sync_client_errors(sync_client: HighwayClient, observation: Observation
     with pytest.raises(ValidationFailed) as err:
         sync_client.plan(bad)
     assert err.value.errors and err.value.errors[0]["field"] == "observation.ego.ay_mps2"
+
+
+# ----------------------------------------------------------------------- the contract's slot rules
+
+
+def _with_one(observation: Observation, slot: Slot, x_m: float, y_m: float) -> dict[str, Any]:
+    body = observation.model_dump(mode="json")
+    body["surrounding"] = [{"slot": slot.value, "x_m": x_m, "y_m": y_m, "vx_mps": 28.0}]
+    return body
+
+
+def test_a_vehicle_where_its_slot_says_is_accepted(observation: Observation) -> None:
+    body = observation.model_dump(mode="json")
+    body["surrounding"] = [{"slot": s.value, "x_m": x, "y_m": y, "vx_mps": 28.0} for s, (x, y) in IN_SLOT.items()]
+    assert len(Observation.model_validate(body).surrounding) == 8
+
+
+@pytest.mark.parametrize(("slot", "x_m", "y_m", "field", "words"), [
+    (Slot.PRECEDING, 70.0, 25.1, "x_m", "ahead of the ego's centre"),  # 50 m behind (issue 19)
+    (Slot.FOLLOWING, 160.0, 25.1, "x_m", "behind the ego's centre"),
+    (Slot.LEFT_PRECEDING, 150.0, 29.0, "y_m", "lie in lane 0"),  # in the right lane (issue 19)
+    (Slot.RIGHT_FOLLOWING, 90.0, 21.2, "y_m", "lie in lane 2"),
+    (Slot.PRECEDING, 160.0, 21.2, "y_m", "lie in lane 1"),
+    (Slot.LEFT_ALONGSIDE, 150.0, 21.2, "x_m", "beside the ego's box"),
+    (Slot.LEFT_PRECEDING, 122.0, 21.2, "x_m", "clear ahead of the ego's box"),  # alongside, not ahead
+    (Slot.RIGHT_FOLLOWING, 118.0, 29.0, "x_m", "clear behind the ego's box"),
+])
+def test_a_vehicle_elsewhere_than_its_slot_is_refused_naming_the_field(
+        observation: Observation, slot: Slot, x_m: float, y_m: float, field: str, words: str) -> None:
+    with pytest.raises(ValidationError) as err:
+        Observation.model_validate(_with_one(observation, slot, x_m, y_m))
+    (e,) = err.value.errors()
+    assert e["loc"] == ("surrounding", 0, field) and e["type"] == "slot_incoherent", e
+    assert words in e["msg"], e["msg"]
+
+
+def test_slot_boundaries_hold_up_to_the_tolerances(observation: Observation) -> None:
+    half, tol, lane_tol = 4.5, SLOT_X_TOLERANCE_M, SLOT_LANE_TOLERANCE_M  # half: both vehicles 4.5 m long
+    # (slot, x, y on the boundary plus the tolerance, the direction [m] in which x leaves the slot)
+    edges = [(Slot.PRECEDING, 120.0 - tol, 25.1, -1.0), (Slot.FOLLOWING, 120.0 + tol, 25.1, 1.0),
+             (Slot.LEFT_PRECEDING, 120.0 + half - tol, 21.2, -1.0),
+             (Slot.RIGHT_FOLLOWING, 120.0 - half + tol, 29.0, 1.0),
+             (Slot.LEFT_ALONGSIDE, 120.0 + half + tol, 23.2 + lane_tol, 1.0),
+             (Slot.RIGHT_ALONGSIDE, 120.0 - half - tol, 27.0 - lane_tol, -1.0)]
+    for slot, x, y, out in edges:
+        Observation.model_validate(_with_one(observation, slot, x, y))
+        with pytest.raises(ValidationError, match="x_m"):  # a centimetre further
+            Observation.model_validate(_with_one(observation, slot, x + 0.01 * out, y))
+    with pytest.raises(ValidationError, match="y_m"):
+        Observation.model_validate(_with_one(observation, Slot.LEFT_ALONGSIDE, 120.0, 23.2 + lane_tol + 0.01))
+
+
+def test_a_side_slot_needs_a_lane_on_that_side(observation: Observation) -> None:
+    body = _with_one(observation, Slot.LEFT_FOLLOWING, 90.0, 21.2)
+    body["ego"]["y_m"], body["lanes"]["ego_lane"] = 21.2, 0
+    with pytest.raises(ValidationError) as err:
+        Observation.model_validate(body)
+    (e,) = err.value.errors()
+    assert e["loc"] == ("surrounding", 0, "slot") and "leftmost lane" in e["msg"], e

@@ -159,9 +159,28 @@ CATALOGUE: tuple[BadInput, ...] = (
     BadInput("RLC from the rightmost lane", "/plan",
              lambda b: json.dumps({**b, "action": "RLC", "observation": {
                  **b["observation"], "lanes": {**b["observation"]["lanes"], "ego_lane": 2},
-                 "ego": {**b["observation"]["ego"], "y_m": 29.0}}}).encode(), (422,), ("action",), ("impossible",)),
+                 "ego": {**b["observation"]["ego"], "y_m": 29.0}, "surrounding": []}}).encode(), (422,), ("action",),
+             ("impossible",)),
     BadInput("two vehicles in one slot", "/decide",
              _set("observation.surrounding.1.slot", "preceding"), (422,), ("observation",), ("slot",)),
+    # the example: ego at x 120 m in lane 1 (23.2..27.0 m), a truck preceding at x 160 m, a car
+    # left_following at x 70 m in lane 0
+    BadInput("preceding vehicle 50 m behind the ego", "/plan", _set("observation.surrounding.0.x_m", 70.0),
+             (422,), ("observation.surrounding.0.x_m",), ("ahead of the ego",)),
+    BadInput("following vehicle 40 m ahead of the ego", "/decide", _set("observation.surrounding.0.slot", "following"),
+             (422,), ("observation.surrounding.0.x_m",), ("behind the ego",)),
+    BadInput("left_preceding vehicle in the right lane", "/safety-check", lambda b: _set("observation.surrounding", [
+        b["observation"]["surrounding"][0], {"slot": "left_preceding", "x_m": 170.0, "y_m": 29.0, "vx_mps": 30.0}])(b),
+             (422,), ("observation.surrounding.1.y_m",), ("lane 0",)),
+    BadInput("left_alongside vehicle 50 m behind the ego", "/decide",
+             _set("observation.surrounding.1.slot", "left_alongside"), (422,), ("observation.surrounding.1.x_m",),
+             ("beside the ego",)),
+    BadInput("right slot from the rightmost lane", "/plan",
+             lambda b: json.dumps({**b, "observation": {
+                 **b["observation"], "lanes": {**b["observation"]["lanes"], "ego_lane": 2},
+                 "ego": {**b["observation"]["ego"], "y_m": 29.0},
+                 "surrounding": [{"slot": "right_following", "x_m": 90.0, "y_m": 32.0, "vx_mps": 30.0}]}}).encode(),
+             (422,), ("observation.surrounding.0.slot",), ("rightmost",)),
     # --- wrong types -------------------------------------------------------------------------------
     BadInput("bool for a float", "/decide", _set(VX, True), (422,), (VX,), ("number",)),
     BadInput("string for a number", "/decide", _set(VX, "30"), (422,), (VX,), ("number",)),

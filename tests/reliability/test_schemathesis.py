@@ -13,6 +13,7 @@ from __future__ import annotations
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import schemathesis
@@ -68,8 +69,10 @@ def repair(case: schemathesis.Case) -> schemathesis.Case:
     """Make a generated body satisfy the cross-field rules the schema cannot say (see CHECKS).
 
     Lane markings become evenly spaced 3.75 m lanes (as many as generated), the ego lane one
-    of them with the ego at its centre, one vehicle per slot; so most cases reach the planner and its 200 answers are
-    checked against the response schema too.
+    of them with the ego at its centre, one vehicle per slot, placed where its slot says (the lane's
+    centre, 70 m ahead, behind or level: beyond any two half lengths; a side slot without a lane is
+    dropped); so most cases reach the planner and its 200 answers are checked against the response
+    schema too.
     """
     obs = case.body.get("observation") if isinstance(case.body, dict) else None
     if isinstance(obs, dict):
@@ -89,8 +92,31 @@ def repair(case: schemathesis.Case) -> schemathesis.Case:
                 if slot not in seen:
                     seen.add(str(slot))
                     kept.append(v)
-            obs["surrounding"] = kept
+            obs["surrounding"] = [v for v in kept if _place(v, obs)]
     return case
+
+
+#: Lane offset and x offset from the ego [m] of a vehicle in each slot (see repair).
+_SLOT_PLACES: dict[str, tuple[int, float]] = {
+    "preceding": (0, 70.0), "following": (0, -70.0), "left_preceding": (-1, 70.0), "left_alongside": (-1, 0.0),
+    "left_following": (-1, -70.0), "right_preceding": (1, 70.0), "right_alongside": (1, 0.0),
+    "right_following": (1, -70.0),
+}
+
+
+def _place(v: Any, obs: dict[str, Any]) -> bool:
+    """Put a generated vehicle where its slot says; False when its slot's lane does not exist."""
+    lanes, ego = obs.get("lanes"), obs.get("ego")
+    if not (isinstance(v, dict) and v.get("slot") in _SLOT_PLACES and isinstance(lanes, dict)
+            and isinstance(lanes.get("markings_y_m"), list) and isinstance(lanes.get("ego_lane"), int)
+            and isinstance(ego, dict) and isinstance(ego.get("x_m"), int | float)):
+        return True  # left as generated: the schema-level errors are what the case tests
+    offset, dx = _SLOT_PLACES[v["slot"]]
+    lane = lanes["ego_lane"] + offset
+    if not 0 <= lane < len(lanes["markings_y_m"]) - 1:
+        return False
+    v["y_m"], v["x_m"] = 15.0 + 3.75 * (lane + 0.5), ego["x_m"] + dx
+    return True
 
 
 def test_every_operation_is_exercised(api_schema: schemathesis.BaseSchema) -> None:

@@ -68,7 +68,8 @@ def neighbour_indices(ego: VehicleState, traffic: Traffic, ego_lane: int,
     pick(same & (dx >= 0), dx, Slot.PRECEDING)
     pick(same & (dx < 0), -dx, Slot.FOLLOWING)
     for offset, pre, along, fol in _SIDE_SLOTS:
-        side = in_range & (lane == ego_lane + offset)
+        # lane >= 0: from lane 0, "the lane to the left" (-1) is the code of vehicles off the road
+        side = in_range & (lane >= 0) & (lane == ego_lane + offset)
         if not side.any():
             continue
         overlap = np.abs(dx) < half

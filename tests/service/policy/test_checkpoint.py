@@ -17,11 +17,13 @@ from service.ports import DecisionPolicy
 
 
 def _obs(lane: int = 1) -> Observation:
-    """The example observation with the ego at the centre of ``lane``."""
+    """The example observation with the ego at the centre of ``lane`` (its neighbours only in lane 1, where
+    the example puts them)."""
     d = DecideRequest.model_json_schema()["examples"][0]["observation"]
     m = d["lanes"]["markings_y_m"]
     return Observation.model_validate({**d, "ego": {**d["ego"], "y_m": (m[lane] + m[lane + 1]) / 2.0},
-                                       "lanes": {**d["lanes"], "ego_lane": lane}})
+                                       "lanes": {**d["lanes"], "ego_lane": lane},
+                                       "surrounding": d["surrounding"] if lane == 1 else []})
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from client.models import ACTION_ORDER, Action, DecideRequest, Observation
+from client.models import ACTION_ORDER, Action, DecideRequest, Observation, Slot, SurroundingVehicle
 from service.policy.encoding import FEATURE_NAMES, OBS_DIM, action_mask, encode
 
 
@@ -51,13 +51,15 @@ def test_extreme_values_stay_bounded() -> None:
     o = _obs(ego={"x_m": 0.0, "y_m": 20.0, "vx_mps": 80.0, "vy_mps": -10.0, "ax_mps2": -15.0,
                   "ay_mps2": 0.0},
              surrounding=[{"slot": "preceding", "x_m": 3.0, "y_m": 20.0, "vx_mps": 0.0},
-                          {"slot": "following", "x_m": -3.0, "y_m": 20.0, "vx_mps": 80.0},
-                          {"slot": "left_alongside", "x_m": 1.0, "y_m": 17.0, "vx_mps": 79.0}],
+                          {"slot": "following", "x_m": -3.0, "y_m": 20.0, "vx_mps": 80.0}],
              lanes={"markings_y_m": [19.2, 23.2, 27.0], "ego_lane": 0})
+    # lane 0 has no left lane: its slots read as empty whatever was sent (the contract refuses a
+    # left_* vehicle there, so only an unvalidated observation can carry one)
+    o = o.model_construct(**{**dict(o), "surrounding": [*o.surrounding, SurroundingVehicle(
+        slot=Slot.LEFT_ALONGSIDE, x_m=1.0, y_m=17.0, vx_mps=79.0)]})
     x = dict(zip(FEATURE_NAMES, encode(o).tolist()))
     assert all(-1.0 <= v <= 1.0 for v in x.values())
     assert x["preceding_inv_ttc"] == 1.0 and x["preceding_gap"] < 0  # overlapping boxes
-    # lane 0 has no left lane: its slots read as empty whatever was sent
     assert x["left_lane_exists"] == 0.0 and x["left_alongside_present"] == 0.0
 
 
@@ -65,11 +67,11 @@ def test_action_mask_follows_lane_existence() -> None:
     m3 = [19.2, 23.2, 27.0, 30.9]
     idx = {a: i for i, a in enumerate(ACTION_ORDER)}
     ego = {"x_m": 0.0, "vx_mps": 30.0, "vy_mps": 0.0, "ax_mps2": 0.0, "ay_mps2": 0.0}
-    left = action_mask(_obs(ego={**ego, "y_m": 21.2}, lanes={"markings_y_m": m3, "ego_lane": 0}))
-    right = action_mask(_obs(ego={**ego, "y_m": 29.0}, lanes={"markings_y_m": m3, "ego_lane": 2}))
+    left = action_mask(_obs(ego={**ego, "y_m": 21.2}, lanes={"markings_y_m": m3, "ego_lane": 0}, surrounding=[]))
+    right = action_mask(_obs(ego={**ego, "y_m": 29.0}, lanes={"markings_y_m": m3, "ego_lane": 2}, surrounding=[]))
     assert not left[idx[Action.LLC]] and left[idx[Action.RLC]] and left[idx[Action.LK]]
     assert right[idx[Action.LLC]] and not right[idx[Action.RLC]]
     single = action_mask(_obs(ego={"x_m": 0.0, "y_m": 21.0, "vx_mps": 30.0, "vy_mps": 0.0,
                                    "ax_mps2": 0.0, "ay_mps2": 0.0},
-                              lanes={"markings_y_m": [19.2, 23.2], "ego_lane": 0}))
+                              lanes={"markings_y_m": [19.2, 23.2], "ego_lane": 0}, surrounding=[]))
     assert single.tolist() == [a is Action.LK for a in ACTION_ORDER]

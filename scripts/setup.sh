@@ -19,4 +19,13 @@ fi
 # llama-cpp-python builds from source here (~3.5 min on 2 cores; pip caches the wheel).
 echo "[setup] installing highwayllm[all] (llama-cpp-python may build from source)"
 CMAKE_ARGS="${CMAKE_ARGS:--DLLAVA_BUILD=OFF}" $PIP install -q -e ".[all]"
+# Debian's chromium for the browser test of /docs (tests/reliability/test_docs_browser.py, Playwright).
+if ! command -v chromium >/dev/null 2>&1; then
+  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  echo "[setup] installing Debian's chromium (the browser test of /docs)"
+  if ! { $SUDO apt-get install -y -q chromium >/dev/null 2>&1 || { $SUDO apt-get update -q >/dev/null 2>&1 && \
+         $SUDO apt-get install -y -q chromium >/dev/null 2>&1; }; }; then
+    echo "[setup] could not install chromium with apt-get: the browser test will fail until it is installed" >&2
+  fi
+fi
 echo "[setup] done: $(.venv/bin/python --version), torch $(.venv/bin/python -c 'import torch; print(torch.__version__)')"

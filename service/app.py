@@ -24,6 +24,7 @@ from service.deps import Services, WorkerPool
 from service.errors import install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
 from service.routes import decide, health, plan, safety
+from service.routes.docs import install_docs
 from service.security import ApiKeyMiddleware, BodySizeLimitMiddleware, install_cors, require_api_key
 from service.settings import Settings, load_settings, redact_url
 
@@ -155,7 +156,8 @@ def create_app(settings: Settings | None = None, *, services: Services | None = 
         openapi_tags=[{"name": "planning", "description": "Decisions, trajectories and safety checks."},
                       {"name": "operations", "description": "Liveness, readiness and metrics (no API key)."}],
         # No 307 from /plan/ to /plan: Starlette builds its Location from the Host header.
-        redirect_slashes=False)
+        redirect_slashes=False,
+        docs_url=None, redoc_url=None)  # served by service.routes.docs, from local assets
     app.state.settings = settings
     app.state.metrics = metrics
     app.state.api_key = settings.api_key.get_secret_value().encode() if settings.api_key is not None else None
@@ -168,6 +170,7 @@ def create_app(settings: Settings | None = None, *, services: Services | None = 
     app.include_router(plan.router, dependencies=protected)
     app.include_router(safety.router, dependencies=protected)
     app.include_router(health.router)
+    install_docs(app)
     # add_middleware wraps: the last added is the outermost.
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
     if app.state.api_key is not None:  # before the body is read or parsed

@@ -72,13 +72,14 @@ def test_docs_load_offline_and_try_it_out_on_decide_answers_200(browser: object,
         page.locator(f".opblock-summary-path[data-path='{path}']").wait_for(timeout=15_000)
     assert blocked == [], f"the page reached outside the service: {blocked}"
 
-    page.locator("#operations-planning-decide_decide_post .opblock-summary").click()
+    page.locator("#operations-planning-decide_decide_post .opblock-summary").click()  # open /decide
     page.get_by_role("button", name="Try it out").click()
     page.get_by_role("button", name="Execute").click()
-    status = page.locator("#operations-planning-decide_decide_post .live-responses-table tr.response .response-col_status")
+    op = "#operations-planning-decide_decide_post"
+    status = page.locator(f"{op} .live-responses-table tr.response .response-col_status")
     status.first.wait_for(timeout=15_000)
     assert status.first.inner_text().strip().startswith("200")
-    body = page.locator("#operations-planning-decide_decide_post .live-responses-table .microlight").first
+    body = page.locator(f"{op} .live-responses-table .microlight").first
     assert '"action"' in body.inner_text()
     if os.environ.get("HIGHWAYLLM_SCREENSHOTS"):
         status.first.scroll_into_view_if_needed()

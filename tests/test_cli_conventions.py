@@ -43,6 +43,7 @@ def test_the_walk_finds_the_commands() -> None:
 
 @pytest.mark.parametrize("name", sorted(COMMANDS))
 def test_shared_options_have_one_spelling(name: str) -> None:
+    COMMANDS[name].format_help()  # every help text renders (argparse %-formats it)
     opts = _options(COMMANDS[name])
     assert not opts & LEGACY, f"`{name}` uses a legacy spelling: {sorted(opts & LEGACY)}"
     if "--ids" in opts:

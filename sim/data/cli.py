@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sim.data.families import FAMILIES
+
 DEFAULT_SAMPLE_DIR = Path(__file__).resolve().parent / "sample"
 """The generated sample shipped with the package (see its README)."""
 
@@ -26,12 +28,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     gen.add_argument("--first-id", type=int, default=1, help="id of the first recording (default 1)")
     gen.add_argument("--seed", type=int, default=0,
                      help="seed of recording FIRST_ID; recording k uses SEED + (k - FIRST_ID) (default 0)")
-    gen.add_argument("--lanes", type=int, default=3, help="lanes per direction (default 3)")
-    gen.add_argument("--length-m", type=float, default=1000.0, help="recorded section [m] (default 1000)")
-    gen.add_argument("--duration-s", type=float, default=180.0, help="recorded time [s] (default 180)")
-    gen.add_argument("--density-veh-per-km-lane", type=float, default=12.0,
+    gen.add_argument("--family", choices=sorted(FAMILIES), default="free",
+                     help="traffic family (sim.data.families): "
+                          + "; ".join(f"{n}: {f.description}" for n, f in FAMILIES.items()).replace("%", "%%")
+                          + " (default free); the options below override it")
+    gen.add_argument("--lanes", type=int, default=None, help="lanes per direction (default 3)")
+    gen.add_argument("--length-m", type=float, default=None, help="recorded section [m] (default 1000)")
+    gen.add_argument("--duration-s", type=float, default=None, help="recorded time [s] (default 180)")
+    gen.add_argument("--density-veh-per-km-lane", type=float, default=None,
                      help="target density [veh/km/lane]; sets the inflow (default 12)")
-    gen.add_argument("--truck-share", type=float, default=0.15, help="fraction of trucks (default 0.15)")
+    gen.add_argument("--truck-share", type=float, default=None, help="fraction of trucks (default 0.15)")
     gen.add_argument("--no-compress", action="store_true", help="write .csv instead of .csv.gz")
     gen.set_defaults(handler=_generate)
 
@@ -56,8 +62,9 @@ def _generate(args: argparse.Namespace) -> int:
     from sim.data.highd import read_recording
     from sim.data.sumo import GenerationReport, ScenarioConfig, generate_recordings, sumo_available
 
-    cfg = ScenarioConfig(n_lanes=args.lanes, length_m=args.length_m, duration_s=args.duration_s,
-                         density_veh_per_km_lane=args.density_veh_per_km_lane, truck_share=args.truck_share)
+    given = {"n_lanes": args.lanes, "length_m": args.length_m, "duration_s": args.duration_s,
+             "density_veh_per_km_lane": args.density_veh_per_km_lane, "truck_share": args.truck_share}
+    cfg = ScenarioConfig(**{**FAMILIES[args.family].settings, **{k: v for k, v in given.items() if v is not None}})
     if args.recordings < 1:
         raise ValueError(f"--recordings must be >= 1, got {args.recordings}")
     if not sumo_available():

@@ -116,9 +116,15 @@ class ScenarioConfig:
             raise ValueError(f"invalid scenario settings: {', '.join(f'{b}={getattr(self, b)!r}' for b in bad)}")
         if self.warmup_s is not None and self.warmup_s < 0:
             raise ValueError(f"warmup_s must be >= 0, got {self.warmup_s}")
-        if self.inflow_veh_per_s_lane * STEP_LENGTH_S > 0.5:
-            raise ValueError(f"density_veh_per_km_lane={self.density_veh_per_km_lane} asks for more than one "
-                             "vehicle per lane every two steps; lower it")
+        # SUMO's flows take a per-second insertion probability: at most 1 per car flow (one per lane)
+        # and per truck flow (one per direction). Above that SUMO stops with an error.
+        car_flow = self.inflow_veh_per_s_lane * (1.0 - self.truck_share)
+        truck_flow = self.inflow_veh_per_s_lane * self.n_lanes * self.truck_share
+        if max(car_flow, truck_flow) > 1.0:
+            most = 1000.0 / self.expected_speed_mps / max(1.0 - self.truck_share, self.n_lanes * self.truck_share)
+            raise ValueError(f"density_veh_per_km_lane={self.density_veh_per_km_lane:g} asks SUMO for more than one "
+                             f"vehicle per second and flow; with these lanes and trucks it can insert at most "
+                             f"{most:.0f} veh/km/lane")
 
     @property
     def inflow_veh_per_s_lane(self) -> float:

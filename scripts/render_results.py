@@ -55,6 +55,38 @@ def traffic_modes() -> str:
     return "\n".join(lines)
 
 
+def families() -> str:
+    """``train evaluate`` on each generated traffic family, replayed and reactive traffic
+    (family_<name>.json, family_<name>_reactive.json)."""
+    sys.path.insert(0, str(ROOT))
+    from sim.data.families import FAMILIES
+
+    lines = ["| family | policy | at-fault / 100 km [95% CI], replayed | reactive | rear-ended by a replayed car "
+             "/ 100 km, replayed | reactive | mean speed [km/h] | km |", "|---|---|---|---|---|---|---|---|"]
+    first = None
+    for name in FAMILIES:
+        path = RESULTS / f"family_{name}.json"
+        if not path.exists():
+            continue
+        run = json.loads(path.read_text())
+        reactive = json.loads((RESULTS / f"family_{name}_reactive.json").read_text())
+        first = first or run
+        for policy, p in run["policies"].items():
+            r = reactive["policies"][policy]
+            lines.append(f"| {name} | {policy} | {_rate(p['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(r['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(p['per_100km']['rear_ended_by_replay'])} | "
+                         f"{_rate(r['per_100km']['rear_ended_by_replay'])} | "
+                         f"{_pm(p['mean_speed_kmh'], '.1f')} | {p['distance_km']:.0f} |")
+    if first is not None:
+        ep = first["episode"]
+        lines += ["", f"{first['episodes']} episodes per policy and family (2 generated recordings each, seed 100), "
+                      f"episodes of at most {ep['max_time_s']:g} s that go on after a collision, "
+                      f"{ep['min_road_ahead_m']:g} m of road ahead at the start; mean speed in replayed traffic; "
+                      f"DQN checkpoint `{first['model_version']}`. Source: `docs/results/family_*.json`."]
+    return "\n".join(lines)
+
+
 def table_i() -> str:
     """The main job's Table I (main_job_summary.json, the experiment's summary.json)."""
     sys.path.insert(0, str(ROOT))
@@ -90,7 +122,7 @@ def table_i() -> str:
     return "\n".join(lines)
 
 
-TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i}
+TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families}
 
 
 def render(text: str) -> str:

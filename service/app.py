@@ -38,8 +38,9 @@ An RL-informed LLM planning service for highway driving, after *HighwayLLM*
 * **POST /plan**: similar past trajectories are retrieved with FAISS (cached in Redis) and the
   LLM returns the next three (x, y) waypoints with a reason; invalid or late answers are
   replaced by a deterministic planner, and the answer says so.
-* **POST /safety-check**: the LLM picks an action on its own; the RL's action runs only when
-  both agree.
+* **POST /safety-check**: the LLM judges the RL's proposed lane change (the shipped judge sees
+  the proposal and answers safe or the hazard; a paper-style prompt picks an action blind); the
+  RL's action runs only when the LLM agrees and the gap rule passes.
 
 Units are SI; the road frame has x along the driving direction and y lateral, downwards
 (a left lane change decreases y). Errors have the body `{"detail": ..., "code": ...}`;

@@ -1,9 +1,12 @@
 """The LLM safety layer (the paper's RL + IDM + LLM_safety) with deterministic gap acceptance.
 
-As in the paper, the LLM chooses an action from the state alone, without seeing the
-RL's proposal; the proposal runs only when both agree, otherwise the ego keeps its
-lane.  On top, a deterministic gap-acceptance check of the target lane can only make
-the decision more conservative:
+The LLM answers for the RL's proposed lane change, in the way its prompt style says
+(``service.llm.prompt_styles.safety_spec``): the shipped judge (``fast-judge``) sees the
+proposal and answers safe or the hazard that makes it unsafe; the paper's style has the LLM
+choose an action from the state alone, without seeing the proposal.  The proposal runs only
+when the LLM agrees, otherwise the ego keeps its lane.  On top, a deterministic
+gap-acceptance check of the target lane can only make the decision more conservative
+(its veto is a setting, ``PlannerConfig.safety_gap_rule``):
 
 * the target lane must exist and nobody may drive alongside in it;
 * new leader (ahead in the target lane): bumper gap >= ``min_gap_m``, time headway

@@ -21,8 +21,10 @@ router = APIRouter(tags=["planning"], route_class=JSONRoute)
 @router.post(
     "/safety-check", response_model=SafetyCheckResponse, responses=ERROR_RESPONSES,
     summary="Check the RL's proposed action with the LLM safety layer",
-    description="The paper's RL+IDM+LLM_safety mode: the LLM picks an action from the observation without seeing "
-                "the proposal; the proposed action is executed only when the LLM agrees and the deterministic "
+    description="The paper's RL+IDM+LLM_safety mode. The LLM answers for the proposal: the shipped judge "
+                "(prompt style fast-judge) sees it and answers safe or the hazard that makes it unsafe; with the "
+                "paper's prompt the LLM picks an action without seeing it. The proposed action is executed only "
+                "when the LLM agrees and, unless HIGHWAYLLM_SAFETY_GAP_RULE=false, the deterministic "
                 "gap-acceptance check of the target lane passes, otherwise the vehicle keeps its lane (LK). "
                 "Proposing LK takes the fast path (the LLM is not consulted). When the LLM fails or is late (the "
                 "service waits at most llm_timeout_s + llm_deadline_margin_s) the ego keeps its lane (fail "

@@ -108,7 +108,9 @@ def test_a_readyz_flood_during_a_redis_freeze_leaves_plan_alone(own_redis: Redis
          f"(calm: {len(calm)} answers, p50 {calm_p50 * 1000:.0f} ms)")
     assert r.status_code == 503 and r.json()["parts"]["redis"] == "down", r.text
     assert stalled_p50 < max(0.25, 4 * calm_p50), f"/plan p50 {stalled_p50:.3f} s (calm {calm_p50:.3f} s)"
-    assert len(stalled) >= len(calm) / 4, (len(stalled), len(calm))
+    # Starved, /plan got 1.4 % of its calm answers (44 of 3,088). The flood's own clients share the
+    # 2 cores with the service, so a fair share is well below 100 %: 24-54 % measured; 10 % is the bound.
+    assert len(stalled) >= len(calm) / 10, (len(stalled), len(calm))
 
 
 def test_redis_that_refuses_writes_is_not_ready(own_redis: RedisServer, kb_dir: Path, tmp_path: Path,

@@ -35,6 +35,7 @@ from tests.service.conftest import (  # noqa: F401 - fixtures re-exported for th
     free_port,
     kb_dir,
     kb_recording,
+    redis_server,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -102,17 +103,6 @@ class ServiceProcess:
                 self.proc.kill()
                 self.proc.wait(timeout=5)
         self.proc = None
-
-
-@pytest.fixture
-def own_redis(tmp_path: Path) -> Iterator[RedisServer]:
-    """A Redis server of the test's own (to freeze, kill or fill without touching others')."""
-    server = RedisServer(tmp_path)
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
 
 
 class PasswordRedis(RedisServer):

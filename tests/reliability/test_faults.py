@@ -121,9 +121,9 @@ def _wait_for(predicate: Any, timeout_s: float, what: str) -> None:
 # --- Redis ---------------------------------------------------------------------------------------
 
 
-def test_redis_outage_mid_run(own_redis: RedisServer, kb_dir: Path, tmp_path: Path, example_body: Body) -> None:
+def test_redis_outage_mid_run(redis_server: RedisServer, kb_dir: Path, tmp_path: Path, example_body: Body) -> None:
     service = ServiceProcess(tmp_path, {
-        "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none", "HIGHWAYLLM_REDIS_URL": own_redis.url,
+        "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none", "HIGHWAYLLM_REDIS_URL": redis_server.url,
         "HIGHWAYLLM_REDIS_RETRY_S": str(REDIS_RETRY_S), "HIGHWAYLLM_CACHE_PREFIX": "faults"}, access_log=False)
     service.start()
     probe = _obs(example_body, 31.7)
@@ -134,7 +134,7 @@ def test_redis_outage_mid_run(own_redis: RedisServer, kb_dir: Path, tmp_path: Pa
             assert _cache_of_repeated_plan(c, probe) == ["miss", "hit"]
 
             # Fault 1: Redis stopped. Requests keep succeeding, bypassing the cache.
-            own_redis.stop()
+            redis_server.stop()
             count("faults injected")
             _wait_for(lambda: _post(c, "/plan", probe).json()["cache"] == "bypass", 5.0, "bypass after the stop")
             for vx in (25.0, 26.0, 27.0):
@@ -150,12 +150,12 @@ def test_redis_outage_mid_run(own_redis: RedisServer, kb_dir: Path, tmp_path: Pa
             time.sleep(0.5)  # traffic keeps flowing through the outage
 
             # Redis back (empty: nothing persisted): the cache misses, then hits again.
-            own_redis.start()
+            redis_server.start()
             _wait_for(lambda: _readyz(c).status_code == 200, 10.0, "ready again after the restart")
             _wait_for(lambda: _post(c, "/plan", probe).json()["cache"] == "hit", 10.0, "a cache hit after the restart")
 
             # Fault 2: Redis frozen (SIGSTOP): connections hang; each call is bounded by the Redis timeout.
-            own_redis.pause()
+            redis_server.pause()
             count("faults injected")
             try:
                 t0 = time.perf_counter()
@@ -167,7 +167,7 @@ def test_redis_outage_mid_run(own_redis: RedisServer, kb_dir: Path, tmp_path: Pa
                 r = _readyz(c)
                 assert r.status_code == 503 and "redis" in r.json()["down"], r.text
             finally:
-                own_redis.resume()
+                redis_server.resume()
             _wait_for(lambda: _post(c, "/plan", probe).json()["cache"] == "hit", 10.0, "a hit after the freeze")
             time.sleep(0.3)
         assert traffic.failures == [], traffic.failures[:5]

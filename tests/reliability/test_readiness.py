@@ -86,20 +86,20 @@ def _plans_for(c: httpx.Client, example_body: Body, seconds: float) -> list[floa
     return latencies
 
 
-def test_a_readyz_flood_during_a_redis_freeze_leaves_plan_alone(own_redis: RedisServer, kb_dir: Path,
+def test_a_readyz_flood_during_a_redis_freeze_leaves_plan_alone(redis_server: RedisServer, kb_dir: Path,
                                                                 tmp_path: Path, example_body: Body) -> None:
-    service = _service(tmp_path, kb_dir, own_redis.url)
+    service = _service(tmp_path, kb_dir, redis_server.url)
     try:
         with httpx.Client(base_url=service.url, timeout=30.0) as c:
             calm = _plans_for(c, example_body, FREEZE_S)
-            own_redis.pause()
+            redis_server.pause()
             try:
                 with ReadyzFlood(service.url):
                     time.sleep(0.3)
                     stalled = _plans_for(c, example_body, FREEZE_S)
                     r = c.get("/readyz")
             finally:
-                own_redis.resume()
+                redis_server.resume()
     finally:
         service.stop()
     calm_p50, stalled_p50 = statistics.median(calm), statistics.median(stalled)
@@ -113,10 +113,10 @@ def test_a_readyz_flood_during_a_redis_freeze_leaves_plan_alone(own_redis: Redis
     assert len(stalled) >= len(calm) / 10, (len(stalled), len(calm))
 
 
-def test_redis_that_refuses_writes_is_not_ready(own_redis: RedisServer, kb_dir: Path, tmp_path: Path,
+def test_redis_that_refuses_writes_is_not_ready(redis_server: RedisServer, kb_dir: Path, tmp_path: Path,
                                                 example_body: Body) -> None:
-    service = _service(tmp_path, kb_dir, own_redis.url, HIGHWAYLLM_REDIS_RETRY_S="0.05")
-    admin = redis.Redis(port=own_redis.port)
+    service = _service(tmp_path, kb_dir, redis_server.url, HIGHWAYLLM_REDIS_RETRY_S="0.05")
+    admin = redis.Redis(port=redis_server.port)
     try:
         with httpx.Client(base_url=service.url, timeout=10.0) as c:
             assert c.get("/readyz").json()["parts"]["redis"] == "ok"

@@ -50,6 +50,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         # clear line.
         print(f"highwayllm {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:
+        from sim.parallel import WorkerDied
+
+        if not isinstance(exc, WorkerDied):
+            raise
+        print(f"highwayllm {args.command}: error: {exc}", file=sys.stderr)  # a worker was killed (e.g. OOM)
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

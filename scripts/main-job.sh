@@ -57,6 +57,9 @@ for i in $(seq 120); do
 done
 
 step "5/5 experiment"
-$HW experiment --service-url "http://127.0.0.1:$PORT" --out "$OUT" "$@"
+# One episode at a time: the one service (and its one LLM) then answers one client, so the
+# latencies in the report are a lone client's (pass --workers 2 after it to run in parallel).
+# A fresh measurement every time (--no-resume): the report's latencies are of this run.
+$HW experiment --service-url "http://127.0.0.1:$PORT" --out "$OUT" --workers 1 --no-resume "$@"
 echo
 echo "report: $OUT/report.md"

@@ -8,7 +8,9 @@ One spelling everywhere (``tests/test_cli_conventions.py`` walks every sub-comma
 * ``--max-time-s S``, ``--decision-period-s S``: episode time limit and decision period [s];
 * ``--min-road-ahead-m M``: road an ego candidate needs ahead of it at its start [m];
 * ``--continue-after-collision``: episodes go on after a collision (for rates per distance);
-* ``--reactive``: replayed vehicles switch to IDM once their replay is implausible (``sim.reactive``).
+* ``--reactive``: replayed vehicles switch to IDM once their replay is implausible (``sim.reactive``);
+* ``--workers N``, ``--ray ADDRESS``, ``--no-resume``: where the episodes run (``sim.parallel``)
+  and whether a re-run picks up the finished episodes of the same command (``sim.journal``).
 
 ``read_recordings`` turns bad input into one line that names the fix: a folder without
 recordings, ids that are not in it, a recording with no ego candidate.
@@ -27,6 +29,7 @@ if TYPE_CHECKING:  # imported by the handlers only: `highwayllm --help` reads no
     from sim.data.highd import Recording
     from sim.data.sample import Split
     from sim.episode import EpisodeConfig
+    from sim.parallel import Parallelism
 
 
 def positive_int(text: str) -> int:
@@ -102,6 +105,30 @@ def add_episode_options(parser: argparse.ArgumentParser, max_time_s: float | Non
     parser.add_argument("--reactive", action="store_true",
                         help="reactive traffic: a replayed vehicle that would drive into the ego (or into a "
                              "vehicle that already reacted) switches to IDM (sim.reactive)")
+
+
+def add_parallel_options(parser: argparse.ArgumentParser, resume: bool = True) -> None:
+    """``--workers``, ``--ray`` and (with ``resume``) ``--no-resume``."""
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                        help="episodes in parallel: N worker processes here, or N Ray actors with --ray "
+                             "(default: one per CPU; 1 = in this process)")
+    parser.add_argument("--ray", default=None, metavar="ADDRESS",
+                        help="run the episodes on Ray: auto (the running cluster), local (start one here) "
+                             "or HOST:PORT of a cluster's head (pip install -e '.[scale]')")
+    if resume:
+        parser.add_argument("--no-resume", action="store_true",
+                            help="run every episode again instead of reusing those a previous run of the same "
+                                 "command with the same settings finished")
+
+
+def parallelism(args: argparse.Namespace) -> Parallelism:
+    """The ``Parallelism`` of the parsed ``--workers`` / ``--ray``."""
+    from sim.parallel import Parallelism, check_ray_address, default_workers
+
+    if args.ray is not None:
+        check_ray_address(args.ray)  # a dead address is one line now, not a minute of ray.init retries
+        return Parallelism(workers=args.workers or 0, ray=args.ray)
+    return Parallelism(workers=args.workers or default_workers())
 
 
 def episode_config(args: argparse.Namespace, base: EpisodeConfig | None = None) -> EpisodeConfig:

@@ -28,6 +28,7 @@ from sim.collisions import CollisionKind
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.metrics import AggregateMetrics, EpisodeMetrics, Stat, aggregate
+from sim.parallel import Parallelism, run_resumable
 from sim.sampling import sample_episodes
 
 if TYPE_CHECKING:
@@ -45,7 +46,7 @@ class PolicyReport:
     name: str
     aggregate: AggregateMetrics
     episodes: tuple[EpisodeMetrics, ...]
-    wall_time_s: float
+    wall_time_s: float  # the sum of its episodes' wall times [s]
 
     @property
     def at_fault_per_episode(self) -> Stat:
@@ -74,7 +75,7 @@ def run_episode(recording: Recording, ego_id: int, act: ActionFn, config: Episod
 
 def run_policy(name: str, act: ActionFn, recordings: Mapping[int, Recording],
                pairs: Sequence[tuple[int, int]], config: EpisodeConfig, progress: bool = True) -> PolicyReport:
-    """Run ``act`` on every episode of ``pairs``."""
+    """Run ``act`` on every episode of ``pairs``, in this process."""
     t0 = time.perf_counter()
     ms = [run_episode(recordings[r], e, act, config)
           for r, e in tqdm(pairs, desc=name, unit="ep", disable=not progress, leave=False)]
@@ -88,22 +89,63 @@ def baselines() -> dict[str, ActionFn]:
     return {"IDM keep-lane": IDMKeepLane(), "IDM + MOBIL": MobilPolicy()}
 
 
+def policies(policy: DecisionPolicy, include_baselines: bool = True) -> dict[str, ActionFn]:
+    """The evaluated policies by name: the DQN first, then the baselines."""
+    acts: dict[str, ActionFn] = {"DQN": lambda obs: policy.decide(obs).action}
+    if include_baselines:
+        acts.update(baselines())
+    return acts
+
+
+#: One evaluation episode: (policy name, recording id, ego id).
+EvalTask = tuple[str, int, int]
+
+
+@dataclass(frozen=True)
+class EvaluationWorker:
+    """Picklable factory of a worker that drives evaluation episodes (``sim.parallel``);
+    a task's result is its metrics and its wall time [s]."""
+
+    recordings: tuple[Recording, ...]
+    config: EpisodeConfig
+    policy: DecisionPolicy
+    include_baselines: bool = True
+
+    def __call__(self, index: int) -> Callable[[EvalTask], tuple[EpisodeMetrics, float]]:
+        by_id = {r.recording_id: r for r in self.recordings}
+        acts = policies(self.policy, self.include_baselines)
+
+        def run(task: EvalTask) -> tuple[EpisodeMetrics, float]:
+            name, rid, ego = task
+            t0 = time.perf_counter()
+            return run_episode(by_id[rid], ego, acts[name], self.config), time.perf_counter() - t0
+
+        return run
+
+
 def evaluate(policy: DecisionPolicy, recordings: Mapping[int, Recording], *, n_episodes: int = 100,
              seed: int = 1234, episode_config: EpisodeConfig | None = None,
-             include_baselines: bool = True, progress: bool = True) -> EvaluationReport:
-    """The DQN (and the baselines) on ``n_episodes`` seeded episodes of ``recordings``."""
+             include_baselines: bool = True, progress: bool = True,
+             parallel: Parallelism = Parallelism()) -> EvaluationReport:
+    """The DQN (and the baselines) on ``n_episodes`` seeded episodes of ``recordings``.
+
+    A policy's ``wall_time_s`` is the sum of its episodes' wall times (with parallel workers,
+    more than the elapsed time)."""
     cfg = episode_config or EpisodeConfig()
     pairs = tuple((int(r), int(e)) for r, e in sample_episodes(list(recordings.values()), n_episodes, seed, cfg))
     if not pairs:
         raise ValueError("no candidate ego vehicles in the evaluation recordings")
-    acts: dict[str, ActionFn] = {"DQN": lambda obs: policy.decide(obs).action}
-    if include_baselines:
-        acts.update(baselines())
+    names = list(policies(policy, include_baselines))
     report = EvaluationReport(pairs=pairs, seed=seed, recordings=tuple(sorted(recordings)),
                               model_version=policy.version, episode_config=cfg)
-    for name, act in acts.items():
-        report.policies[name] = run_policy(name, act, recordings, pairs, cfg, progress)
-        log.info("%s: %d episodes in %.1f s", name, len(pairs), report.policies[name].wall_time_s)
+    tasks: list[EvalTask] = [(name, r, e) for name in names for r, e in pairs]
+    worker = EvaluationWorker(tuple(recordings.values()), cfg, policy, include_baselines)
+    done = run_resumable(worker, tasks, parallel, desc="evaluation episodes", progress=progress)
+    for k, name in enumerate(names):
+        chunk = done[k * len(pairs):(k + 1) * len(pairs)]
+        ms = [m for m, _ in chunk]
+        report.policies[name] = PolicyReport(name, aggregate(ms), tuple(ms), sum(t for _, t in chunk))
+        log.info("%s: %d episodes, %.1f s of episodes", name, len(pairs), report.policies[name].wall_time_s)
     return report
 
 

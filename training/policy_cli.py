@@ -8,8 +8,10 @@ from pathlib import Path
 
 from sim.cli_args import (
     add_episode_options,
+    add_parallel_options,
     add_recording_options,
     check_candidates,
+    parallelism,
     positive_int,
     read_recordings,
     resolve_recordings,
@@ -42,6 +44,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_recording_options(ev, "heldout")
     add_episode_options(ev, decision_period=False)
     ev.add_argument("--json", type=Path, default=None, help="also write the aggregated figures here")
+    add_parallel_options(ev, resume=False)
     ev.set_defaults(handler=_evaluate)
 
 
@@ -145,7 +148,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     ep_cfg = _episode_config(args)
     check_candidates(listed, ep_cfg)
     recordings = {r.recording_id: r for r in listed}
-    report = evaluate(policy, recordings, n_episodes=args.episodes, seed=args.seed, episode_config=ep_cfg)
+    report = evaluate(policy, recordings, n_episodes=args.episodes, seed=args.seed, episode_config=ep_cfg,
+                      parallel=parallelism(args))
     print_table(report)
     if args.json is not None:
         write_json(report, args.json)

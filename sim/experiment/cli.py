@@ -5,15 +5,23 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sim.cli_args import (
     add_episode_options,
+    add_parallel_options,
     add_recording_options,
     check_candidates,
     episode_config,
+    parallelism,
     positive_int,
     read_recordings,
 )
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from sim.experiment.runner import ServiceTarget
 
 
 def _modes(text: str) -> tuple[object, ...]:
@@ -36,7 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Runs every mode on the same seeded held-out episodes through the "
                                    "planning service and writes the table, CSV/JSON and a report.")
     p.add_argument("--service-url", default=os.environ.get("HIGHWAYLLM_SERVICE_URL", "http://127.0.0.1:8000"),
-                   help="base URL of a running planning service (default %(default)s)")
+                   help="base URL of a running planning service, or several separated by commas (spread "
+                        "over the workers) (default %(default)s)")
     p.add_argument("--api-key", default=os.environ.get("HIGHWAYLLM_API_KEY"),
                    help="X-API-Key for a service with auth on (default: $HIGHWAYLLM_API_KEY)")
     p.add_argument("--episodes", type=positive_int, default=10, help="episodes per mode (default %(default)s)")
@@ -49,7 +58,38 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout-s", type=float, default=30.0,
                    help="client read timeout per call [s] (default %(default)s)")
     p.add_argument("--no-figures", action="store_true", help="skip the report's figures and GIF")
+    add_parallel_options(p)
     p.set_defaults(handler=_run)
+
+
+def _service_urls(text: str) -> tuple[str, ...]:
+    urls = tuple(u.strip().rstrip("/") for u in text.split(",") if u.strip())
+    if not urls:
+        raise ExperimentError(f"--service-url: no URL in {text!r}")
+    return urls
+
+
+def _check_services(target: ServiceTarget, console: Console) -> dict[str, object]:
+    """Every URL of ``target`` answers /readyz with the same versions; those versions.
+
+    A dead URL or two services running different models is one line naming the URL."""
+    from client.http import HighwayError
+
+    versions: dict[str, object] | None = None
+    for i, url in enumerate(target.urls):
+        try:
+            with target.client(i) as client:
+                ready = client.readyz()
+        except HighwayError as exc:
+            raise ExperimentError(f"planning service at {url} (--service-url, {i + 1} of {len(target.urls)}): "
+                                  f"{exc} (start it with `highwayllm serve` or fix --service-url)") from exc
+        console.print(f"service {url}: {'ready' if ready.ready else 'DEGRADED'} {ready.body}")
+        v = dict(ready.body.get("versions", {}))
+        if versions is not None and v != versions:
+            raise ExperimentError(f"--service-url: {url} runs {v}, {target.urls[0]} runs {versions}; "
+                                  "the episodes would mix models")
+        versions = v
+    return versions or {}
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -57,38 +97,45 @@ def _run(args: argparse.Namespace) -> int:
     from rich.markup import escape
     from rich.table import Table
 
-    from client.http import HighwayClient, HighwayError
+    from client.http import HighwayError
     from sim.experiment.modes import Mode
     from sim.experiment.report import write_report
-    from sim.experiment.runner import ExperimentConfig, run_experiment
+    from sim.experiment.runner import EpisodeResult, ExperimentConfig, ServiceTarget, run_experiment
     from sim.experiment.table import summarise, table_rows, write_results
+    from sim.journal import Journal, recordings_key
+    from sim.parallel import WorkerDied
 
     recordings = read_recordings(args, "heldout")
     modes = args.modes or ExperimentConfig().modes
     episode = episode_config(args)
     check_candidates(recordings, episode)
+    parallel = parallelism(args)
     config = ExperimentConfig(modes=modes, episodes=args.episodes, seed=args.seed, episode=episode,
                               figures=not args.no_figures)
     console = Console(width=160)  # Table I has six columns; a pipe gets 80 otherwise
-    client = None
+    service = None
     llm = "none (no mode asked the service)"
+    versions: dict[str, object] = {}
+    if any(m.uses_service for m in modes):
+        service = ServiceTarget(_service_urls(args.service_url), api_key=args.api_key, timeout_s=args.timeout_s)
+        versions = _check_services(service, console)
+        # Which LLM drove: the report says it beside the figures it produced.
+        llm = (f"backend {versions.get('llm_backend', '?')}, model {versions.get('llm_model', '?')}, adapter "
+               f"{versions.get('llm_adapter', 'none')}, weights {versions.get('llm_weights', 'n/a')}, prompt style "
+               f"{versions.get('llm_prompt_style', '?')}")
+    # Everything that decides the episodes' results; the service's URL and the workers do not.
+    journal: Journal[EpisodeResult] = Journal(args.out / "journal", {
+        "command": "experiment", "config": config, "recordings": recordings_key(recordings),
+        "service_versions": versions}, fresh=args.no_resume)
+    console.print(f"episodes: {parallel.describe()}; finished episodes saved in {journal.dir}")
     try:
-        if any(m.uses_service for m in modes):
-            client = HighwayClient(args.service_url, api_key=args.api_key, timeout=args.timeout_s)
-            ready = client.readyz()
-            console.print(f"service {args.service_url}: {'ready' if ready.ready else 'DEGRADED'} {ready.body}")
-            v = ready.body.get("versions", {})
-            # Which LLM drove: the report says it beside the figures it produced.
-            llm = (f"backend {v.get('llm_backend', '?')}, model {v.get('llm_model', '?')}, adapter "
-                   f"{v.get('llm_adapter', 'none')}, weights {v.get('llm_weights', 'n/a')}, prompt style "
-                   f"{v.get('llm_prompt_style', '?')}")
-        results = run_experiment(recordings, config, client)
+        results = run_experiment(recordings, config, service, parallel, journal)
+    except WorkerDied as exc:
+        raise ExperimentError(f"{exc}; {len(journal.load())} finished episodes are saved in {journal.dir}: "
+                              "run the same command again to resume") from exc
     except HighwayError as exc:
         raise ExperimentError(f"planning service at {args.service_url}: {exc} (start it with `highwayllm serve` "
                        "or pass --service-url)") from exc
-    finally:
-        if client is not None:
-            client.close()
     summaries = summarise(results)
     write_results(results, summaries, args.out)
     header, rows = table_rows(summaries)

@@ -3,6 +3,8 @@
 Lockstep: at each decision tick the episode waits for the driver's answer, so the
 results do not depend on machine speed; the latency the client saw is recorded per
 call.  The episode set is drawn once (``sim.sampling.sample_episodes``) and reused by every mode.
+Episodes are independent tasks (``sim.parallel``): they run here, on a local process pool
+or on Ray, each worker with its own client, and give the same results in the same order.
 """
 
 from __future__ import annotations
@@ -13,14 +15,15 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from tqdm import tqdm
 
 from client.http import HighwayClient
 from client.models import Action
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.experiment.modes import CallRecord, Driver, Mode, baseline_driver, service_driver
+from sim.journal import Journal
 from sim.metrics import EpisodeMetrics
+from sim.parallel import Parallelism, Spread, run_resumable
 from sim.sampling import sample_episodes
 
 if TYPE_CHECKING:
@@ -108,42 +111,111 @@ def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: Renderer
     return result
 
 
-def run_experiment(recordings: Sequence[Recording], config: ExperimentConfig,
-                   client: HighwayClient | None) -> list[EpisodeResult]:
-    """Run every mode of ``config`` on the same seeded episodes.
+@dataclass(frozen=True)
+class ServiceTarget:
+    """The planning service(s) the episodes call; worker ``i`` calls ``urls[i % len(urls)]``."""
 
-    ``client`` is required when a service-backed mode is asked for.
+    urls: tuple[str, ...]
+    api_key: str | None = None
+    timeout_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not self.urls:
+            raise ValueError("at least one service URL is needed")
+
+    def client(self, worker: int = 0) -> HighwayClient:
+        return HighwayClient(Spread(self.urls)(worker), api_key=self.api_key, timeout=self.timeout_s)
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode of one mode; ``gif``: keep its GIF frames."""
+
+    mode: Mode
+    recording_id: int
+    ego_id: int
+    gif: bool = False
+
+
+class _EpisodeRunner:
+    """One worker's state: its client, renderer and drivers, reused across its episodes."""
+
+    def __init__(self, recordings: Sequence[Recording], config: ExperimentConfig,
+                 service: ServiceTarget | None, index: int) -> None:
+        self.by_id = {r.recording_id: r for r in recordings}
+        self.config = config
+        uses_service = any(m.uses_service for m in config.modes)
+        self.client = service.client(index) if service is not None and uses_service else None
+        self.renderer: Renderer | None = None
+        if config.figures:
+            from sim.render import Renderer
+
+            self.renderer = Renderer()
+        self.drivers: dict[Mode, Driver] = {}
+
+    def driver(self, mode: Mode) -> Driver:
+        if mode not in self.drivers:
+            if mode.uses_service:
+                assert self.client is not None  # run_experiment refuses service modes without a service
+                self.drivers[mode] = service_driver(mode, self.client)
+            else:
+                self.drivers[mode] = baseline_driver(mode)
+        return self.drivers[mode]
+
+    def __call__(self, task: EpisodeTask) -> EpisodeResult:
+        episode = Episode(self.by_id[task.recording_id], task.ego_id, self.config.episode)
+        res = run_episode(episode, self.driver(task.mode), task.mode, self.renderer,
+                          self.config.gif_every_ticks if task.gif else 0)
+        if self.config.figures and res.plan_frames:
+            res.episode = episode  # a candidate for the report's figures (run_experiment keeps a few)
+        return res
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.client.close()
+
+
+@dataclass(frozen=True)
+class ExperimentWorker:
+    """Picklable factory of a worker's episode runner (``sim.parallel.WorkerFactory``)."""
+
+    recordings: tuple[Recording, ...]
+    config: ExperimentConfig
+    service: ServiceTarget | None
+
+    def __call__(self, index: int) -> _EpisodeRunner:
+        return _EpisodeRunner(self.recordings, self.config, self.service, index)
+
+
+def experiment_tasks(recordings: Sequence[Recording], config: ExperimentConfig) -> list[EpisodeTask]:
+    """Every mode on the same seeded episodes, mode by mode; the GIF is of the first episode of
+    the LLM-trajectory mode (else of the first mode)."""
+    picks = sample_episodes(list(recordings), config.episodes, config.seed, config.episode)
+    gif_mode = Mode.RL_LLM_TRAJECTORY if Mode.RL_LLM_TRAJECTORY in config.modes else config.modes[0]
+    return [EpisodeTask(mode, rid, ego, gif=config.figures and mode is gif_mode and i == 0)
+            for mode in config.modes for i, (rid, ego) in enumerate(picks)]
+
+
+def run_experiment(recordings: Sequence[Recording], config: ExperimentConfig,
+                   service: ServiceTarget | None, parallel: Parallelism = Parallelism(),
+                   journal: Journal[EpisodeResult] | None = None) -> list[EpisodeResult]:
+    """Run every mode of ``config`` on the same seeded episodes, in task order.
+
+    ``service`` is required when a service-backed mode is asked for; with a ``journal``,
+    finished episodes are saved as they arrive and the ones already there are not re-run.
     """
     if config.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {config.episodes}")
-    if any(m.uses_service for m in config.modes) and client is None:
+    if any(m.uses_service for m in config.modes) and service is None:
         raise ValueError("service-backed modes need a client (--service-url)")
-    by_id = {r.recording_id: r for r in recordings}
-    picks = sample_episodes(list(recordings), config.episodes, config.seed, config.episode)
-    renderer = None
-    if config.figures:
-        from sim.render import Renderer
-
-        renderer = Renderer()
-    # The GIF shows the first episode of the LLM-trajectory mode (else of the first mode).
-    gif_mode = Mode.RL_LLM_TRAJECTORY if Mode.RL_LLM_TRAJECTORY in config.modes else config.modes[0]
-    results: list[EpisodeResult] = []
+    tasks = experiment_tasks(recordings, config)
+    results = run_resumable(ExperimentWorker(tuple(recordings), config, service), tasks, parallel,
+                            journal, desc="episodes")
     kept = 0
-    with tqdm(total=len(picks) * len(config.modes), desc="episodes", unit="ep") as bar:
-        for mode in config.modes:
-            if mode.uses_service:
-                assert client is not None  # refused above
-                driver = service_driver(mode, client)
+    for res in results:  # the first few LLM-trajectory episodes with plans, as the sequential run kept
+        if res.episode is not None:
+            if kept < KEEP_PLANNED_EPISODES:
+                kept += 1
             else:
-                driver = baseline_driver(mode)
-            for i, (rid, ego_id) in enumerate(picks):
-                bar.set_postfix_str(f"{mode.value} rec {rid} ego {ego_id}")
-                episode = Episode(by_id[rid], ego_id, config.episode)
-                gif = config.gif_every_ticks if (mode is gif_mode and i == 0) else 0
-                res = run_episode(episode, driver, mode, renderer if config.figures else None, gif)
-                if config.figures and res.plan_frames and kept < KEEP_PLANNED_EPISODES:
-                    res.episode = episode
-                    kept += 1
-                results.append(res)
-                bar.update()
+                res.episode = None
     return results

@@ -7,6 +7,7 @@ drives one short held-out episode of each mode through ``client.http``.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterator
 
@@ -18,8 +19,9 @@ from sim.data.highd import read_folder
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
 from sim.episode import Episode, EpisodeConfig
 from sim.experiment.modes import Mode
-from sim.experiment.runner import ExperimentConfig, run_experiment
+from sim.experiment.runner import ExperimentConfig, ServiceTarget, run_experiment
 from sim.experiment.table import summarise
+from sim.parallel import Parallelism
 from sim.sampling import sample_episodes
 from tests.e2e.service import running_service
 
@@ -37,8 +39,7 @@ def test_every_mode_drives_an_episode_through_the_service(service_url: str) -> N
     recordings = read_folder(SAMPLE_DIR, list(HELDOUT_IDS))
     config = ExperimentConfig(modes=tuple(Mode), episodes=1, seed=3,
                               episode=EpisodeConfig(max_time_s=15.0), figures=False)
-    with HighwayClient(service_url, timeout=30.0) as client:
-        results = run_experiment(recordings, config, client)
+    results = run_experiment(recordings, config, ServiceTarget((service_url,), timeout_s=30.0))
     assert [r.mode for r in results] == list(Mode)
     for r in results:
         m = r.metrics
@@ -55,6 +56,23 @@ def test_every_mode_drives_an_episode_through_the_service(service_url: str) -> N
             assert len([c for c in r.calls if c.endpoint == "safety-check"]) == m.decisions
     summaries = summarise(results)
     assert {s.mode for s in summaries} == set(Mode)
+
+
+def test_service_modes_in_two_worker_processes_equal_the_sequential_run(service_url: str) -> None:
+    """RL+IDM (the DQN through /decide) in 2 processes, a URL each (here the same service
+    twice), episode by episode as in this process. (The LLM modes hang on the service's
+    deadline, i.e. on timing, so they are not expected to repeat exactly.)"""
+    recordings = read_folder(SAMPLE_DIR, list(HELDOUT_IDS))
+    config = ExperimentConfig(modes=(Mode.RL_IDM, Mode.MOBIL), episodes=3, seed=4,
+                              episode=EpisodeConfig(max_time_s=15.0), figures=False)
+    sequential = run_experiment(recordings, config, ServiceTarget((service_url,), timeout_s=30.0))
+    parallel = run_experiment(recordings, config, ServiceTarget((service_url, service_url + "/"), timeout_s=30.0),
+                              Parallelism(workers=2))
+    assert [(r.mode, r.recording_id, r.ego_id) for r in parallel] == \
+        [(r.mode, r.recording_id, r.ego_id) for r in sequential]
+    assert [json.dumps(r.metrics.as_dict(), default=str) for r in parallel] == \
+        [json.dumps(r.metrics.as_dict(), default=str) for r in sequential]
+    assert [[c.action for c in r.calls] for r in parallel] == [[c.action for c in r.calls] for r in sequential]
 
 
 def test_lane_change_plan_and_safety_check_through_the_local_llm(service_url: str) -> None:

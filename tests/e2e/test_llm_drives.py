@@ -28,7 +28,7 @@ from sim.data.highd import read_folder
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR
 from sim.episode import EpisodeConfig
 from sim.experiment.modes import Mode
-from sim.experiment.runner import ExperimentConfig, run_experiment
+from sim.experiment.runner import ExperimentConfig, ServiceTarget, run_experiment
 from tests.e2e.service import running_service
 from training.windows import build_windows_many, observation_at
 
@@ -97,8 +97,7 @@ def test_in_the_closed_loop_the_llm_waypoints_drive(tuned_service: str) -> None:
     recordings = read_folder(SAMPLE_DIR, list(HELDOUT_IDS))
     config = ExperimentConfig(modes=(Mode.RL_LLM_TRAJECTORY,), episodes=4, seed=0,
                               episode=EpisodeConfig(max_time_s=30.0), figures=False)
-    with HighwayClient(tuned_service, timeout=30.0) as client:
-        results = run_experiment(recordings, config, client)
+    results = run_experiment(recordings, config, ServiceTarget((tuned_service,), timeout_s=30.0))
     plans = [call for r in results for call in r.calls if call.endpoint == "plan"]
     assert len(plans) >= 3, "the DQN made no lane change in these episodes: pick another seed"
     llm = [p for p in plans if p.source is PlanSource.LLM and p.valid]

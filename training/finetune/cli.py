@@ -16,9 +16,11 @@ from pathlib import Path
 
 from sim.cli_args import (
     add_episode_options,
+    add_parallel_options,
     add_recording_options,
     check_candidates,
     episode_config,
+    parallelism,
     positive_float,
     positive_int,
     read_recordings,
@@ -87,6 +89,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_episode_options(lb, decision_period=False)
     lb.add_argument("--out", type=Path, default=Path("out/safety/labels.jsonl"),
                     help="JSON lines to write (default: out/safety/labels.jsonl)")
+    add_parallel_options(lb, resume=False)
     lb.set_defaults(handler=_labels)
 
 
@@ -151,7 +154,8 @@ def _labels(args: argparse.Namespace) -> int:
     check_candidates(listed, config)
     recordings = {r.recording_id: r for r in listed}
     t0 = time.perf_counter()
-    rows = build_windows(recordings, args.episodes, args.seed, config, LabelRule(horizon_s=args.horizon))
+    rows = build_windows(recordings, args.episodes, args.seed, config, LabelRule(horizon_s=args.horizon),
+                         parallel=parallelism(args))
     path = write_jsonl(rows, args.out)
     stats = statistics(rows)
     path.with_suffix(".stats.json").write_text(json.dumps(stats, indent=2))

@@ -20,12 +20,12 @@ from __future__ import annotations
 import json
 import logging
 from collections import Counter
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from client.models import Action, Observation
 from service.llm.base import LLMTask
@@ -36,6 +36,7 @@ from service.scene import TARGET_LANE_SLOTS
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.labels import LabelRule, Proposer, label_episode, recorded_driver
+from sim.parallel import Parallelism, run_resumable
 from sim.sampling import candidate_egos, sample_episodes
 
 log = logging.getLogger(__name__)
@@ -58,28 +59,50 @@ def _changers(recording: Recording) -> set[int]:
     return set(int(i) for i in lanes.index[lanes > 1])
 
 
+#: One labelling episode: (origin "dqn" | "driver", recording id, ego id).
+LabelTask = tuple[str, int, int]
+
+
+@dataclass(frozen=True)
+class LabelWorker:
+    """Picklable factory of a worker that labels episodes (``sim.parallel``); ``proposer``
+    None = the shipped DQN, loaded once per worker (a lambda proposer runs in-process only)."""
+
+    recordings: tuple[Recording, ...]
+    config: EpisodeConfig
+    rule: LabelRule
+    proposer: Proposer | None = None
+
+    def __call__(self, index: int) -> Callable[[LabelTask], list[dict[str, Any]]]:
+        by_id = {r.recording_id: r for r in self.recordings}
+        proposers = {"dqn": self.proposer or dqn_proposer(), "driver": recorded_driver()}
+
+        def run(task: LabelTask) -> list[dict[str, Any]]:
+            origin, rid, ego = task
+            ep = Episode(by_id[rid], ego, self.config)
+            return [w.to_json() for w in label_episode(ep, proposers[origin], origin, self.rule)]
+
+        return run
+
+
 def build_windows(recordings: Mapping[int, Recording], n_episodes: int, seed: int,
                   config: EpisodeConfig = EpisodeConfig(), rule: LabelRule = LabelRule(),
-                  proposer: Proposer | None = None, progress: bool = True) -> list[dict[str, Any]]:
+                  proposer: Proposer | None = None, progress: bool = True,
+                  parallel: Parallelism = Parallelism()) -> list[dict[str, Any]]:
     """Labelled windows (``sim.labels.Window.to_json`` rows) of ``n_episodes`` seeded DQN episodes
     and of up to ``n_episodes`` seeded episodes of lane-changing drivers, in that order."""
     recs = list(recordings.values())
-    dqn = proposer or dqn_proposer()
-    rows: list[dict[str, Any]] = []
-    pairs = sample_episodes(recs, n_episodes, seed, config)
-    for r, e in tqdm(pairs, desc="labels: DQN episodes", unit="ep", disable=not progress, leave=False):
-        rows += [w.to_json() for w in label_episode(Episode(recordings[r], e, config), dqn, "dqn", rule)]
+    tasks: list[LabelTask] = [("dqn", r, e) for r, e in sample_episodes(recs, n_episodes, seed, config)]
     # The drivers who changed lanes, among the ego candidates (seeded, without replacement).
     pool = []
     for rec in recs:
         changers = _changers(rec)
         pool += [(int(rec.recording_id), int(e)) for e in candidate_egos(rec, config) if int(e) in changers]
     rng = np.random.default_rng(seed)
-    chosen = [pool[i] for i in rng.permutation(len(pool))[:n_episodes]]
-    human = recorded_driver()
-    for r, e in tqdm(chosen, desc="labels: driver episodes", unit="ep", disable=not progress, leave=False):
-        rows += [w.to_json() for w in label_episode(Episode(recordings[r], e, config), human, "driver", rule)]
-    return rows
+    tasks += [("driver", *pool[i]) for i in rng.permutation(len(pool))[:n_episodes]]
+    worker = LabelWorker(tuple(recs), config, rule, proposer)
+    per_episode = run_resumable(worker, tasks, parallel, desc="label episodes", progress=progress)
+    return [row for rows in per_episode for row in rows]
 
 
 def statistics(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:

@@ -48,3 +48,50 @@ def test_service_modes_need_a_reachable_service(capsys: pytest.CaptureFixture[st
                    "--out", str(tmp_path)])
     assert rc == 2
     assert "127.0.0.1:9" in capsys.readouterr().err
+
+
+def test_parallel_workers_give_the_sequential_results_and_a_rerun_resumes(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    def rows(out: Path) -> list[dict[str, str]]:
+        return list(csv.DictReader((out / "episodes.csv").open()))
+
+    common = ["experiment", "--modes", "idm,mobil", "--episodes", "3", "--max-time-s", "15", "--no-figures",
+              "--seed", "5"]
+    assert cli_main([*common, "--workers", "1", "--out", str(tmp_path / "one")]) == 0
+    assert cli_main([*common, "--workers", "2", "--out", str(tmp_path / "two")]) == 0
+    sequential = rows(tmp_path / "one")
+    assert len(sequential) == 6 and rows(tmp_path / "two") == sequential  # episode by episode
+    # The same command again finds its finished episodes; --no-resume runs them again.
+    with caplog.at_level("INFO", logger="sim.parallel"):
+        assert cli_main([*common, "--workers", "2", "--out", str(tmp_path / "two")]) == 0
+    assert "resuming: 6 of 6 episodes already finished" in caplog.text
+    assert rows(tmp_path / "two") == sequential
+    caplog.clear()
+    with caplog.at_level("INFO", logger="sim.parallel"):
+        assert cli_main([*common, "--workers", "2", "--no-resume", "--out", str(tmp_path / "two")]) == 0
+    assert "resuming" not in caplog.text and rows(tmp_path / "two") == sequential
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["--workers", "0"], "--workers: expected a positive integer, got 0"),
+    (["--workers", "two"], "--workers: expected a positive integer, got 'two'"),
+])
+def test_bad_worker_counts_are_cli_errors(argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        cli_main(["experiment", "--modes", "idm", *argv])
+    assert exc.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_an_unreachable_ray_address_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = cli_main(["experiment", "--modes", "idm", "--episodes", "1", "--ray", "127.0.0.1:1",
+                   "--out", str(tmp_path)])
+    assert rc == 2
+    assert "--ray: no Ray cluster answers at 127.0.0.1:1" in capsys.readouterr().err
+
+
+def test_a_dead_url_in_the_service_list_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = cli_main(["experiment", "--modes", "rl-idm", "--episodes", "1", "--out", str(tmp_path),
+                   "--service-url", "http://127.0.0.1:9,http://127.0.0.1:7"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "planning service at http://127.0.0.1:9 (--service-url, 1 of 2)" in err

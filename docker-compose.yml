@@ -1,11 +1,16 @@
-# HighwayLLM deployment: Redis + the planning service, with two optional profiles.
+# HighwayLLM deployment: Redis + the planning service behind nginx, with two optional profiles.
 #
 #   cp .env.example .env && edit .env           # at least HIGHWAYLLM_API_KEY
 #   docker compose up -d                        # redis + planner (local llama.cpp in-process)
-#   docker compose --profile llm-server up -d   # + llama-cpp-python's OpenAI-compatible server
-#                                               #   and planner-openai (port 8001) pointed at it
-#   docker compose --profile experiment run --rm experiment   # Table I against the planner
+#                                               #   + proxy (nginx, port 8000) in front of it
+#   docker compose up -d --scale planner=4      # four planner replicas behind the same proxy
+#   docker compose --profile llm-server up -d   # + llama-cpp-python's OpenAI-compatible server,
+#                                               #   llm-proxy in front of it, and planner-openai
+#                                               #   (port 8001) pointed at the proxy
+#   docker compose --profile llm-server up -d --scale llm-server=3   # a pool of three LLM servers
+#   docker compose --profile experiment run --rm experiment   # Table I against the proxy
 #
+# docs/deployment.md shows the layout for N nodes.
 # Required variables are written ${VAR:?message}: compose refuses to start without
 # them (HIGHWAYLLM_API_KEY and REDIS_PASSWORD). Every HIGHWAYLLM_* variable set here is a field of service.settings.Settings
 # (tests/test_compose.py checks it); the others only parameterise this file.
@@ -55,9 +60,29 @@ services:
     environment:
       <<: *planner-env
       HIGHWAYLLM_LLM_BACKEND: ${HIGHWAYLLM_LLM_BACKEND:-local}
-    ports:
-      - "${PLANNER_PORT:-8000}:8000"
+    # uvicorn workers per replica, each with its own policy, KB and LLM (memory: docs/deployment.md).
+    command: ["highwayllm", "serve", "--host", "0.0.0.0", "--port", "8000",
+              "--workers", "${PLANNER_WORKERS:-1}"]
+    # No host port: replicas (--scale planner=N) are reached through the proxy only.
+    expose:
+      - "8000"
     # The image's HEALTHCHECK polls /healthz; restart if the process dies.
+    restart: unless-stopped
+
+  proxy:
+    image: nginx:1.27-alpine
+    depends_on:
+      planner:
+        condition: service_healthy
+    volumes:
+      - ./deploy/nginx/planner.conf:/etc/nginx/conf.d/default.conf:ro
+    ports:
+      - "${PLANNER_PORT:-8000}:8080"
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8080/healthz"]
+      interval: 10s
+      timeout: 3s
+      retries: 5
     restart: unless-stopped
 
   # --- profile llm-server: the same GGUF behind an OpenAI-compatible API ----------------
@@ -74,7 +99,7 @@ services:
               "--n_threads", "${LLM_SERVER_THREADS:-1}", "--n_threads_batch", "${LLM_SERVER_THREADS:-1}",
               "--n_ctx", "${LLM_SERVER_CTX:-2048}",
               "--host", "0.0.0.0", "--port", "8080"]
-    # Reached by planner-openai on the compose network only; no port published.
+    # Reached through llm-proxy on the compose network only; no port published, so it scales.
     expose:
       - "8080"
     healthcheck:
@@ -86,18 +111,35 @@ services:
       retries: 5
     restart: unless-stopped
 
+  llm-proxy:
+    image: nginx:1.27-alpine
+    profiles: ["llm-server"]
+    depends_on:
+      llm-server:
+        condition: service_healthy
+    volumes:
+      - ./deploy/nginx/llm.conf:/etc/nginx/conf.d/default.conf:ro
+    expose:
+      - "8080"
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8080/v1/models"]
+      interval: 10s
+      timeout: 3s
+      retries: 5
+    restart: unless-stopped
+
   planner-openai:
     <<: *planner-image
     profiles: ["llm-server"]
     depends_on:
       redis:
         condition: service_healthy
-      llm-server:
+      llm-proxy:
         condition: service_healthy
     environment:
       <<: *planner-env
       HIGHWAYLLM_LLM_BACKEND: openai
-      HIGHWAYLLM_OPENAI_BASE_URL: http://llm-server:8080/v1
+      HIGHWAYLLM_OPENAI_BASE_URL: http://llm-proxy:8080/v1
       HIGHWAYLLM_OPENAI_MODEL: ${LLM_SERVER_MODEL:-smollm2}
       HIGHWAYLLM_LLM_PROMPT_STYLE: fast
       # A second planner beside `planner`: its own cache namespace.
@@ -111,13 +153,13 @@ services:
     <<: *planner-image
     profiles: ["experiment"]
     depends_on:
-      planner:
+      proxy:
         condition: service_healthy
     environment:
       # The client's key (the same secret the planner checks); `--api-key` defaults to it.
       HIGHWAYLLM_API_KEY: ${HIGHWAYLLM_API_KEY:?set HIGHWAYLLM_API_KEY (see .env.example)}
     command: ["highwayllm", "experiment",
-              "--service-url", "${EXPERIMENT_SERVICE_URL:-http://planner:8000}",
+              "--service-url", "${EXPERIMENT_SERVICE_URL:-http://proxy:8080}",
               "--episodes", "${EXPERIMENT_EPISODES:-5}",
               "--out", "/data/out/experiment"]
     # The table, CSV/JSON and report land in a named volume; to get them on the host, mount a

@@ -230,9 +230,10 @@ def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
 
 
 class Server:
-    """``highwayllm serve`` in a subprocess on a free port."""
+    """``highwayllm serve`` (``workers`` uvicorn workers) in a subprocess on a free port."""
 
-    def __init__(self, kb_dir: Path, redis_url: str, prefix: str) -> None:
+    def __init__(self, kb_dir: Path, redis_url: str, prefix: str, workers: int = 1,
+                 env: dict[str, str] | None = None) -> None:
         import socket
 
         with socket.socket() as s:
@@ -240,11 +241,12 @@ class Server:
             self.port = int(s.getsockname()[1])
         env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none",
                "HIGHWAYLLM_REDIS_URL": redis_url, "HIGHWAYLLM_CACHE_PREFIX": prefix, "OMP_NUM_THREADS": "1",
-               "PYTHONPATH": str(ROOT)}
+               "PYTHONPATH": str(ROOT), **(env or {})}
         self.log = tempfile.NamedTemporaryFile(prefix="bench-load-", suffix=".log", delete=False)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "highwayllm.cli", "serve", "--port", str(self.port), "--no-access-log",
-             "--log-level", "warning"], cwd=ROOT, env=env, stdout=self.log, stderr=subprocess.STDOUT)
+             "--log-level", "warning", "--workers", str(workers)], cwd=ROOT, env=env, stdout=self.log,
+            stderr=subprocess.STDOUT)
 
     @property
     def url(self) -> str:
@@ -264,6 +266,23 @@ class Server:
                 pass
             time.sleep(0.2)
         raise RuntimeError(f"server not ready within {timeout_s:.0f} s (is Redis up at the configured URL?)")
+
+    def rss_mb(self) -> dict[int, float]:
+        """Resident memory of the server's processes [MB] by pid: the supervisor and its workers
+        (uvicorn's workers and spawn's resource tracker are its children)."""
+        pids = [self.proc.pid]
+        children = Path(f"/proc/{self.proc.pid}/task/{self.proc.pid}/children")
+        if children.exists():
+            pids += [int(p) for p in children.read_text().split()]
+        out = {}
+        for pid in pids:
+            try:
+                status = Path(f"/proc/{pid}/status").read_text()
+            except FileNotFoundError:
+                continue
+            kb = next((int(ln.split()[1]) for ln in status.splitlines() if ln.startswith("VmRSS:")), 0)
+            out[pid] = kb / 1024
+        return out
 
     def stop(self) -> None:
         self.proc.terminate()
@@ -321,6 +340,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kb-dir", type=Path, default=None,
                     help="knowledge base to serve (default: artifacts/kb, else built from the sample)")
     ap.add_argument("--redis-url", default="redis://127.0.0.1:6379/0", help="Redis of the started service")
+    ap.add_argument("--workers", type=int, default=1, help="uvicorn workers of the started service (default 1)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
     cfg = LoadConfig(clients=args.clients,
@@ -333,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
     kb_note = "(external service)"
     if args.url is None:
         kb_dir, kb_note = ensure_kb(args.kb_dir)
-        server = Server(kb_dir, args.redis_url, f"bench-load-{uuid.uuid4().hex[:8]}")
+        server = Server(kb_dir, args.redis_url, f"bench-load-{uuid.uuid4().hex[:8]}", workers=args.workers)
         url = server.url
     else:
         url = args.url.rstrip("/")
@@ -356,7 +376,8 @@ def main(argv: list[str] | None = None) -> int:
         "machine": f"{cpu_name()}, {os.cpu_count()} cores (shared by the clients and the service), "
                    f"{platform.system()} {platform.release()}, Python {platform.python_version()}; "
                    f"load average before {load_before}, after {_loadavg()} (1/5/15 min)",
-        "service": f"{url}: one uvicorn worker, backend {ready.get('versions', {}).get('llm_backend', '?')}, "
+        "service": f"{url}: {args.workers if server is not None else '?'} uvicorn worker(s), "
+                   f"backend {ready.get('versions', {}).get('llm_backend', '?')}, "
                    f"Redis {ready.get('parts', {}).get('redis', '?')}, kb {ready.get('versions', {}).get('kb', '?')} "
                    f"{kb_note}, OMP_NUM_THREADS=1",
         "clients": f"{' then '.join(map(str, cfg.clients))} AsyncHighwayClient in one asyncio loop, one "

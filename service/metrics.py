@@ -5,10 +5,15 @@ Two apps in one process (tests) never share counters. ``/metrics`` renders
 are recorded by :class:`MetricsMiddleware` (pure ASGI, so it costs microseconds) and
 labelled with the route template (``/plan``), never the raw path, so that unknown
 paths cannot blow up label cardinality.
+
+Under ``highwayllm serve --workers N`` (``PROMETHEUS_MULTIPROC_DIR`` set) every worker
+writes its series to that folder and ``/metrics`` renders the sum over the workers
+(in-flight requests of live workers summed; ``redis_up`` the most recent write).
 """
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
@@ -35,7 +40,8 @@ class Metrics:
         self.latency = Histogram("highwayllm_http_request_duration_seconds",
                                  "Wall-clock time inside the service per request [s].",
                                  ["endpoint"], buckets=_LATENCY_BUCKETS_S, registry=r)
-        self.in_flight = Gauge("highwayllm_http_requests_in_flight", "Requests being served.", registry=r)
+        self.in_flight = Gauge("highwayllm_http_requests_in_flight", "Requests being served.", registry=r,
+                               multiprocess_mode="livesum")
         self.stage = Histogram("highwayllm_stage_duration_seconds",
                                "Time of each pipeline stage (features, cache, retrieval, plan, llm...) [s].",
                                ["endpoint", "stage"], buckets=_LATENCY_BUCKETS_S, registry=r)
@@ -45,7 +51,8 @@ class Metrics:
                                      "Cache entries read from Redis that failed validation (wrong lengths, "
                                      "non-finite numbers, too many or too deep): each was a miss and was deleted.",
                                      registry=r)
-        self.redis_up = Gauge("highwayllm_redis_up", "1 when the last Redis call succeeded, else 0.", registry=r)
+        self.redis_up = Gauge("highwayllm_redis_up", "1 when the last Redis call succeeded, else 0.", registry=r,
+                              multiprocess_mode="mostrecent")
         self.actions = Counter("highwayllm_actions", "Actions returned, by endpoint.", ["endpoint", "action"],
                                registry=r)
         self.plan_sources = Counter("highwayllm_plan_sources", "Who produced each answer (llm, fallback, retrieval).",
@@ -79,7 +86,13 @@ class Metrics:
             self.stage.labels(endpoint, stage).observe(ms / 1000.0)
 
     def render(self) -> tuple[bytes, str]:
-        """The text exposition and its content type."""
+        """The text exposition and its content type (of every worker under ``serve --workers``)."""
+        if os.environ.get("PROMETHEUS_MULTIPROC_DIR"):
+            from prometheus_client import multiprocess
+
+            registry = CollectorRegistry()
+            multiprocess.MultiProcessCollector(registry)  # type: ignore[no-untyped-call]  # untyped upstream
+            return generate_latest(registry), CONTENT_TYPE_LATEST
         return generate_latest(self.registry), CONTENT_TYPE_LATEST
 
 

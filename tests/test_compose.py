@@ -87,7 +87,7 @@ def config(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 @needs_compose
 def test_config_succeeds_with_every_service(config: dict[str, Any]) -> None:
     services = config["services"]
-    assert set(services) == {"redis", "planner", "llm-server", "planner-openai", "experiment"}
+    assert set(services) == {"redis", "planner", "proxy", "llm-server", "llm-proxy", "planner-openai", "experiment"}
     assert services["redis"]["image"] == "redis:7-alpine"
     assert services["redis"]["healthcheck"]["test"] == ["CMD", "redis-cli", "ping"]
     # Redis needs the password, and its healthcheck sends it (REDISCLI_AUTH, off the command line).
@@ -97,11 +97,13 @@ def test_config_succeeds_with_every_service(config: dict[str, Any]) -> None:
     assert services["redis"]["environment"]["REDISCLI_AUTH"] == password
     for name in PLANNERS:
         assert services[name]["depends_on"]["redis"] == {"condition": "service_healthy"}
-    assert services["planner-openai"]["depends_on"]["llm-server"] == {"condition": "service_healthy"}
-    assert services["llm-server"]["profiles"] == ["llm-server"]
-    assert services["planner-openai"]["profiles"] == ["llm-server"]
+    assert services["planner-openai"]["depends_on"]["llm-proxy"] == {"condition": "service_healthy"}
+    assert services["llm-proxy"]["depends_on"]["llm-server"] == {"condition": "service_healthy"}
+    assert services["proxy"]["depends_on"]["planner"] == {"condition": "service_healthy"}
+    for name in ("llm-server", "llm-proxy", "planner-openai"):
+        assert services[name]["profiles"] == ["llm-server"]
     assert services["experiment"]["profiles"] == ["experiment"]
-    assert "profiles" not in services["planner"] and "profiles" not in services["redis"]
+    assert not {"planner", "redis", "proxy"} & {n for n, s in services.items() if "profiles" in s}
     published = [p["published"] for s in services.values() for p in s.get("ports", [])]
     assert len(published) == len(set(published)), f"two services publish one host port: {published}"
 
@@ -125,7 +127,7 @@ def test_planners_are_configured_with_valid_settings(config: dict[str, Any],
         assert s.api_key is not None and s.api_key.get_secret_value() == env_example["HIGHWAYLLM_API_KEY"]
     assert config["services"]["planner-openai"]["environment"]["HIGHWAYLLM_LLM_BACKEND"] == "openai"
     assert config["services"]["planner-openai"]["environment"]["HIGHWAYLLM_OPENAI_BASE_URL"].startswith(
-        "http://llm-server:8080")
+        "http://llm-proxy:8080")  # the pool of LLM servers behind nginx
 
 
 @needs_compose
@@ -160,13 +162,36 @@ def test_experiment_drives_the_planner(config: dict[str, Any]) -> None:
     exp = config["services"]["experiment"]
     cmd = exp["command"]
     assert cmd[:2] == ["highwayllm", "experiment"]
-    assert cmd[cmd.index("--service-url") + 1] == "http://planner:8000"
+    assert cmd[cmd.index("--service-url") + 1] == "http://proxy:8080"  # every planner replica
     assert int(cmd[cmd.index("--episodes") + 1]) >= 1
     out = cmd[cmd.index("--out") + 1]
     (volume,) = exp["volumes"]
     assert out.startswith(volume.split(":")[1] + "/"), "the report must land in the volume"
-    assert exp["depends_on"]["planner"] == {"condition": "service_healthy"}
+    assert exp["depends_on"]["proxy"] == {"condition": "service_healthy"}
     assert exp["environment"]["HIGHWAYLLM_API_KEY"]  # the client needs the key too
+
+
+@needs_compose
+def test_the_planner_scales_behind_the_proxy(config: dict[str, Any]) -> None:
+    """`--scale planner=N` works: no replica publishes a host port (N would collide); the proxy
+    publishes the planner port and balances over the service name; the same for the LLM pool."""
+    services = config["services"]
+    for scaled in ("planner", "llm-server"):
+        assert not services[scaled].get("ports"), f"{scaled} publishes a host port: it cannot scale"
+    (port,) = services["proxy"]["ports"]
+    assert str(port["published"]) == _env_file(ENV_EXAMPLE)["PLANNER_PORT"] and int(port["target"]) == 8080
+    assert services["proxy"]["image"].startswith("nginx:")
+    assert services["planner-openai"]["environment"]["HIGHWAYLLM_OPENAI_BASE_URL"] == "http://llm-proxy:8080/v1"
+    command = services["planner"]["command"]
+    assert command[:2] == ["highwayllm", "serve"] and command[command.index("--workers") + 1] == "1"
+    for proxy, upstream in (("proxy", "planner:8000"), ("llm-proxy", "llm-server:8080")):
+        (volume,) = services[proxy]["volumes"]  # "SOURCE:TARGET:ro" (docker-compose 1.x) or a mapping
+        source, target = (volume.split(":")[:2] if isinstance(volume, str) else (volume["source"], volume["target"]))
+        conf = Path(source).read_text()
+        assert target == "/etc/nginx/conf.d/default.conf"
+        # `resolve` re-reads Docker's DNS (127.0.0.11), so replicas added later get traffic too.
+        assert f"server {upstream} resolve;" in conf and "resolver 127.0.0.11" in conf
+        assert "listen 8080;" in conf
 
 
 # --------------------------------------------------------------------- the files as written

@@ -22,18 +22,21 @@ CLIENTS = 32
 DURATION_S = 10.0
 
 
-def test_32_clients_for_10_s_without_a_failure(kb_dir: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_32_clients_for_10_s_without_a_failure(workers: int, kb_dir: Path, tmp_path: Path) -> None:
+    """One uvicorn worker, and `serve --workers 2`."""
     out = tmp_path / "load.json"
     p = subprocess.run([sys.executable, str(ROOT / "bench" / "load.py"), "--clients", str(CLIENTS),
                         "--duration-s", str(DURATION_S), "--baseline-s", "2", "--kb-dir", str(kb_dir),
-                        "--json", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240)
+                        "--workers", str(workers), "--json", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=240)
     print(p.stdout)
     assert out.exists(), f"bench/load.py exited {p.returncode}: {p.stdout[-2000:]}\n{p.stderr[-3000:]}"
     figures = json.loads(out.read_text())
     (loaded,) = figures["loaded"]  # one loaded phase per --clients count
     count("load requests sent", loaded["requests"] + figures["baseline"]["requests"])
     count("load requests failed", loaded["failed"] + figures["baseline"]["failed"])
-    note(f"load, {CLIENTS} clients for {loaded['duration_s']:.0f} s",
+    note(f"load, {CLIENTS} clients for {loaded['duration_s']:.0f} s, {workers} uvicorn worker(s)",
          f"{loaded['requests']} requests, {loaded['failed']} failed, {loaded['req_per_s']:.0f} req/s; " + "; ".join(
              f"{e} p50 {v['p50_ms']:.1f} ms p99 {v['p99_ms']:.1f} ms" for e, v in loaded["endpoints"].items())
          + f" (load average {figures['conditions']['machine'].rsplit('load average ', 1)[-1]})")

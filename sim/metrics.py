@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv  # not scipy.stats: that import alone takes ~1.3 s
 
 from sim.collisions import Collision, CollisionKind
 
@@ -177,12 +177,13 @@ class Rate:
         return self.events / self.exposure if self.exposure > 0 else float("nan")
 
     def ci(self, level: float = 0.95) -> tuple[float, float]:
-        """Garwood's exact interval: chi-square quantiles of 2k and 2k + 2 degrees of freedom."""
+        """Garwood's exact interval: chi-square quantiles of 2k and 2k + 2 degrees of freedom, halved
+        (chi2.ppf(q, 2n) / 2 is the inverse regularised gamma function of n at q)."""
         if self.exposure <= 0:
             return float("nan"), float("nan")
         a = 1.0 - level
-        lo = 0.0 if self.events == 0 else float(chi2.ppf(a / 2, 2 * self.events)) / 2
-        hi = float(chi2.ppf(1 - a / 2, 2 * self.events + 2)) / 2
+        lo = 0.0 if self.events == 0 else float(gammaincinv(self.events, a / 2))
+        hi = float(gammaincinv(self.events + 1, 1 - a / 2))
         return lo / self.exposure, hi / self.exposure
 
     def as_dict(self) -> dict[str, float | str]:

@@ -55,7 +55,8 @@ def assert_no_leak(text: str) -> None:
 
 
 class ServiceProcess:
-    """``python -m highwayllm.cli serve`` on a free port (one uvicorn worker), log in ``workdir``."""
+    """``python -m highwayllm.cli serve`` on a free port (one uvicorn worker unless
+    ``HIGHWAYLLM_TEST_SERVE_WORKERS`` says more), log in ``workdir``."""
 
     def __init__(self, workdir: Path, env: dict[str, str], *, access_log: bool = True,
                  log_level: str = "info") -> None:
@@ -67,6 +68,10 @@ class ServiceProcess:
                      "--log-level", log_level]
         if not access_log:
             self.args.append("--no-access-log")
+        # HIGHWAYLLM_TEST_SERVE_WORKERS=2 runs this suite against `serve --workers 2`.
+        workers = os.environ.get("HIGHWAYLLM_TEST_SERVE_WORKERS")
+        if workers:
+            self.args += ["--workers", workers]
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property

@@ -158,6 +158,11 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
             p = write_gif(gif.gif_frames, fig_dir / "episode.gif", fps=5.0)
             md.append(f"One episode ({gif.mode.value}, recording {gif.recording_id}, ego {gif.ego_id}), "
                       f"5 frames per simulated second:\n\n![episode]({p.relative_to(out)})\n")
+    from sim.experiment.viewer import write_viewer
+
+    viewer = write_viewer(results, summaries, out, sorted(fig_dir.glob("*.png")) if figures else ())
+    md.append(f"Interactive replay of the episodes (play, pause, scrub; the DQN's action, the safety verdict and "
+              f"the LLM's reason at each decision), self-contained, opens from disk: [{viewer.name}]({viewer.name})\n")
     md.append("Raw data: `episodes.csv` (one row per episode), `calls.csv` (one row per service call, "
               "with reasons), `summary.json`.\n")
     path = out / "report.md"

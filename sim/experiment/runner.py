@@ -10,7 +10,7 @@ or on Ray, each worker with its own client, and give the same results in the sam
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -20,10 +20,11 @@ from client.http import HighwayClient
 from client.models import Action
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
-from sim.experiment.modes import CallRecord, Driver, Mode, baseline_driver, service_driver
+from sim.experiment.modes import CallRecord, Decision, Driver, Mode, baseline_driver, service_driver
 from sim.journal import Journal
 from sim.metrics import EpisodeMetrics
 from sim.parallel import Parallelism, Spread, run_resumable
+from sim.replay import EpisodeReplay, ReplayDecision, ReplayRecorder
 from sim.sampling import sample_episodes
 
 if TYPE_CHECKING:
@@ -46,6 +47,7 @@ class ExperimentConfig:
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
     figures: bool = True  # keep frames and episodes for the report's figures
     gif_every_ticks: int = 5  # one GIF frame every this many ticks (5 at 25 Hz = 5 fps real time)
+    replay_episodes: int = 10  # per mode, the first this many episodes get a replay in report.html
 
 
 @dataclass
@@ -71,6 +73,7 @@ class EpisodeResult:
     plan_frames: list[PlanFrame] = field(default_factory=list)
     gif_frames: list[np.ndarray] = field(default_factory=list)
     episode: Episode | None = None  # kept only for figure episodes
+    replay: EpisodeReplay | None = None  # the browser replay (sim.replay), for the first episodes
 
 
 def changing_direction(episode: Episode) -> Action | None:
@@ -80,19 +83,45 @@ def changing_direction(episode: Episode) -> Action | None:
     return Action.LLC if episode.target_lane < episode.lane else Action.RLC
 
 
+def _replay_decision(obs_time_s: float, decision: Decision) -> ReplayDecision:
+    """What the viewer shows of one decision: the DQN's action, what ran and why."""
+    proposed = next((c.action for c in decision.calls if c.endpoint == "decide"), decision.action)
+    d = ReplayDecision(obs_time_s, proposed.value, decision.action.value)
+    for c in decision.calls:
+        if c.endpoint == "plan":
+            d.source, d.reason = (c.source.value if c.source else ""), c.reason
+            d.waypoints = [(w.x_m, w.y_m) for w in c.waypoints]
+        elif c.endpoint == "safety-check":
+            d.source, d.reason = (c.source.value if c.source else ""), c.reason
+            d.verdict = "fast path" if c.fast_path else ("agree" if c.executed is c.action else "veto")
+    return d
+
+
 def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: Renderer | None = None,
-                gif_every_ticks: int = 0) -> EpisodeResult:
+                gif_every_ticks: int = 0, replay: bool = False) -> EpisodeResult:
     """Drive one episode to its end, one decision period at a time.
 
     With a ``renderer`` (``sim.render.Renderer``) a frame is kept at every decision that
-    called /plan, and, when ``gif_every_ticks`` > 0, every that many ticks for a GIF.
+    called /plan, and, when ``gif_every_ticks`` > 0, every that many ticks for a GIF;
+    with ``replay``, the scene and the decisions for the browser viewer (``sim.replay``).
     """
     result = EpisodeResult(mode, episode.recording_id, episode.ego_id, episode.metrics())
+    hooks: list[Callable[[Episode], None]] = []
     recorder = None
     if renderer is not None and gif_every_ticks > 0:
         from sim.render import FrameRecorder
 
         recorder = FrameRecorder(renderer, every=gif_every_ticks)
+        hooks.append(recorder)
+    replayer = ReplayRecorder(episode, mode.value) if replay else None
+    if replayer is not None:
+        hooks.append(replayer)
+
+    def every_hook(ep: Episode) -> None:
+        for hook in hooks:
+            hook(ep)
+
+    on_tick = every_hook if hooks else None  # None costs nothing per tick
     while not episode.done:
         obs = episode.observe()
         decision = driver(obs, changing_direction(episode))
@@ -104,9 +133,14 @@ def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: Renderer
                     image = renderer.frame(episode, c.waypoints)
                     result.plan_frames.append(PlanFrame(obs.time_s, image, c.reason,
                                                         c.source.value if c.source else ""))
-        episode.apply(decision.action, decision.waypoints, on_tick=recorder)
+        if replayer is not None:
+            replayer.replay.decisions.append(_replay_decision(obs.time_s, decision))
+        episode.apply(decision.action, decision.waypoints, on_tick=on_tick)
     if recorder is not None:
         result.gif_frames = recorder.frames
+    if replayer is not None:
+        replayer.replay.termination = episode.termination or ""
+        result.replay = replayer.replay
     result.metrics = episode.metrics()  # final
     return result
 
@@ -129,12 +163,13 @@ class ServiceTarget:
 
 @dataclass(frozen=True)
 class EpisodeTask:
-    """One episode of one mode; ``gif``: keep its GIF frames."""
+    """One episode of one mode; ``gif``: keep its GIF frames; ``replay``: record it for the viewer."""
 
     mode: Mode
     recording_id: int
     ego_id: int
     gif: bool = False
+    replay: bool = False
 
 
 class _EpisodeRunner:
@@ -165,7 +200,7 @@ class _EpisodeRunner:
     def __call__(self, task: EpisodeTask) -> EpisodeResult:
         episode = Episode(self.by_id[task.recording_id], task.ego_id, self.config.episode)
         res = run_episode(episode, self.driver(task.mode), task.mode, self.renderer,
-                          self.config.gif_every_ticks if task.gif else 0)
+                          self.config.gif_every_ticks if task.gif else 0, replay=task.replay)
         if self.config.figures and res.plan_frames:
             res.episode = episode  # a candidate for the report's figures (run_experiment keeps a few)
         return res
@@ -192,7 +227,8 @@ def experiment_tasks(recordings: Sequence[Recording], config: ExperimentConfig) 
     the LLM-trajectory mode (else of the first mode)."""
     picks = sample_episodes(list(recordings), config.episodes, config.seed, config.episode)
     gif_mode = Mode.RL_LLM_TRAJECTORY if Mode.RL_LLM_TRAJECTORY in config.modes else config.modes[0]
-    return [EpisodeTask(mode, rid, ego, gif=config.figures and mode is gif_mode and i == 0)
+    return [EpisodeTask(mode, rid, ego, gif=config.figures and mode is gif_mode and i == 0,
+                        replay=config.figures and i < config.replay_episodes)
             for mode in config.modes for i, (rid, ego) in enumerate(picks)]
 
 

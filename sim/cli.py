@@ -1,4 +1,5 @@
-"""``highwayllm sim run``: drive a baseline policy through seeded episodes and print the metrics table."""
+"""``highwayllm sim run``: drive a baseline policy through seeded episodes and print the metrics table
+(``sim live``, the service in a live SUMO run: ``sim.live_cli``)."""
 
 from __future__ import annotations
 
@@ -49,6 +50,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                      help="keep one frame every N dynamics ticks (25 Hz recordings: 5 gives 5 fps)")
     run.add_argument("--json", type=Path, default=None, help="also write per-episode and aggregate metrics here")
     run.set_defaults(handler=_run)
+    from sim.live_cli import add_live_parser
+
+    add_live_parser(ssub)
 
 
 def _run(args: argparse.Namespace) -> int:

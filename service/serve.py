@@ -39,20 +39,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--log-level", default="info", choices=("critical", "error", "warning", "info", "debug"),
                    help="uvicorn log level")
     p.add_argument("--no-access-log", action="store_true", help="do not log every request (faster)")
-    p.add_argument("--workers", type=_workers, default=1, metavar="N",
+    p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="uvicorn worker processes, each with its own policy, knowledge base and LLM "
                         "(default: %(default)s)")
     p.set_defaults(handler=run)
-
-
-def _workers(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {n}")
-    return n
 
 
 def connection_limits(settings: Settings) -> ConnectionLimits:
@@ -116,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         if not 1 <= args.port <= 65535:
             raise ValueError(f"--port must be in 1..65535, got {args.port}")
         overrides["port"] = args.port
+    if args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
     settings = load_settings(**overrides)  # ValueError naming the variable
     settings.check_artifacts()  # FileNotFoundError naming the path and the build command
     if args.workers > 1:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -105,6 +106,14 @@ def add_episode_options(parser: argparse.ArgumentParser, max_time_s: float | Non
     parser.add_argument("--reactive", action="store_true",
                         help="reactive traffic: a replayed vehicle that would drive into the ego (or into a "
                              "vehicle that already reacted) switches to IDM (sim.reactive)")
+
+
+def add_service_options(parser: argparse.ArgumentParser, what: str = "base URL of a running planning service") -> None:
+    """``--service-url`` and ``--api-key``, defaulting to ``$HIGHWAYLLM_SERVICE_URL`` / ``$HIGHWAYLLM_API_KEY``."""
+    parser.add_argument("--service-url", default=os.environ.get("HIGHWAYLLM_SERVICE_URL", "http://127.0.0.1:8000"),
+                        help=f"{what} (default %(default)s)")
+    parser.add_argument("--api-key", default=os.environ.get("HIGHWAYLLM_API_KEY"),
+                        help="X-API-Key for a service with auth on (default: $HIGHWAYLLM_API_KEY)")
 
 
 def add_parallel_options(parser: argparse.ArgumentParser, resume: bool = True) -> None:

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
-from sim.cli_args import positive_float, positive_int
+from sim.cli_args import add_service_options, positive_float, positive_int
 
 
 def _modes(text: str) -> tuple[object, ...]:
@@ -38,10 +37,7 @@ def add_live_parser(ssub: argparse._SubParsersAction[argparse.ArgumentParser]) -
                       help="ego driving time per episode [s] (default %(default)s)")
     live.add_argument("--continue-after-collision", action="store_true",
                       help="go on after a collision instead of ending the episode")
-    live.add_argument("--service-url", default=os.environ.get("HIGHWAYLLM_SERVICE_URL", "http://127.0.0.1:8000"),
-                      help="planning service for the rl-* modes (default %(default)s)")
-    live.add_argument("--api-key", default=os.environ.get("HIGHWAYLLM_API_KEY"),
-                      help="X-API-Key for a service with auth on (default: $HIGHWAYLLM_API_KEY)")
+    add_service_options(live, "planning service for the rl-* modes")
     live.add_argument("--out", type=Path, default=Path("out/live"), help="output folder (default %(default)s)")
     live.set_defaults(handler=_run)
 

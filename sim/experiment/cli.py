@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -11,6 +10,7 @@ from sim.cli_args import (
     add_episode_options,
     add_parallel_options,
     add_recording_options,
+    add_service_options,
     check_candidates,
     episode_config,
     parallelism,
@@ -43,11 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run the closed-loop experiment (Table I) against the service",
                        description="Runs every mode on the same seeded held-out episodes through the "
                                    "planning service and writes the table, CSV/JSON and a report.")
-    p.add_argument("--service-url", default=os.environ.get("HIGHWAYLLM_SERVICE_URL", "http://127.0.0.1:8000"),
-                   help="base URL of a running planning service, or several separated by commas (spread "
-                        "over the workers) (default %(default)s)")
-    p.add_argument("--api-key", default=os.environ.get("HIGHWAYLLM_API_KEY"),
-                   help="X-API-Key for a service with auth on (default: $HIGHWAYLLM_API_KEY)")
+    add_service_options(p, "base URL of a running planning service, or several separated by commas (spread "
+                           "over the workers)")
     p.add_argument("--episodes", type=positive_int, default=10, help="episodes per mode (default %(default)s)")
     p.add_argument("--modes", type=_modes, default=None,
                    help="comma-separated modes (default: rl-idm,rl-llm-trajectory,rl-idm-llm-safety,idm,mobil)")

@@ -53,6 +53,11 @@ def test_bad_port_is_a_user_error(clean_env: None, kb_dir: Path, monkeypatch: py
     assert "--port" in capsys.readouterr().err
 
 
+def test_zero_workers_is_a_user_error(clean_env: None, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["serve", "--workers", "0"]) == 2
+    assert "--workers must be at least 1, got 0" in capsys.readouterr().err
+
+
 def test_unreadable_kb_is_one_line_not_a_traceback(clean_env: None, monkeypatch: pytest.MonkeyPatch,
                                                    tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     (tmp_path / "manifest.json").write_text("{}")

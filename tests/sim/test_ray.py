@@ -43,6 +43,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     # Ray >= 2.61 authenticates every node and driver with one shared token (on by default).
     token = secrets.token_hex(16)
     os.environ["RAY_AUTH_TOKEN"] = token  # this process is the driver
+    os.environ["RAY_ADDRESS"] = f"127.0.0.1:{port}"  # what --ray auto connects to
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_DISABLE_DOCKER_CPU_WARNING": "1",
            # the workers import the project as this interpreter does
            "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
@@ -60,17 +61,17 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         ray.shutdown()
         subprocess.run([RAY, "stop", "--force"], env=env, capture_output=True, timeout=120)
         shutil.rmtree(temp, ignore_errors=True)
-        del os.environ["RAY_AUTH_TOKEN"]
+        del os.environ["RAY_AUTH_TOKEN"], os.environ["RAY_ADDRESS"]
 
 
-def test_an_experiment_on_a_two_node_ray_cluster_equals_the_sequential_run(cluster: str) -> None:
+def test_an_experiment_with_ray_auto_on_a_two_node_cluster_equals_the_sequential_run(cluster: str) -> None:
     import ray
 
     recordings = read_folder(SAMPLE_DIR, list(HELDOUT_IDS))
     config = ExperimentConfig(modes=(Mode.IDM, Mode.MOBIL), episodes=3, seed=2,
                               episode=EpisodeConfig(max_time_s=15.0), figures=False)
     sequential = run_experiment(recordings, config, None)
-    on_ray = run_experiment(recordings, config, None, Parallelism(workers=2, ray=cluster))
+    on_ray = run_experiment(recordings, config, None, Parallelism(workers=2, ray="auto"))  # --ray auto
     assert len(ray.nodes()) == 2 and all(n["Alive"] for n in ray.nodes())  # head + worker node
     assert [(r.mode, r.recording_id, r.ego_id) for r in on_ray] == \
         [(r.mode, r.recording_id, r.ego_id) for r in sequential]

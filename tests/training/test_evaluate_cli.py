@@ -62,3 +62,16 @@ def test_bad_cli_values_are_refused(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as exc:  # argparse refuses it, naming the option
         _parser().parse_args(["train", "evaluate", "--episodes", "0"])
     assert exc.value.code == 2
+
+
+def test_two_worker_processes_give_the_sequential_evaluation(scene: SceneFactory) -> None:
+    from sim.parallel import Parallelism
+
+    rec = scene(dense_traffic_specs(24), 25 * 40)
+    cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)
+    one = evaluate(load_policy(), {1: rec}, n_episodes=4, seed=2, episode_config=cfg, progress=False)
+    two = evaluate(load_policy(), {1: rec}, n_episodes=4, seed=2, episode_config=cfg, progress=False,
+                   parallel=Parallelism(workers=2))
+    for name, pr in one.policies.items():
+        assert [json.dumps(m.as_dict(), default=str) for m in two.policies[name].episodes] == \
+            [json.dumps(m.as_dict(), default=str) for m in pr.episodes], name

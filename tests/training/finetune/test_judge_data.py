@@ -53,3 +53,14 @@ def test_windows_statistics_and_balanced_verdicts(tmp_path: Path) -> None:
     unsafe_row = next(r for r in rows if r["unsafe"])
     assert spec.messages(observation_of(unsafe_row), Action(unsafe_row["action"]))[1]["content"].startswith(
         unsafe_row["action"])
+
+
+def test_labels_from_two_worker_processes_equal_the_sequential_ones(tmp_path: Path) -> None:
+    """The shipped DQN proposes (loaded once per worker); the rows, in order, as in one process."""
+    from sim.parallel import Parallelism
+
+    recs = _recordings(tmp_path)
+    cfg = EpisodeConfig(min_road_ahead_m=0.0, max_time_s=8.0)
+    one = build_windows(recs, 2, seed=1, config=cfg, progress=False)
+    two = build_windows(recs, 2, seed=1, config=cfg, progress=False, parallel=Parallelism(workers=2))
+    assert one and two == one

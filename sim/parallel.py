@@ -215,8 +215,10 @@ def _run_ray(factory: WorkerFactory[T, R], tasks: Sequence[T], parallel: Paralle
     from ray.exceptions import RayActorError
     from ray.util import ActorPool
 
-    n = parallel.workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-    n = min(n, len(tasks))
+    cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    if parallel.workers > cpus:  # an actor holds a CPU: the ones beyond would wait for ever
+        log.warning("--workers %d > the cluster's %d CPUs: %d Ray workers", parallel.workers, cpus, cpus)
+    n = min(parallel.workers or cpus, cpus, len(tasks))
     actor = ray.remote(num_cpus=1)(_RayWorker)
     ref = ray.put(factory)  # one copy in the object store, not one per actor
     pool = ActorPool([actor.remote(ref, i) for i in range(n)])

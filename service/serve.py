@@ -60,7 +60,11 @@ def worker_app() -> FastAPI:
     from service.metrics import Metrics
     from service.settings import load_settings
 
+    # A spawned worker starts with logging unconfigured (the CLI configured only the supervisor):
+    # without this its INFO lines (Redis lost / back, LLM errors) would vanish.
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("faiss.loader").setLevel(logging.WARNING)
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     settings = load_settings()
     return create_app(settings, services=build_services(settings, Metrics()))
 

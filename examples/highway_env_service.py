@@ -49,7 +49,7 @@ class Worker:
             model = DQN.load(self.sb3_path)
 
             def run_sb3(seed: int) -> HighwayEpisode:
-                return _sb3_episode(env, model, seed)
+                return run_highway_episode(env, seed, None, lambda obs: int(model.predict(obs, deterministic=True)[0]))
 
             return run_sb3
         driver = None
@@ -60,24 +60,6 @@ class Worker:
             driver = service_driver(mode, HighwayClient(self.service_url, timeout=30.0)) if mode.uses_service \
                 else baseline_driver(mode)
         return lambda seed: run_highway_episode(env, seed, driver)
-
-
-def _sb3_episode(env: Any, model: Any, seed: int) -> HighwayEpisode:
-    obs, _ = env.reset(seed=seed)
-    u = env.unwrapped
-    x0, lane, changes, speeds, spent, done, steps, info = float(u.vehicle.position[0]), u.vehicle.lane_index[2], \
-        0, [], 0.0, False, 0, {}
-    while not done:
-        t0 = time.perf_counter()
-        a, _ = model.predict(obs, deterministic=True)
-        spent += time.perf_counter() - t0
-        obs, _, terminated, truncated, info = env.step(int(a))
-        done, steps = terminated or truncated, steps + 1
-        speeds.append(float(u.vehicle.speed))
-        if u.vehicle.lane_index[2] != lane:
-            changes, lane = changes + 1, u.vehicle.lane_index[2]
-    return HighwayEpisode(seed, bool(info.get("crashed", False)), steps, float(u.vehicle.position[0]) - x0,
-                          sum(speeds) / len(speeds) * 3.6, changes, spent / steps * 1e3)
 
 
 def train_sb3(minutes: float, path: Path, seed: int = 0) -> tuple[int, float]:

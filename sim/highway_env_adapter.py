@@ -15,6 +15,7 @@ environment's reference behaviour, for comparisons on the same seeds.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -96,12 +97,15 @@ class HighwayEpisode:
     decision_ms: float  # mean driver time per decision [ms] (service calls included)
 
 
-def run_highway_episode(env: Any, seed: int, driver: Driver | None) -> HighwayEpisode:
-    """One episode of ``env`` from ``reset(seed)``; ``driver`` None: highway-env's own IDM + MOBIL."""
+def run_highway_episode(env: Any, seed: int, driver: Driver | None,
+                        choose: Callable[[Any], int] | None = None) -> HighwayEpisode:
+    """One episode of ``env`` from ``reset(seed)``, driven by ``driver`` (through an ``Observation``),
+    else by ``choose`` (highway-env's own observation -> its action, e.g. an SB3 model), else by
+    highway-env's own IDM + MOBIL."""
     import time
 
-    env.reset(seed=seed)
-    if driver is None:
+    raw, _ = env.reset(seed=seed)
+    if driver is None and choose is None:
         idm_mobil_ego(env)
     u = env.unwrapped
     x0 = float(u.vehicle.position[0])
@@ -110,13 +114,15 @@ def run_highway_episode(env: Any, seed: int, driver: Driver | None) -> HighwayEp
     done, steps, info = False, 0, {}
     while not done:
         t0 = time.perf_counter()
-        if driver is None:
-            a = IDLE  # ignored by IDMVehicle, which drives itself
-        else:
+        if driver is not None:
             obs = observation(env)
             a = to_action(driver(obs, None).action, obs)
+        elif choose is not None:
+            a = choose(raw)
+        else:
+            a = IDLE  # ignored by IDMVehicle, which drives itself
         spent += time.perf_counter() - t0
-        _, _, terminated, truncated, info = env.step(a)
+        raw, _, terminated, truncated, info = env.step(a)
         steps += 1
         done = terminated or truncated
         speeds.append(float(u.vehicle.speed))

@@ -37,7 +37,6 @@ import json
 import logging
 import os
 import platform
-import socket
 import subprocess
 import sys
 import tempfile
@@ -85,7 +84,7 @@ BACKENDS: dict[str, str] = {
 GUIDED_ADAPTER = Path(__file__).resolve().parents[1] / "service/llm/adapters/smollm2-135m-highway-lora-guided.gguf"
 
 
-from conditions import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
+from _common import cpu_name, free_port  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 def load_avg() -> str:
@@ -301,12 +300,6 @@ def accuracy_rows(name: str, preds: list[np.ndarray | None], truths: list[np.nda
     mean = err.mean(axis=0)
     return (f"  {name:<44s}{len(pairs):4d}" + "".join(f"{v:8.2f}" for v in rmse) + "".join(f"{v:8.2f}" for v in mean)
             + f"{float(err.mean()):8.2f}{float(err[:, -1].mean()):8.2f}")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_llama_server(threads: int, model: Path) -> tuple[subprocess.Popen, str, Path]:

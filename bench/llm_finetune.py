@@ -43,7 +43,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
-from conditions import cpu_name, load_average  # noqa: E402  (bench/ is sys.path[0] when run as a script)
+from _common import cpu_name, load_average  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 from client.models import ACTION_ORDER, Action, Observation  # noqa: E402
 from service.llm.base import LLMError, LLMTask  # noqa: E402

@@ -31,7 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from conditions import cpu_name, load_average  # noqa: E402  (bench/ is sys.path[0] when run as a script)
+from _common import cpu_name, load_average  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 def _speeds(path: Path, threads: int, prompt_tokens: int, gen_tokens: int, repeats: int) -> tuple[float, float]:

@@ -30,9 +30,7 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -213,87 +211,7 @@ class _Start:
         return self.t0 + self._duration_s
 
 
-def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
-    """The KB to serve: the one given, else artifacts/kb, else one built now from the sample's training split."""
-    if kb_dir is not None:
-        return kb_dir, "given"
-    default = ROOT / "artifacts" / "kb"
-    if default.is_dir():
-        return default, "artifacts/kb"
-    from sim.data.highd import read_recording
-    from sim.data.sample import sample_recordings
-    from training.kb import build_knowledge_base
-
-    out = Path(tempfile.mkdtemp(prefix="bench-load-kb-")) / "kb"
-    build_knowledge_base([read_recording(f) for f in sample_recordings("train")], progress=False).save(out)
-    return out, "built from the sample's training recordings (default config)"
-
-
-class Server:
-    """``highwayllm serve`` (``workers`` uvicorn workers) in a subprocess on a free port."""
-
-    def __init__(self, kb_dir: Path, redis_url: str, prefix: str, workers: int = 1,
-                 env: dict[str, str] | None = None) -> None:
-        import socket
-
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.port = int(s.getsockname()[1])
-        env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": "none",
-               "HIGHWAYLLM_REDIS_URL": redis_url, "HIGHWAYLLM_CACHE_PREFIX": prefix, "OMP_NUM_THREADS": "1",
-               "PYTHONPATH": str(ROOT), **(env or {})}
-        self.log = tempfile.NamedTemporaryFile(prefix="bench-load-", suffix=".log", delete=False)
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "highwayllm.cli", "serve", "--port", str(self.port), "--no-access-log",
-             "--log-level", "warning", "--workers", str(workers)], cwd=ROOT, env=env, stdout=self.log,
-            stderr=subprocess.STDOUT)
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def wait_ready(self, timeout_s: float = 120.0) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited with {self.proc.returncode}: "
-                                   f"{Path(self.log.name).read_text()[-2000:]}")
-            try:
-                r = httpx.get(f"{self.url}/readyz", timeout=1.0)
-                if r.status_code == 200:
-                    return dict(r.json())
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        raise RuntimeError(f"server not ready within {timeout_s:.0f} s (is Redis up at the configured URL?)")
-
-    def rss_mb(self) -> dict[int, float]:
-        """Resident memory of the server's processes [MB] by pid: the supervisor and its workers
-        (uvicorn's workers and spawn's resource tracker are its children)."""
-        pids = [self.proc.pid]
-        children = Path(f"/proc/{self.proc.pid}/task/{self.proc.pid}/children")
-        if children.exists():
-            pids += [int(p) for p in children.read_text().split()]
-        out = {}
-        for pid in pids:
-            try:
-                status = Path(f"/proc/{pid}/status").read_text()
-            except FileNotFoundError:
-                continue
-            kb = next((int(ln.split()[1]) for ln in status.splitlines() if ln.startswith("VmRSS:")), 0)
-            out[pid] = kb / 1024
-        return out
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-        self.log.close()
-
-
-from conditions import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
+from _common import Server, cpu_name, ensure_kb  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 def _loadavg() -> str:
@@ -353,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     kb_note = "(external service)"
     if args.url is None:
         kb_dir, kb_note = ensure_kb(args.kb_dir)
-        server = Server(kb_dir, args.redis_url, f"bench-load-{uuid.uuid4().hex[:8]}", workers=args.workers)
+        server = Server(kb_dir, f"bench-load-{uuid.uuid4().hex[:8]}", redis_url=args.redis_url,
+                        workers=args.workers)
         url = server.url
     else:
         url = args.url.rstrip("/")

@@ -51,7 +51,7 @@ log = logging.getLogger("bench.retrieval")
 LC_CODES = (MANEUVER_CODES[Action.LLC], MANEUVER_CODES[Action.RLC])
 
 
-from conditions import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
+from _common import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 def pct(a: np.ndarray, q: float) -> float:

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from conditions import cpu_name  # bench/ is sys.path[0] when run as a script
+from _common import cpu_name  # bench/ is sys.path[0] when run as a script
 
 BENCH_DIR = Path(__file__).resolve().parent
 ROOT = BENCH_DIR.parent

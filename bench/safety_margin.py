@@ -28,7 +28,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
-from conditions import cpu_name, load_average  # noqa: E402
+from _common import cpu_name, load_average  # noqa: E402
 from safety import sample  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 

@@ -41,8 +41,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from conditions import cpu_name, load_average  # noqa: E402
-from load import LoadConfig, Server, client_tracks, ensure_kb, run_phase  # noqa: E402
+from _common import Server, cpu_name, ensure_kb, load_average  # noqa: E402
+from load import LoadConfig, client_tracks, run_phase  # noqa: E402
 
 from sim.data.highd import read_folder  # noqa: E402
 from sim.data.sample import HELDOUT_IDS, SAMPLE_DIR  # noqa: E402
@@ -109,7 +109,7 @@ def service_section(kb_dir: Path, duration_s: float, clients: int) -> dict[str, 
     tracks = client_tracks(cfg)
     out: dict[str, Any] = {}
     for w in WORKERS:
-        server = Server(kb_dir, "redis://127.0.0.1:6379/0", f"bench-scale-{uuid.uuid4().hex[:8]}", workers=w)
+        server = Server(kb_dir, f"bench-scale-{uuid.uuid4().hex[:8]}", redis_url="redis://127.0.0.1:6379/0", workers=w)
         try:
             server.wait_ready()
             asyncio.run(run_phase(server.url, tracks, clients, 2.0, cfg.timeout_s))  # warm-up (fills the cache)
@@ -204,8 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     max_time_s = 30.0
     kb_dir, kb_note = ensure_kb(None)
     # One service for the episode runs: the default local LLM (the fine-tuned model), Redis cache.
-    server = Server(kb_dir, "redis://127.0.0.1:6379/0", f"bench-scale-{uuid.uuid4().hex[:8]}",
-                    env={"HIGHWAYLLM_LLM_BACKEND": "local"})
+    server = Server(kb_dir, f"bench-scale-{uuid.uuid4().hex[:8]}", redis_url="redis://127.0.0.1:6379/0",
+                    backend="local")
     try:
         ready = server.wait_ready(timeout_s=300.0)
         ep = episodes_section(server.url, episodes, max_time_s)

@@ -32,11 +32,8 @@ import json
 import os
 import platform
 import random
-import socket
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 import uuid
 from importlib import metadata
@@ -54,30 +51,7 @@ TARGETS_MS = {"/decide": 2.0, "/plan miss": 5.0, "/plan hit": 2.0}
 TARGET_RPS = {"/decide": 2000.0}
 
 
-from conditions import cpu_name  # noqa: E402  (bench/ is sys.path[0] when run as a script)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def ensure_kb(kb_dir: Path | None) -> tuple[Path, str]:
-    """The KB to serve: the one given, else artifacts/kb, else one built now from the sample's training split."""
-    if kb_dir is not None:
-        return kb_dir, "given"
-    default = ROOT / "artifacts" / "kb"
-    if (default / "manifest.json").is_file():
-        return default, "artifacts/kb"
-    from sim.data.highd import read_recording
-    from sim.data.sample import sample_recordings
-    from training.kb import build_knowledge_base
-
-    out = Path(tempfile.mkdtemp(prefix="bench-kb-")) / "kb"
-    kb = build_knowledge_base([read_recording(f) for f in sample_recordings("train")], progress=False)
-    kb.save(out)
-    return out, "built from the sample's training recordings (default config)"
+from _common import Server, cpu_name, ensure_kb  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 
 def heldout_observations(n: int, seed: int = 0) -> list[dict[str, Any]]:
@@ -110,49 +84,6 @@ def heldout_observations(n: int, seed: int = 0) -> list[dict[str, Any]]:
     if len(out) < n:
         raise RuntimeError(f"only {len(out)} distinct observations found in the held-out recordings")
     return out
-
-
-class Server:
-    """``highwayllm serve`` in a subprocess."""
-
-    def __init__(self, kb_dir: Path, port: int, prefix: str, backend: str = "none") -> None:
-        self.port = port
-        env = {**os.environ, "HIGHWAYLLM_KB_DIR": str(kb_dir), "HIGHWAYLLM_LLM_BACKEND": backend,
-               "HIGHWAYLLM_CACHE_PREFIX": prefix, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "highwayllm.cli", "serve", "--port", str(port), "--no-access-log",
-             "--log-level", "warning"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def wait_ready(self, timeout_s: float = 60.0) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                err = self.proc.stderr.read().decode() if self.proc.stderr else ""
-                raise RuntimeError(f"server exited with {self.proc.returncode}: {err[-2000:]}")
-            try:
-                r = httpx.get(f"{self.url}/readyz", timeout=1.0)
-                if r.status_code == 200:
-                    return r.json()
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        raise RuntimeError("server not ready in time")
-
-    def cpu_s(self) -> float:
-        """CPU time the server process (all its threads) has used so far [s], from /proc."""
-        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
 
 
 def latency(client: httpx.Client, method: str, path: str, bodies: list[Any] | None, n: int,
@@ -317,7 +248,7 @@ def inline_vs_pool(kb_dir: Path, observation: dict[str, Any], rounds: int, per_r
 
 def llm_section(kb_dir: Path, observations: list[dict[str, Any]], n: int) -> dict[str, Any]:
     """/plan and /safety-check with the local LLM (SmolLM2-135M): latency and who answered."""
-    server = Server(kb_dir, free_port(), f"bench-llm-{uuid.uuid4().hex[:10]}", backend="local")
+    server = Server(kb_dir, f"bench-llm-{uuid.uuid4().hex[:10]}", backend="local")
     out: dict[str, Any] = {}
     try:
         ready = server.wait_ready(timeout_s=180.0)
@@ -397,7 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     kb_dir, kb_how = ensure_kb(args.kb_dir)
     observations = heldout_observations(n + 50)
     prefix = f"bench-{uuid.uuid4().hex[:10]}"
-    server = Server(kb_dir, free_port(), prefix)
+    server = Server(kb_dir, prefix)
     try:
         ready = server.wait_ready()
         with httpx.Client(base_url=server.url, timeout=10.0) as client:  # one keep-alive connection

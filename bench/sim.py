@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from conditions import cpu_name as _cpu  # noqa: E402  (bench/ is sys.path[0] when run as a script)
+from _common import cpu_name as _cpu  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 from client.models import Action  # noqa: E402
 from sim.control.idm import idm_acceleration  # noqa: E402

@@ -15,30 +15,27 @@ from client.models import (
     Slot,
     SurroundingVehicle,
 )
+from client.road import Road
 
 __all__ = [
     "ACTION_ORDER", "Action", "DecideRequest", "DecideResponse", "EgoState", "LaneGeometry",
     "Observation", "PlanRequest", "PlanResponse", "SafetyCheckRequest", "SafetyCheckResponse",
-    "Slot", "SurroundingVehicle",
+    "Slot", "SurroundingVehicle", "Road",
 ]
 
-# The typed httpx clients and their exception tree (see client.http's docstring).
-from client.http import (  # noqa: E402
+# The typed httpx clients (client.http) and their exception tree (client.errors).
+from client.errors import (  # noqa: E402
     ApiError,
-    AsyncHighwayClient,
-    CallInfo,
     ConnectionFailed,
-    HighwayClient,
     HighwayError,
-    Readiness,
     RequestTimeout,
     ResponseInvalid,
-    RetryPolicy,
     ServerError,
     TransportError,
     Unauthorized,
     ValidationFailed,
 )
+from client.http import AsyncHighwayClient, CallInfo, HighwayClient, Readiness, RetryPolicy  # noqa: E402
 
 __all__ += [
     "ApiError", "AsyncHighwayClient", "CallInfo", "ConnectionFailed", "HighwayClient", "HighwayError",

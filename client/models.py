@@ -1,9 +1,10 @@
 """The public wire contract of the HighwayLLM planning service (pydantic v2).
 
 Everything a simulator sends or receives is defined here; the service and the
-simulator both import these models, and this module imports nothing of the project.
+simulator both import these models; of the project, this module imports only the road
+model (``client.road``).
 
-Frame and units (DESIGN.md): SI units; the road frame has x along the driving
+Frame and units (docs/architecture.md): SI units; the road frame has x along the driving
 direction and y lateral, downwards as in highD, positions at the box centre; lanes
 are numbered from 0 at the median (the leftmost lane), so a left lane change
 *decreases* y.
@@ -21,6 +22,8 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic.config import JsonDict
 from pydantic_core import InitErrorDetails, PydanticCustomError
+
+from client.road import Road, lane_after
 
 # A finite float that refuses bools and numeric strings.
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -118,16 +121,8 @@ class SurroundingVehicle(_Strict):
     width_m: Num = Field(default=1.9, gt=0.5, le=4.0, description="Box width [m].")
 
 
-def lane_after(lane: int, n_lanes: int, action: Action) -> int | None:
-    """The target-lane rule: the lane ``action`` leads to from ``lane`` (0 = leftmost) on a road of
-    ``n_lanes`` lanes, or None when that lane does not exist.  The service, the simulator and the
-    policy's action mask all ask this one function."""
-    target = lane + {Action.LLC: -1, Action.RLC: 1, Action.LK: 0}[action]
-    return target if 0 <= target < n_lanes else None
-
-
 class LaneGeometry(_Strict):
-    """The carriageway the ego drives on."""
+    """The carriageway the ego drives on: the wire form of :class:`client.road.Road` and the ego's lane."""
 
     markings_y_m: list[Marking] = Field(
         min_length=2, max_length=9,
@@ -144,6 +139,16 @@ class LaneGeometry(_Strict):
             raise ValueError(f"ego_lane {self.ego_lane} does not exist: markings bound {len(m) - 1} lanes")
         return self
 
+    @classmethod
+    def of(cls, road: Road, ego_lane: int) -> LaneGeometry:
+        """The wire form of ``road`` with the ego in ``ego_lane``."""
+        return cls(markings_y_m=list(road.markings_y_m), ego_lane=ego_lane)
+
+    @property
+    def road(self) -> Road:
+        """The road model of these markings (validated above, so it always builds)."""
+        return Road(tuple(self.markings_y_m))
+
     @property
     def n_lanes(self) -> int:
         return len(self.markings_y_m) - 1
@@ -153,7 +158,8 @@ class LaneGeometry(_Strict):
         return (self.markings_y_m[lane] + self.markings_y_m[lane + 1]) / 2.0
 
     def target_lane(self, action: Action) -> int | None:
-        """Index of the lane ``action`` leads to from the ego lane, or None when it does not exist."""
+        """Index of the lane ``action`` leads to from the ego lane, or None when it does not exist
+        (the target-lane rule, :func:`client.road.lane_after`)."""
         return lane_after(self.ego_lane, self.n_lanes, action)
 
 

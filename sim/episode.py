@@ -6,21 +6,8 @@ accelerations (IDM longitudinal, PID lateral, or the waypoint tracker on both
 axes); ``sim.vehicle`` integrates; ``sim.collisions`` checks.  Each tick, at the
 recording's rate (25 Hz in highD): act -> step -> collisions.
 
-Meta-action semantics (also mid-lane-change):
-
-* ``LK`` keeps the current *target* lane: a lane change in progress continues.
-* ``LLC`` / ``RLC`` while not changing lanes: the target becomes the adjacent lane
-  if it exists; otherwise the action is invalid (``invalid_action``) and runs as LK.
-* The same direction during a lane change: nothing new (the change continues; not
-  invalid, not a new start).
-* The opposite direction during a lane change: abort, the target returns to the lane
-  the change started from (``lane_change_aborted``); until the ego is back within
-  ``lane_change_done_m`` of that lane's centre the lateral PID runs with the firmer
-  limits of ``abort_pid`` (a safety manoeuvre, not a comfortable one).
-* A lane change is in progress from its start until the ego's centre is within
-  ``lane_change_done_m`` of the target lane's centre.
-* ``lane_changes`` in the metrics counts how often the lane of the ego's centre
-  changed (highD's definition), so an abort after crossing a marking counts twice.
+Meta-actions and lane changes (continue, abort, invalid) follow ``sim.lane_change``;
+``lane_changes`` in the metrics counts how often the lane of the ego's centre changed.
 
 IDM's leader is the nearest vehicle ahead in the ego lane and, during a lane change,
 in the target lane (and any vehicle whose box overlaps the ego's laterally).
@@ -42,15 +29,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from client.models import ACTION_ORDER, RADAR_RANGE_M, Action, Observation, Waypoint, lane_after
+from client.models import RADAR_RANGE_M, Action, Observation, Waypoint
 from sim.collisions import Collision, CollisionDetector
 from sim.control.idm import IDMParams, idm_acceleration
-from sim.control.pid import PID, PIDGains
+from sim.control.pid import PIDGains
 from sim.control.waypoints import WaypointTracker, WaypointTrackerParams
 from sim.data.highd import Recording
+from sim.lane_change import LaneChange
 from sim.metrics import EpisodeMetrics, MetricsAccumulator
 from sim.reactive import ReactiveAgents
-from sim.sensors import lane_of, nearest_lane, neighbour_indices, observe
+from sim.sensors import neighbour_indices, observe
 from sim.vehicle import VehicleLimits, VehicleState, step
 from sim.world import Replay, Traffic, traffic_index
 
@@ -146,9 +134,7 @@ class Episode:
         self.config = config
         self.direction = int(recording.vehicles["drivingDirection"].loc[ego_id])
         cw = recording.carriageways[self.direction]
-        self.markings_y_m: list[float] = [float(m) for m in cw.lane_markings_y_m]
-        self.lane_centres_y_m: list[float] = [float(c) for c in cw.lane_centres_y_m]
-        self.n_lanes = cw.n_lanes
+        self.road = cw.road
         self.road_end_m = float(cw.x_extent_m)
 
         track = recording.track(ego_id)
@@ -171,12 +157,8 @@ class Episode:
         self.time_s = 0.0
         self.done = False
         self.termination: str | None = None
-        self.lane = nearest_lane(self.ego.y_m, self.markings_y_m)  # lane of the ego's centre
-        self.target_lane = self.lane
-        self._origin_lane = self.lane
-        self._pid = PID(config.pid)
-        self._pid.reset(output=0.0)
-        self._detector = CollisionDetector(self.markings_y_m[0], self.markings_y_m[-1])
+        self._lc = LaneChange(self.road, self.ego.y_m, config.pid, config.abort_pid, config.lane_change_done_m)
+        self._detector = CollisionDetector(self.road.markings_y_m[0], self.road.markings_y_m[-1])
         # Per-row sums of half sizes with the ego's, for the overlap and gap tests of every tick.
         self._half_len_all = (self.replay.column("length_m") + self.ego.length_m) / 2.0
         self._half_wid_all = (self.replay.column("width_m") + self.ego.width_m) / 2.0
@@ -188,7 +170,6 @@ class Episode:
         self._x0_m = self.ego.x_m
         self._collisions: list[Collision] = []
         self._acc = MetricsAccumulator()
-        self._lane_changes = 0
         self._decisions = 0
         self._invalid = 0
         self._trace = _Trace() if config.record_trace else None
@@ -207,7 +188,7 @@ class Episode:
         """
         other = copy.copy(self)
         other.ego = copy.copy(self.ego)
-        other._pid = copy.copy(self._pid)
+        other._lc = self._lc.copy()
         other._detector = self._detector.copy()
         other._collisions = list(self._collisions)
         other._acc = self._acc.copy()
@@ -223,7 +204,7 @@ class Episode:
 
     def observe(self) -> Observation:
         """The paper's radar: 8 neighbour slots within the radar range, lanes, ego state."""
-        return observe(self.ego, self._traffic, self.markings_y_m, self.time_s, self.config.radar_range_m)
+        return observe(self.ego, self._traffic, self.road, self.time_s, self.config.radar_range_m)
 
     def neighbour_ids(self) -> dict[str, int]:
         """Vehicle id in each occupied neighbour slot (highD semantics), by slot name."""
@@ -231,36 +212,27 @@ class Episode:
         return {slot.value: int(self._traffic.ids[i]) for slot, i in idx.items()}
 
     @property
+    def n_lanes(self) -> int:
+        return self.road.n_lanes
+
+    @property
+    def lane(self) -> int:
+        """Lane of the ego's centre (0 = leftmost)."""
+        return self._lc.lane
+
+    @property
+    def target_lane(self) -> int:
+        return self._lc.target_lane
+
+    @property
     def lane_change_in_progress(self) -> bool:
-        return self.target_lane != self._origin_lane
+        return self._lc.in_progress
 
     def valid_actions(self) -> tuple[Action, ...]:
-        """LK always; LLC / RLC when the lane they lead to exists (during a lane change one
-        continues it and the other aborts it: both valid)."""
-        if self.lane_change_in_progress:
-            return (Action.LLC, Action.RLC, Action.LK)
-        return tuple(a for a in ACTION_ORDER if lane_after(self._origin_lane, self.n_lanes, a) is not None)
+        """The meta-actions that are not invalid now (``sim.lane_change``)."""
+        return self._lc.valid_actions()
 
     # ------------------------------------------------------------------ acting
-    def _set_target(self, action: Action) -> tuple[bool, bool, bool]:
-        """Update the target lane; returns (invalid, started, aborted)."""
-        if action is Action.LK:
-            return False, False, False
-        d = -1 if action is Action.LLC else 1
-        if self.lane_change_in_progress:
-            if (self.target_lane - self._origin_lane) * d > 0:
-                return False, False, False  # same direction: the change continues
-            self.target_lane = self._origin_lane  # opposite: abort
-            self._pid.integral_ms = 0.0
-            self._pid.gains = self.config.abort_pid  # until the ego is back on the lane centre
-            return False, False, True
-        new = lane_after(self._origin_lane, self.n_lanes, action)
-        if new is None:
-            return True, False, False
-        self.target_lane = new
-        self._pid.integral_ms = 0.0  # the old lane's integral means nothing for the new one
-        return False, True, False
-
     def apply(self, action: Action, waypoints: Sequence[Waypoint] | None = None,
               on_tick: Callable[[Episode], None] | None = None) -> DecisionOutcome:
         """Run one decision period with ``action`` (and, in the LLM-trajectory mode, ``waypoints``:
@@ -272,13 +244,13 @@ class Episode:
             raise RuntimeError(f"episode is over ({self.termination}); start a new one")
         if not isinstance(action, Action):
             raise ValueError(f"action must be an Action (LLC, RLC, LK), got {action!r}")
-        invalid, started, aborted = self._set_target(action)
+        cmd = self._lc.command(action)
         self._decisions += 1
-        self._invalid += int(invalid)
+        self._invalid += int(cmd.invalid)
         tracker = None
         if waypoints is not None:
             tracker = WaypointTracker(waypoints, self.ego.x_m, self.ego.y_m, self.config.waypoint_tracker,
-                                      pid=self._pid)
+                                      pid=self._lc.pid)
             self.plans.append((self.time_s, tuple(waypoints)))
         n_coll = len(self._collisions)
         sum_vx = 0.0
@@ -293,10 +265,10 @@ class Episode:
             if on_tick is not None:
                 on_tick(self)
         return DecisionOutcome(
-            ticks=ticks, collisions=tuple(self._collisions[n_coll:]), invalid_action=invalid,
-            lane_change_started=started, done=self.done, termination=self.termination,
+            ticks=ticks, collisions=tuple(self._collisions[n_coll:]), invalid_action=cmd.invalid,
+            lane_change_started=cmd.started, done=self.done, termination=self.termination,
             speed_mps=self.ego.vx_mps, mean_speed_mps=sum_vx / ticks if ticks else self.ego.vx_mps,
-            min_ttc_s=min_ttc, min_thw_s=min_thw, lane_change_aborted=aborted, time_s=self.time_s,
+            min_ttc_s=min_ttc, min_thw_s=min_thw, lane_change_aborted=cmd.aborted, time_s=self.time_s,
             target_lane=self.target_lane)
 
     def _scan(self) -> np.ndarray:
@@ -323,9 +295,10 @@ class Episode:
         lateral = np.abs(tr.y_m - ego.y_m) < half_wid
         hits = lateral & (np.abs(dx) < half_len)
         lane = tr.lane
-        follow = lateral | (lane == self.lane)
-        if self.target_lane != self.lane:
-            follow |= lane == self.target_lane
+        ego_lane, target = self._lc.lane, self._lc.target_lane
+        follow = lateral | (lane == ego_lane)
+        if target != ego_lane:
+            follow |= lane == target
         gap = np.where(follow & (dx > 0.0), dx - half_len, INF)
         i = int(gap.argmin())
         g = float(gap[i])
@@ -343,7 +316,7 @@ class Episode:
             a_idm = idm_acceleration(ego.vx_mps, None, None, cfg.idm)
         if tracker is None:
             ax = a_idm
-            ay = self._pid.update(self.lane_centres_y_m[self.target_lane] - ego.y_m, -ego.vy_mps, dt)
+            ay = self._lc.lateral(ego.y_m, ego.vy_mps, dt)
         else:
             ax, ay = tracker.command(tau_s, ego.x_m, ego.y_m, ego.vx_mps, ego.vy_mps, dt)
             if cfg.idm_guard_waypoints:
@@ -356,17 +329,7 @@ class Episode:
         self._traffic = tr = self.replay.at(self.tick)
         if self._reactive is not None:
             self._traffic = tr = self._reactive.apply(tr, ego, self.time_s, dt)
-        # bookkeeping of lanes (the leader search below needs them)
-        lane = lane_of(ego.y_m, self.markings_y_m)
-        if lane >= 0 and lane != self.lane:
-            self._lane_changes += 1
-            self.lane = lane
-        if self.target_lane != self._origin_lane and \
-                abs(ego.y_m - self.lane_centres_y_m[self.target_lane]) < cfg.lane_change_done_m:
-            self._origin_lane = self.target_lane
-        elif self._pid.gains is not cfg.pid and \
-                abs(ego.y_m - self.lane_centres_y_m[self.target_lane]) < cfg.lane_change_done_m:
-            self._pid.gains = cfg.pid  # an abort is over
+        self._lc.observe(ego.y_m)  # lanes first: the leader search below needs them
         # collisions (and the leader for the next tick, in the same pass)
         hits = self._scan()
         new = self._detector.check(ego, tr, self.time_s, hits)
@@ -409,7 +372,7 @@ class Episode:
             recording_id=self.recording_id, ego_id=self.ego_id, termination=self.termination,
             duration_s=self.time_s, distance_m=self.ego.x_m - self._x0_m,
             mean_speed_kmh=(acc.sum_vx / self.tick if self.tick else self.ego.vx_mps) * 3.6,
-            collisions=tuple(self._collisions), lane_changes=self._lane_changes,
+            collisions=tuple(self._collisions), lane_changes=self._lc.lane_changes,
             min_ttc_s=acc.min_ttc_s, min_thw_s=acc.min_thw_s, peak_abs_ay_mps2=acc.peak_ay,
             peak_abs_ax_mps2=acc.peak_ax, peak_jerk_mps3=acc.peak_jerk, decisions=self._decisions,
             invalid_actions=self._invalid, ticks=self.tick, near_misses=acc.near_misses,

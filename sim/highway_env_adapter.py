@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 
 from client.models import Action, Observation, Slot
+from client.road import Road
 from sim.control.idm import IDMParams, idm_acceleration
 from sim.experiment.modes import Driver
-from sim.sensors import lane_of, observe
+from sim.sensors import observe
 from sim.vehicle import VehicleState
 from sim.world import Traffic
 
@@ -41,7 +42,7 @@ def observation(env: Any) -> Observation:
     lanes = u.road.network.lanes_list()
     centres = sorted(float(lane.start[1]) for lane in lanes)
     width = float(lanes[0].width)
-    markings = [centres[0] - width / 2] + [c + width / 2 for c in centres]
+    road = Road.of([centres[0] - width / 2] + [c + width / 2 for c in centres])
     ego = u.vehicle
     ex, ey = (float(v) for v in ego.position)
     state = VehicleState(x_m=ex, y_m=ey, vx_mps=float(ego.speed * math.cos(ego.heading)),
@@ -56,8 +57,8 @@ def observation(env: Any) -> Observation:
         vx_mps=np.array([float(v.speed * math.cos(v.heading)) for _, v in others]),
         vy_mps=np.array([float(v.speed * math.sin(v.heading)) for _, v in others]),
         length_m=np.array([float(v.LENGTH) for _, v in others]), width_m=np.array([float(v.WIDTH) for _, v in others]),
-        lane=np.array([lane_of(float(v.position[1]), markings) for _, v in others], np.int64).reshape(n))
-    return observe(state, traffic, markings, time_s=float(u.time))
+        lane=np.array([road.lane_of(float(v.position[1])) for _, v in others], np.int64).reshape(n))
+    return observe(state, traffic, road, time_s=float(u.time))
 
 
 def to_action(action: Action, obs: Observation, idm: IDMParams = IDMParams()) -> int:

@@ -162,7 +162,8 @@ def label_lane_change(ep: Episode, action: Action, rule: LabelRule = LabelRule()
         raise ValueError(f"{action.value} is impossible from lane {ep.lane} of {ep.n_lanes}")
     to_left = action is Action.LLC
     target = ep.target_lane + (-1 if to_left else 1)
-    boundary = ep.markings_y_m[ep.target_lane] if to_left else ep.markings_y_m[ep.target_lane + 1]
+    m = ep.road.markings_y_m
+    boundary = m[ep.target_lane] if to_left else m[ep.target_lane + 1]
     watch = _Follower(target, boundary, to_left, rule.follower_idm)
     lc = _roll(ep.fork(), action, rule.horizon_s, watch)
     lk = _roll(ep.fork(), Action.LK, rule.horizon_s, None)

@@ -31,12 +31,13 @@ from typing import Any
 import numpy as np
 
 from client.models import Action
+from client.road import Road
 from sim.collisions import CollisionDetector
 from sim.data.sumo import STEP_LENGTH_S, ScenarioConfig, lane_centre_sumo_y, sumo_binary, write_scenario
 from sim.experiment.modes import Driver, Mode
 from sim.experiment.runner import EpisodeResult
 from sim.metrics import EpisodeMetrics, MetricsAccumulator
-from sim.sensors import lane_of, leader_index, nearest_lane, observe
+from sim.sensors import leader_index, observe
 from sim.vehicle import VehicleState
 from sim.world import Traffic
 
@@ -66,14 +67,15 @@ class LiveConfig:
                              f"max_time_s ({self.max_time_s:g} s)")
 
 
-class _Road:
-    """The SUMO road's d2 carriageway in the road frame (lane 0 = SUMO's leftmost lane)."""
+class _SumoRoad:
+    """The SUMO road's d2 carriageway in the road frame (``lanes``; lane 0 = SUMO's leftmost lane)
+    and the mapping from SUMO's coordinates and lane indices."""
 
     def __init__(self, net: Path, cfg: ScenarioConfig) -> None:
         centres = lane_centre_sumo_y(net)["d2"]  # by SUMO lane index, 0 = rightmost
         self.n = len(centres)
         self.top_y = float(centres[-1]) + cfg.lane_width_m / 2  # SUMO y of the leftmost marking
-        self.markings = [i * cfg.lane_width_m for i in range(self.n + 1)]
+        self.lanes = Road.of(i * cfg.lane_width_m for i in range(self.n + 1))
         self.end_x = cfg.length_m
 
     def y(self, sumo_y: float) -> float:
@@ -83,7 +85,7 @@ class _Road:
         return self.n - 1 - road_lane
 
 
-def _traffic(results: dict[str, dict[int, Any]], road: _Road, tc: Any) -> Traffic:
+def _traffic(results: dict[str, dict[int, Any]], road: _SumoRoad, tc: Any) -> Traffic:
     rows = [(vid, v) for vid, v in results.items() if vid != EGO and v[tc.VAR_ROAD_ID] == "d2"]
     n = len(rows)
     ids, x, y, vx, vy, ln, wd, lane = (np.zeros(n, np.int64), *(np.zeros(n) for _ in range(6)),
@@ -95,7 +97,7 @@ def _traffic(results: dict[str, dict[int, Any]], road: _Road, tc: Any) -> Traffi
         x[k], y[k] = fx - length / 2, road.y(fy)  # SUMO reports the front bumper's centre
         vx[k], vy[k] = float(v[tc.VAR_SPEED]), -float(v[tc.VAR_SPEED_LAT])  # SUMO's lateral: + to the left
         ln[k], wd[k] = length, float(v[tc.VAR_WIDTH])
-        lane[k] = lane_of(y[k], road.markings)
+        lane[k] = road.lanes.lane_of(y[k])
     return Traffic(ids, x, y, vx, vy, ln, wd, lane)
 
 
@@ -121,7 +123,7 @@ def run_live_episode(driver: Driver, mode: Mode, config: LiveConfig, seed: int, 
     cfg = config.scenario
     with tempfile.TemporaryDirectory(prefix="highwayllm-live-", dir=workdir) as tmp:
         scenario = write_scenario(cfg, seed, Path(tmp))
-        road = _Road(scenario.net, cfg)
+        road = _SumoRoad(scenario.net, cfg)
         label = f"live-{seed}-{index}-{mode.value}"
         traci.start([str(sumo_binary("sumo")), "--net-file", str(scenario.net), "--route-files",
                      str(scenario.routes), "--step-length", f"{STEP_LENGTH_S:g}", "--lateral-resolution",
@@ -137,7 +139,7 @@ def run_live_episode(driver: Driver, mode: Mode, config: LiveConfig, seed: int, 
             traci.close()
 
 
-def _drive(traci: Any, tc: Any, driver: Driver, mode: Mode, config: LiveConfig, road: _Road, scenario: Any,
+def _drive(traci: Any, tc: Any, driver: Driver, mode: Mode, config: LiveConfig, road: _SumoRoad, scenario: Any,
            seed: int, index: int) -> EpisodeResult:
     cfg = config.scenario
     rng = np.random.default_rng(seed + 1000 * index)
@@ -161,7 +163,7 @@ def _drive(traci: Any, tc: Any, driver: Driver, mode: Mode, config: LiveConfig, 
     ego_len, ego_wid = traci.vehicle.getLength(EGO), traci.vehicle.getWidth(EGO)
     t0 = traci.simulation.getTime()
     acc = MetricsAccumulator()
-    detector = CollisionDetector(road.markings[0], road.markings[-1])
+    detector = CollisionDetector(road.lanes.markings_y_m[0], road.lanes.markings_y_m[-1])
     collisions: list[Any] = []
     result = EpisodeResult(mode, seed, index, _metrics(seed, index, None, 0.0, 0.0, acc, [], 0, 0, 0))
     ticks_per_decision = max(1, round(config.decision_period_s / STEP_LENGTH_S))
@@ -174,7 +176,7 @@ def _drive(traci: Any, tc: Any, driver: Driver, mode: Mode, config: LiveConfig, 
         ego, traffic = _state(traci, tc, road, ego_len, ego_wid)
         if x_start is None:
             x_start = last_x = ego.x_m
-        obs = observe(ego, traffic, road.markings, time_s=traci.simulation.getTime() - t0)
+        obs = observe(ego, traffic, road.lanes, time_s=traci.simulation.getTime() - t0)
         changing = None if target == lane else (Action.LLC if target < lane else Action.RLC)
         decision = driver(obs, changing)
         result.calls.extend(decision.calls)
@@ -201,7 +203,7 @@ def _drive(traci: Any, tc: Any, driver: Driver, mode: Mode, config: LiveConfig, 
             acc.tick(ego.vx_mps, ego.ax_mps2, 0.0, ttc, thw, abs(ego.ax_mps2 - prev_ax) / STEP_LENGTH_S
                      if ticks > 1 else None)
             prev_ax = ego.ax_mps2
-            new_lane = nearest_lane(ego.y_m, road.markings)
+            new_lane = road.lanes.nearest_lane(ego.y_m)
             if new_lane != lane:
                 lane_changes += 1
                 lane = new_lane
@@ -223,7 +225,7 @@ def _drive(traci: Any, tc: Any, driver: Driver, mode: Mode, config: LiveConfig, 
     return result
 
 
-def _state(traci: Any, tc: Any, road: _Road, length: float, width: float) -> tuple[VehicleState, Traffic]:
+def _state(traci: Any, tc: Any, road: _SumoRoad, length: float, width: float) -> tuple[VehicleState, Traffic]:
     results = traci.vehicle.getContextSubscriptionResults(EGO) or {}
     fx, fy = traci.vehicle.getPosition(EGO)
     ego = VehicleState(x_m=fx - length / 2, y_m=road.y(fy), vx_mps=traci.vehicle.getSpeed(EGO),

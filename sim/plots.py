@@ -26,11 +26,11 @@ def plot_episode(episode: Episode, path: Path | str) -> Path:
     human = {k: v[keep] for k, v in human.items()}
     fig = Figure(figsize=(9, 6), constrained_layout=True)
     ax_y, ax_v = fig.subplots(2, 1, sharex=True)
-    for i, m in enumerate(episode.markings_y_m):
-        outer = i in (0, len(episode.markings_y_m) - 1)
+    for i, m in enumerate(episode.road.markings_y_m):
+        outer = i in (0, episode.road.n_lanes)
         ax_y.axhline(m, color="0.3" if outer else "0.7", lw=1.5 if outer else 0.8, ls="-" if outer else "--")
     ax_y.plot(tr["t_s"], tr["y_m"], color="k", label="ego (simulated)")
-    centres = np.asarray(episode.lane_centres_y_m)[tr["target_lane"]]
+    centres = np.asarray(episode.road.centres_y_m)[tr["target_lane"]]
     ax_y.plot(tr["t_s"], centres, color="tab:blue", lw=0.8, ls=":", label="target lane centre")
     ax_y.plot(human["t_s"], human["y_m"], color="tab:red", lw=1, alpha=0.7, label="recorded driver")
     for c in episode.metrics().collisions:
@@ -55,7 +55,7 @@ def plot_trajectory(episode: Episode, path: Path | str) -> Path:
     human = episode.recorded_ego()
     fig = Figure(figsize=(10, 4), constrained_layout=True)
     ax = fig.subplots()
-    for m in episode.markings_y_m:
+    for m in episode.road.markings_y_m:
         ax.axhline(m, color="0.7", lw=0.8)
     ax.plot(tr["x_m"], tr["y_m"], color="k", label="driven")
     ax.plot(human["x_m"], human["y_m"], color="tab:red", lw=1.2, ls="--", label="recorded driver")

@@ -67,7 +67,7 @@ class Renderer:
         """The current scene of ``episode``; ``waypoints`` default to the plan of the last
         decision when it is still running."""
         pg, c = self._pg, self.config
-        m = episode.markings_y_m
+        m = episode.road.markings_y_m
         sx = c.scale_px_per_m
         sy = sx * c.lateral_zoom
         top_m = m[0] - c.verge_m

@@ -74,7 +74,7 @@ class ReplayRecorder:
         self.radius_m = radius_m
         ego = episode.ego
         self.replay = EpisodeReplay(mode=mode, recording_id=int(episode.recording_id), ego_id=int(episode.ego_id),
-                                    markings_y_m=[float(m) for m in episode.markings_y_m],
+                                    markings_y_m=list(episode.road.markings_y_m),
                                     ego_size_m=(float(ego.length_m), float(ego.width_m)),
                                     road_end_m=float(episode.road_end_m), dt_s=every * float(episode.dt_s))
         self(episode, force=True)  # the first scene, before any tick

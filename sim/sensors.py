@@ -11,13 +11,11 @@ Observation mean what they mean on recorded data:
   ``following`` (behind), the nearest of each;
 * only vehicles within :data:`client.models.RADAR_RANGE_M` (centre to centre along x).
 
-Lanes come from the lane markings (the ego lane from the ego's centre; an ego off
+Lanes come from the road model (:class:`client.road.Road`; the ego lane from the ego's centre; an ego off
 the road is reported in the nearest lane).  Positions are absolute, road frame.
 """
 
 from __future__ import annotations
-
-import bisect
 
 import numpy as np
 
@@ -29,23 +27,12 @@ from client.models import (
     Slot,
     SurroundingVehicle,
 )
+from client.road import Road
 from sim.vehicle import VehicleState
 from sim.world import Traffic
 
 _SIDE_SLOTS = ((-1, Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWING),
                (+1, Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING))
-
-
-def lane_of(y_m: float, markings_y_m: list[float]) -> int:
-    """Lane index (0 = leftmost) of a lateral position; -1 outside the road."""
-    i = bisect.bisect_right(markings_y_m, y_m) - 1
-    return i if 0 <= i < len(markings_y_m) - 1 else -1
-
-
-def nearest_lane(y_m: float, markings_y_m: list[float]) -> int:
-    """Lane index of ``y_m``, or the nearest lane when it lies outside the road."""
-    i = bisect.bisect_right(markings_y_m, y_m) - 1
-    return min(max(i, 0), len(markings_y_m) - 2)
 
 
 def neighbour_indices(ego: VehicleState, traffic: Traffic, ego_lane: int,
@@ -83,14 +70,14 @@ def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
 
 
-def observe(ego: VehicleState, traffic: Traffic, markings_y_m: list[float], time_s: float = 0.0,
+def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0,
             radar_range_m: float = RADAR_RANGE_M) -> Observation:
     """The Observation the service receives: ego state, up to 8 neighbours, lane geometry.
 
     Values are clipped into the wire model's physical ranges (e.g. a replayed vehicle
     recorded at -0.01 m/s is reported at 0 m/s).
     """
-    ego_lane = nearest_lane(ego.y_m, markings_y_m)
+    ego_lane = road.nearest_lane(ego.y_m)
     slots = neighbour_indices(ego, traffic, ego_lane, radar_range_m)
     surrounding = [
         SurroundingVehicle(
@@ -106,7 +93,7 @@ def observe(ego: VehicleState, traffic: Traffic, markings_y_m: list[float], time
         ay_mps2=_clip(ego.ay_mps2, -15.0, 15.0), length_m=_clip(ego.length_m, 0.51, 30.0),
         width_m=_clip(ego.width_m, 0.51, 4.0))
     return Observation(ego=state, surrounding=surrounding,
-                       lanes=LaneGeometry(markings_y_m=[float(m) for m in markings_y_m], ego_lane=ego_lane),
+                       lanes=LaneGeometry.of(road, ego_lane),
                        time_s=max(0.0, float(time_s)))
 
 

@@ -79,7 +79,7 @@ def feature_inputs_at_rows(rec: Recording, rows: np.ndarray) -> FeatureInputs:
     for d, cw in rec.carriageways.items():  # two directions, not rows
         sel = direction == d
         n_lanes[sel] = cw.n_lanes
-        centre[sel] = cw.lane_centres_y_m[np.clip(lane[sel], 0, cw.n_lanes - 1)]
+        centre[sel] = np.asarray(cw.road.centres_y_m)[np.clip(lane[sel], 0, cw.n_lanes - 1)]
     return FeatureInputs(
         x_m=x[rows], y_m=t["y_m"].to_numpy()[rows], vx_mps=vx[rows], vy_mps=t["vy_mps"].to_numpy()[rows],
         ax_mps2=t["ax_mps2"].to_numpy()[rows], ay_mps2=t["ay_mps2"].to_numpy()[rows],
@@ -182,6 +182,6 @@ def observation_at(rec: Recording, vehicle_id: int, frame: int) -> Observation:
         surrounding.append(SurroundingVehicle(
             slot=slot, x_m=float(nb["x_m"]), y_m=float(nb["y_m"]), vx_mps=float(nb["vx_mps"]),
             vy_mps=float(nb["vy_mps"]), length_m=float(nb["length_m"]), width_m=float(nb["width_m"])))
-    lanes = LaneGeometry(markings_y_m=[float(m) for m in cw.lane_markings_y_m], ego_lane=lane)
+    lanes = LaneGeometry.of(cw.road, lane)
     return Observation(ego=ego, surrounding=surrounding, lanes=lanes,
                        time_s=float(frame) / float(rec.frame_rate_hz))

@@ -59,8 +59,9 @@ def _info(args: argparse.Namespace) -> int:
 def _generate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from sim.data.generate import GenerationReport, generate_recordings
     from sim.data.highd import read_recording
-    from sim.data.sumo import GenerationReport, ScenarioConfig, generate_recordings, sumo_available
+    from sim.data.sumo import ScenarioConfig, sumo_available
 
     given = {"n_lanes": args.lanes, "length_m": args.length_m, "duration_s": args.duration_s,
              "density_veh_per_km_lane": args.density_veh_per_km_lane, "truck_share": args.truck_share}

@@ -2,11 +2,13 @@
 
 Each family changes a few ``sim.data.sumo.ScenarioConfig`` fields from the defaults, which
 are the shipped sample's free-flow traffic; explicit command-line values override a
-family's.  What the generator cannot make yet is not listed: stop-and-go congestion and
-on-ramp merges need a bottleneck in the network (a lane drop, a ramp), and SUMO's flows
-insert at most one vehicle per lane and second, which caps the density at about
-38 veh/km/lane (``ScenarioConfig`` says so).  Short sections (400-600 m, as real datasets
-have) are not a family yet: the generator writes a vehicle twice in one frame there.
+family's.  ``congested`` queues traffic behind a lane drop after the section (a bottleneck
+that SUMO's flows fill faster than it drains: stop-and-go waves run back through the
+section); ``short`` records 420 m, highD's typical section.  Not a family yet: on-ramp
+merges (a ramp's acceleration lane inside the section changes the lane count along it,
+which the highD layout of one marking set per direction cannot hold).  SUMO's flows insert
+at most one vehicle per lane and second, which caps the density at about 38 veh/km/lane
+(``ScenarioConfig`` says so).
 """
 
 from __future__ import annotations
@@ -28,4 +30,9 @@ FAMILIES: dict[str, Family] = {
                         {"car_lc_speed_gain": 1.5, "lc_keep_right": 0.3, "car_tau_range_s": (0.5, 1.0)}),
     "two-lane": Family("2 lanes per direction, 16 veh/km/lane", {"n_lanes": 2, "density_veh_per_km_lane": 16.0}),
     "five-lane": Family("5 lanes per direction, 14 veh/km/lane", {"n_lanes": 5, "density_veh_per_km_lane": 14.0}),
+    "congested": Family("stop-and-go: a 600 m section, 3 lanes narrowing to 2 just after it, demand above the "
+                        "bottleneck's capacity (24 veh/km/lane), 240 s of warm-up so the queue reaches the section",
+                        {"length_m": 600.0, "downstream_m": 50.0, "bottleneck_lanes": 2,
+                         "density_veh_per_km_lane": 24.0, "warmup_s": 240.0}),
+    "short": Family("a 420 m section (highD's typical length), 12 veh/km/lane", {"length_m": 420.0}),
 }

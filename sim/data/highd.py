@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from client.road import Road
+
 log = logging.getLogger(__name__)
 
 RECORDING_META_COLUMNS: tuple[str, ...] = (
@@ -83,28 +85,21 @@ class RecordingFiles:
 
 @dataclass(frozen=True)
 class Carriageway:
-    """One driving direction's road in the road frame.
-
-    ``lane_markings_y_m`` ascend; lane ``i`` lies between markings ``i`` and ``i+1``,
-    lane 0 is the leftmost (next to the median).
-    """
+    """One driving direction's road in the road frame: its lanes (:class:`client.road.Road`,
+    lane 0 the leftmost, next to the median) and the recorded section's length."""
 
     direction: int  # highD drivingDirection: 1 (upper, towards -x) or 2 (lower, towards +x)
-    lane_markings_y_m: np.ndarray  # [m], road frame, ascending
+    road: Road
     x_extent_m: float  # [m] length of the recorded section along x
 
     @property
     def n_lanes(self) -> int:
-        return len(self.lane_markings_y_m) - 1
-
-    @property
-    def lane_centres_y_m(self) -> np.ndarray:
-        m = self.lane_markings_y_m
-        return (m[:-1] + m[1:]) / 2.0
+        return self.road.n_lanes
 
     def lane_index(self, y_m: np.ndarray | float) -> np.ndarray:
-        """Lane index (0 = leftmost) of lateral positions; -1 outside the road."""
-        idx = np.searchsorted(self.lane_markings_y_m, np.asarray(y_m, dtype=float), side="right") - 1
+        """Lane index (0 = leftmost) of lateral positions [m], vectorised; -1 outside the road
+        (``Road.lane_of`` for arrays)."""
+        idx = np.searchsorted(self.road.markings_y_m, np.asarray(y_m, dtype=float), side="right") - 1
         return np.where((idx >= 0) & (idx < self.n_lanes), idx, -1)
 
 
@@ -276,8 +271,8 @@ def read_recording(files: RecordingFiles | Path | str, recording_id: int | None 
 
     x_extent = float(np.max(tracks["x"].to_numpy() + tracks["width"].to_numpy()))
     carriageways = {
-        1: Carriageway(1, np.sort(upper[0] + upper[-1] - upper), x_extent),
-        2: Carriageway(2, lower, x_extent),
+        1: Carriageway(1, Road.of(np.sort(upper[0] + upper[-1] - upper)), x_extent),
+        2: Carriageway(2, Road.of(lower), x_extent),
     }
     _add_road_frame(tracks, vehicles, carriageways, upper)
     speed_limit = float(row["speedLimit"])

@@ -23,28 +23,22 @@ TraCI/libsumo: the C++ side writes every vehicle-step itself, so no Python runs 
 step (the eclipse-sumo wheel ships the binaries and TraCI, but no libsumo Python
 module).
 
-Only the frames in which a vehicle's whole box lies inside the section are recorded
-(vehicles at the start or end of a recording appear partially, as in highD); the
-derived columns come from :mod:`sim.data.derive`.
+This module writes and runs the scenario; :mod:`sim.data.fcd` turns SUMO's output into
+highD's layout and :mod:`sim.data.generate` does both for a seeded series of recordings.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import subprocess
-import tempfile
-import time
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-
-from sim.data.derive import derive_tracks, derive_tracks_meta
-from sim.data.highd import RecordingFiles, write_recording
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +87,11 @@ class ScenarioConfig:
     expected_speed_mps: float = 31.0  # used only to turn density into an inflow
     n_car_types: int = 8  # car sizes are drawn per type (SUMO draws types per vehicle)
     n_truck_types: int = 4
+    # A bottleneck after the section: the road narrows to this many lanes ``downstream_m`` after
+    # the section's end for ``bottleneck_m``.  Demand above its capacity queues back into the
+    # recorded section as stop-and-go waves (the congested family).  None = no bottleneck.
+    bottleneck_lanes: int | None = None
+    bottleneck_m: float = 500.0
 
     def __post_init__(self) -> None:
         checks = {
@@ -110,6 +109,8 @@ class ScenarioConfig:
             "lateral_resolution_m": 0.1 <= self.lateral_resolution_m <= self.lane_width_m,
             "n_car_types": self.n_car_types >= 1,
             "n_truck_types": self.n_truck_types >= 1,
+            "bottleneck_lanes": self.bottleneck_lanes is None or 1 <= self.bottleneck_lanes < self.n_lanes,
+            "bottleneck_m": self.bottleneck_m >= 50.0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
@@ -133,10 +134,12 @@ class ScenarioConfig:
 
     @property
     def warmup_time_s(self) -> float:
-        """Time simulated before the first frame: long enough for a slow truck to cross."""
-        if self.warmup_s is not None:
-            return self.warmup_s
-        return (self.upstream_m + self.length_m) / (0.8 * self.truck_max_speed_mps)
+        """Time simulated before the first frame: long enough for a slow truck to cross, rounded up
+        to whole SUMO steps.  (Half a step off, two steps round to the same frame and a vehicle
+        appears twice in one frame: with a 450 m section the old unrounded 72.5 s did that.)"""
+        t = self.warmup_s if self.warmup_s is not None else \
+            (self.upstream_m + self.length_m) / (0.8 * self.truck_max_speed_mps)
+        return math.ceil(t / STEP_LENGTH_S - 1e-6) * STEP_LENGTH_S
 
     @property
     def upper_markings_m(self) -> np.ndarray:
@@ -240,12 +243,17 @@ def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
     L, up, down = cfg.length_m, cfg.upstream_m, cfg.downstream_m
     # Direction 1 lies at larger SUMO y: the image frame flips y, putting it on top.
     gap_y = cfg.n_lanes * cfg.lane_width_m + cfg.median_m
+    node_xy = {"w2": (-up, 0.0), "e2": (L + down, 0.0), "e1": (L + up, gap_y), "w1": (-down, gap_y)}
+    edge_list = [("d2", "w2", "e2", cfg.n_lanes), ("d1", "e1", "w1", cfg.n_lanes)]
+    if cfg.bottleneck_lanes is not None:  # the narrower road after each direction's section
+        node_xy |= {"f2": (L + down + cfg.bottleneck_m, 0.0), "v1": (-down - cfg.bottleneck_m, gap_y)}
+        edge_list += [("b2", "e2", "f2", cfg.bottleneck_lanes), ("b1", "w1", "v1", cfg.bottleneck_lanes)]
     nodes = ET.Element("nodes")
-    for nid, x, y in (("w2", -up, 0.0), ("e2", L + down, 0.0), ("e1", L + up, gap_y), ("w1", -down, gap_y)):
+    for nid, (x, y) in node_xy.items():
         ET.SubElement(nodes, "node", id=nid, x=f"{x:.2f}", y=f"{y:.2f}")
     edges = ET.Element("edges")
-    for eid, a, b in (("d2", "w2", "e2"), ("d1", "e1", "w1")):
-        ET.SubElement(edges, "edge", id=eid, attrib={"from": a, "to": b}, numLanes=str(cfg.n_lanes),
+    for eid, a, b, n_lanes in edge_list:
+        ET.SubElement(edges, "edge", id=eid, attrib={"from": a, "to": b}, numLanes=str(n_lanes),
                       speed=f"{cfg.lane_speed_mps:.2f}", width=f"{cfg.lane_width_m:.2f}")
     nod, edg, net = folder / "road.nod.xml", folder / "road.edg.xml", folder / "road.net.xml"
     ET.ElementTree(nodes).write(nod)
@@ -281,8 +289,9 @@ def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
         if members:
             ET.SubElement(routes, "vTypeDistribution", id=dist, vTypes=" ".join(t.type_id for t in members),
                           probabilities=" ".join(f"{t.probability:.6f}" for t in members))
-    for direction in ("d2", "d1"):
-        ET.SubElement(routes, "route", id=f"r_{direction}", edges=direction)
+    for direction, after in (("d2", "b2"), ("d1", "b1")):
+        ET.SubElement(routes, "route", id=f"r_{direction}",
+                      edges=direction if cfg.bottleneck_lanes is None else f"{direction} {after}")
     total = cfg.inflow_veh_per_s_lane * cfg.n_lanes  # [veh/s] per direction
     for direction in ("d2", "d1"):
         # Poisson flows with per-second probabilities (SUMO scales them to the step).
@@ -331,163 +340,5 @@ def run_sumo(cfg: ScenarioConfig, scenario: Scenario, seed: int, fcd_csv: Path) 
     return fcd.dropna(subset=["id"])
 
 
-# ---------------------------------------------------------------------------------
-# FCD -> highD
-# ---------------------------------------------------------------------------------
-
-def _per_vehicle_gradient(values: np.ndarray, vid: np.ndarray, dt: float) -> np.ndarray:
-    """d(values)/dt along rows sorted by (id, time): central inside a track, one-sided at its ends."""
-    n = len(values)
-    grad = np.zeros(n)
-    if n < 2:
-        return grad
-    same_next = np.r_[vid[1:] == vid[:-1], False]
-    same_prev = np.r_[False, vid[1:] == vid[:-1]]
-    nxt = np.r_[values[1:], values[-1:]]
-    prv = np.r_[values[:1], values[:-1]]
-    both = same_next & same_prev
-    grad[both] = (nxt[both] - prv[both]) / (2 * dt)
-    only_next = same_next & ~same_prev
-    grad[only_next] = (nxt[only_next] - values[only_next]) / dt
-    only_prev = same_prev & ~same_next
-    grad[only_prev] = (values[only_prev] - prv[only_prev]) / dt
-    return grad
-
-
-def fcd_to_raw_tracks(fcd: pd.DataFrame, cfg: ScenarioConfig, scenario: Scenario) -> tuple[pd.DataFrame, pd.Series]:
-    """Turn SUMO FCD into highD image-frame raw tracks inside the section.
-
-    Returns (raw tracks with :data:`sim.data.derive.RAW_COLUMNS` plus velocities and
-    accelerations, vehicle class by highD id).
-    """
-    types = {t.type_id: t for t in scenario.types}
-    unknown = set(fcd["type"].unique()) - set(types)
-    if unknown:
-        raise RuntimeError(f"SUMO reported vehicle types not in the scenario: {sorted(unknown)}")
-    length = fcd["type"].map({k: t.length_m for k, t in types.items()}).to_numpy(dtype=float)
-    width = fcd["type"].map({k: t.width_m for k, t in types.items()}).to_numpy(dtype=float)
-    edge = fcd["lane"].astype(str).str.rsplit("_", n=1).str[0].to_numpy()
-    direction = np.where(edge == "d1", 1, 2)
-
-    # SUMO gives the front-bumper centre; the box centre lies half a length behind it.
-    angle = np.deg2rad(fcd["angle"].to_numpy(dtype=float))  # navigational: 0 = +y, 90 = +x
-    xc = fcd["x"].to_numpy(dtype=float) - np.sin(angle) * length / 2.0
-    yc_sumo = fcd["y"].to_numpy(dtype=float) - np.cos(angle) * length / 2.0
-    # Image y = offset - SUMO y (both carriageways), matching SUMO's lane 0 (rightmost)
-    # to the outer lane: the bottom one of the lower carriageway, the top one of the upper.
-    centres = lane_centre_sumo_y(scenario.net)
-    w = cfg.lane_width_m
-    offset = {
-        2: cfg.lower_markings_m[-1] - w / 2.0 + centres["d2"][0],
-        1: cfg.upper_markings_m[0] + w / 2.0 + centres["d1"][0],
-    }
-    yc = np.where(direction == 1, offset[1], offset[2]) - yc_sumo
-    sign = np.where(direction == 1, -1.0, 1.0)
-    frame = np.rint((fcd["time"].to_numpy(dtype=float) - cfg.warmup_time_s) * FRAME_RATE_HZ).astype(np.int64) + 1
-    n_frames = int(round(cfg.duration_s * FRAME_RATE_HZ))
-    raw = pd.DataFrame({
-        "frame": frame, "sumo_id": fcd["id"].astype(str).to_numpy(), "xc": xc, "yc": yc,
-        "width": length, "height": width, "xVelocity": sign * fcd["speed"].to_numpy(dtype=float),
-        "xAcceleration": sign * fcd["acceleration"].to_numpy(dtype=float),
-        "drivingDirection": direction, "type": fcd["type"].to_numpy(),
-    })
-    inside = (raw["frame"] >= 1) & (raw["frame"] <= n_frames) & \
-             (raw["xc"] - raw["width"] / 2.0 >= 0.0) & (raw["xc"] + raw["width"] / 2.0 <= cfg.length_m)
-    raw = raw.loc[inside.to_numpy()].copy()
-    if raw.empty:
-        raise RuntimeError("no vehicle entered the recorded section; raise the density or the duration")
-    # highD ids from 1 in order of appearance.
-    first = raw.groupby("sumo_id")["frame"].min().reset_index().sort_values(["frame", "sumo_id"])
-    id_map = pd.Series(np.arange(1, len(first) + 1), index=first["sumo_id"].to_numpy())
-    raw["id"] = id_map.reindex(raw["sumo_id"].to_numpy()).to_numpy()
-    raw = raw.sort_values(["id", "frame"], kind="stable").reset_index(drop=True)
-    vid = raw["id"].to_numpy()
-    # Lateral velocity/acceleration by differencing the continuous lateral position.
-    yvel = _per_vehicle_gradient(raw["yc"].to_numpy(), vid, STEP_LENGTH_S)
-    raw["yVelocity"] = yvel
-    raw["yAcceleration"] = _per_vehicle_gradient(yvel, vid, STEP_LENGTH_S)
-    raw["x"] = raw["xc"] - raw["width"] / 2.0
-    raw["y"] = raw["yc"] - raw["height"] / 2.0
-    cls = raw.groupby("id")["type"].first().map({k: t.vehicle_class for k, t in types.items()})
-    return raw.drop(columns=["xc", "yc", "sumo_id", "type"]), cls
-
-
-def build_recording(raw: pd.DataFrame, vehicle_class: pd.Series, cfg: ScenarioConfig,
-                    recording_id: int) -> tuple[dict[str, object], pd.DataFrame, pd.DataFrame]:
-    """(recordingMeta dict, tracksMeta, tracks) in highD's layout from raw image-frame tracks."""
-    tracks = derive_tracks(raw, cfg.upper_markings_m, cfg.lower_markings_m, cfg.length_m)
-    # Round like the writer will, so that meta values agree with the written tracks.
-    tracks = tracks.round({c: 2 for c in tracks.columns if tracks[c].dtype.kind == "f"})
-    meta = derive_tracks_meta(tracks, vehicle_class)
-    n_trucks = int((meta["class"] == "Truck").sum())
-    recording_meta: dict[str, object] = {
-        "id": recording_id, "frameRate": int(FRAME_RATE_HZ), "locationId": SYNTHETIC_LOCATION_ID,
-        "speedLimit": -1.0,  # no limit, like most highD sections; desired speeds come from SUMO types
-        "month": "00.0000", "weekDay": "Sim", "startTime": "00:00",  # synthetic: no calendar time
-        "duration": round(cfg.duration_s, 2),
-        "totalDrivenDistance": round(float(meta["traveledDistance"].sum()), 2),
-        "totalDrivenTime": round(float(meta["numFrames"].sum() / FRAME_RATE_HZ), 2),
-        "numVehicles": len(meta), "numCars": len(meta) - n_trucks, "numTrucks": n_trucks,
-        "upperLaneMarkings": cfg.upper_markings_m.tolist(),
-        "lowerLaneMarkings": cfg.lower_markings_m.tolist(),
-    }
-    return recording_meta, meta, tracks
-
-
-@dataclass(frozen=True)
-class GenerationReport:
-    """What one generated recording took and holds."""
-
-    files: RecordingFiles
-    seed: int
-    n_vehicles: int
-    n_lane_changes: int
-    sumo_s: float  # wall time of SUMO itself
-    total_s: float  # wall time including conversion and writing
-
-
-def generate_recording(cfg: ScenarioConfig, recording_id: int, seed: int, out: Path | str,
-                       compress: bool = True, workdir: Path | None = None) -> GenerationReport:
-    """Generate one recording with SUMO and write it to ``out`` in highD format."""
-    if recording_id < 1:
-        raise ValueError(f"recording ids start at 1, got {recording_id}")
-    start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="highwayllm-sumo-", dir=workdir) as tmp:
-        scenario = write_scenario(cfg, seed, Path(tmp))
-        t0 = time.perf_counter()
-        fcd = run_sumo(cfg, scenario, seed, Path(tmp) / "fcd.csv")
-        sumo_s = time.perf_counter() - t0
-        raw, cls = fcd_to_raw_tracks(fcd, cfg, scenario)
-    rmeta, meta, tracks = build_recording(raw, cls, cfg, recording_id)
-    files = write_recording(out, rmeta, meta, tracks, compress=compress)
-    total = time.perf_counter() - start
-    log.info("recording %02d (seed %d): %d vehicles, %d lane changes, SUMO %.1f s, total %.1f s",
-             recording_id, seed, len(meta), int(meta["numLaneChanges"].sum()), sumo_s, total)
-    return GenerationReport(files, seed, len(meta), int(meta["numLaneChanges"].sum()), sumo_s, total)
-
-
-def generate_recordings(cfg: ScenarioConfig, n_recordings: int, seed: int, out: Path | str,
-                        first_id: int = 1, compress: bool = True,
-                        progress: Callable[[GenerationReport], None] | None = None) -> list[GenerationReport]:
-    """Generate ``n_recordings`` recordings ``first_id, first_id+1, ...``.
-
-    Recording ``k`` uses the seed ``seed + (k - first_id)``.  ``progress`` is called
-    after each recording (the CLI hooks tqdm and a read-back check here).
-    """
-    if n_recordings < 1:
-        raise ValueError(f"--recordings must be >= 1, got {n_recordings}")
-    if first_id < 1:
-        raise ValueError(f"--first-id must be >= 1, got {first_id}")
-    reports = []
-    for k in range(n_recordings):
-        rep = generate_recording(cfg, first_id + k, seed + k, out, compress=compress)
-        reports.append(rep)
-        if progress is not None:
-            progress(rep)
-    return reports
-
-
-__all__ = ["FRAME_RATE_HZ", "GenerationReport", "Scenario", "ScenarioConfig", "VehicleType", "build_recording",
-           "draw_vehicle_types", "fcd_to_raw_tracks", "generate_recording",
-           "generate_recordings", "lane_centre_sumo_y", "run_sumo", "sumo_available", "sumo_binary",
-           "sumo_home", "write_scenario"]
+__all__ = ["FRAME_RATE_HZ", "Scenario", "ScenarioConfig", "VehicleType", "draw_vehicle_types",
+           "lane_centre_sumo_y", "run_sumo", "sumo_available", "sumo_binary", "sumo_home", "write_scenario"]

@@ -72,7 +72,7 @@ def test_direction_one_traffic_is_mirrored(scene: SceneFactory) -> None:
     extent = rec.carriageways[1].x_extent_m
     assert ep.ego.x_m == pytest.approx(extent - 400.0)
     assert ep.ego.vx_mps == pytest.approx(30.0)
-    np.testing.assert_allclose(ep.markings_y_m, [6.0, 9.75, 13.5, 17.25])
+    np.testing.assert_allclose(ep.road.markings_y_m, [6.0, 9.75, 13.5, 17.25])
     obs = ep.observe()
     assert obs.lanes.ego_lane == 1
     pre = obs.neighbour(Slot.PRECEDING)
@@ -119,11 +119,11 @@ def test_lane_change_through_episode_and_invalid_actions(scene: SceneFactory) ->
     ep.apply(Action.RLC)
     out = ep.apply(Action.LLC)
     assert out.lane_change_aborted and ep.target_lane == 1
-    assert ep._pid.gains is ep.config.abort_pid  # firmer limits while aborting
+    assert ep._lc.pid.gains is ep.config.abort_pid  # firmer limits while aborting
     for _ in range(6):
         ep.apply(Action.LK)
     assert ep.ego.y_m == pytest.approx(LANE_Y[1], abs=0.15)
-    assert ep._pid.gains is ep.config.pid and ep.metrics().peak_abs_ay_mps2 <= 3.0 + 1e-9
+    assert ep._lc.pid.gains is ep.config.pid and ep.metrics().peak_abs_ay_mps2 <= 3.0 + 1e-9
     with pytest.raises(ValueError, match="Action"):
         ep.apply("LK")  # type: ignore[arg-type]
 

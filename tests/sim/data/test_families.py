@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from highwayllm.cli import main
-from sim.data import sumo
+from sim.data import generate, sumo
 from sim.data.families import FAMILIES
 from sim.data.sumo import ScenarioConfig
 
@@ -28,7 +28,7 @@ def test_the_cli_applies_the_family_and_explicit_options_win(monkeypatch: pytest
     seen: list[ScenarioConfig] = []
     # Stand-ins for SUMO: this test is about which settings reach the generator.
     monkeypatch.setattr(sumo, "sumo_available", lambda: True)
-    monkeypatch.setattr(sumo, "generate_recordings", lambda cfg, *a, **kw: seen.append(cfg))
+    monkeypatch.setattr(generate, "generate_recordings", lambda cfg, *a, **kw: seen.append(cfg))
     assert main(["data", "generate", "--out", str(tmp_path), "--family", "two-lane"]) == 0
     assert main(["data", "generate", "--out", str(tmp_path), "--family", "two-lane", "--lanes", "4"]) == 0
     assert (seen[0].n_lanes, seen[0].density_veh_per_km_lane) == (2, 16.0)
@@ -37,6 +37,6 @@ def test_the_cli_applies_the_family_and_explicit_options_win(monkeypatch: pytest
 
 def test_an_unknown_family_names_the_known_ones(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):
-        main(["data", "generate", "--out", str(tmp_path), "--family", "congested"])
+        main(["data", "generate", "--out", str(tmp_path), "--family", "rush-hour"])
     err = capsys.readouterr().err
-    assert "invalid choice: 'congested'" in err and "dense" in err
+    assert "invalid choice: 'rush-hour'" in err and "dense" in err and "congested" in err

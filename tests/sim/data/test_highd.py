@@ -37,7 +37,7 @@ def test_direction_one_is_rotated_into_the_road_frame(highd_min_dir: Path) -> No
     assert truck["ax_mps2"].iloc[0] == pytest.approx(0.1)
     assert np.all(np.diff(truck["x_m"].to_numpy()) > 0), "forward motion increases x"
     # Upper markings 8.51;12.59;16.43 reflected: the median (16.43) becomes the smallest y.
-    np.testing.assert_allclose(rec.carriageways[1].lane_markings_y_m, [8.51, 12.35, 16.43])
+    np.testing.assert_allclose(rec.carriageways[1].road.markings_y_m, [8.51, 12.35, 16.43])
     # The truck drives next to the outer edge (y = 8.51 in the image): the right lane.
     assert truck["y_m"].iloc[0] == pytest.approx(8.51 + 16.43 - 11.25)
     assert list(truck["lane"]) == [1, 1, 1]
@@ -49,7 +49,7 @@ def test_round_trip_through_writer(tmp_path: Path, highd_min_dir: Path) -> None:
     again = read_recording(find_recordings(tmp_path)[0])
     cols = ["x_m", "y_m", "vx_mps", "vy_mps", "lane", "precedingId"]
     pd.testing.assert_frame_equal(again.tracks[cols], rec.tracks[cols], check_dtype=False)
-    np.testing.assert_allclose(again.carriageways[2].lane_markings_y_m, rec.carriageways[2].lane_markings_y_m)
+    np.testing.assert_allclose(again.carriageways[2].road.markings_y_m, rec.carriageways[2].road.markings_y_m)
 
 
 def _edit(path: Path, old: str, new: str) -> None:

@@ -66,7 +66,7 @@ def test_generated_recording_reads_back_with_every_column(generated: Path) -> No
     assert rec.frame_rate_hz == 25 and rec.speed_limit_mps is None
     assert rec.tracks["frame"].min() == 1 and rec.tracks["frame"].max() == 40 * 25
     assert {cw.n_lanes for cw in rec.carriageways.values()} == {3}
-    np.testing.assert_allclose(np.diff(rec.carriageways[2].lane_markings_y_m), 3.75)
+    np.testing.assert_allclose(np.diff(rec.carriageways[2].road.markings_y_m), 3.75)
     v = rec.vehicles
     assert len(v) >= 20 and set(v["drivingDirection"]) == {1, 2} and set(v["class"]) == {"Car", "Truck"}
     assert int(rec.meta["numVehicles"]) == len(v)

@@ -1,0 +1,106 @@
+"""The ego's lane-change state machine and its lateral control (PID to the target lane's centre).
+
+Meta-action semantics (also mid-lane-change):
+
+* ``LK`` keeps the current *target* lane: a lane change in progress continues.
+* ``LLC`` / ``RLC`` while not changing lanes: the target becomes the adjacent lane if it
+  exists (the target-lane rule, :meth:`client.road.Road.lane_after`); otherwise the action
+  is invalid and runs as LK.
+* The same direction during a lane change: nothing new (the change continues; not invalid,
+  not a new start).
+* The opposite direction during a lane change: abort, the target returns to the lane the
+  change started from; until the ego is back within ``done_m`` of that lane's centre the
+  lateral PID runs with the firmer ``abort_gains`` (a safety manoeuvre, not a comfortable one).
+* A lane change is in progress from its start until the ego's centre is within ``done_m`` of
+  the target lane's centre.
+* ``lane_changes`` counts how often the lane of the ego's centre changed (highD's
+  definition), so an abort after crossing a marking counts twice.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+from client.models import ACTION_ORDER, Action
+from client.road import Road
+from sim.control.pid import PID, PIDGains
+
+
+@dataclass(frozen=True)
+class Command:
+    """What one meta-action did to the state machine."""
+
+    invalid: bool = False  # a lane change towards a lane that does not exist (run as LK)
+    started: bool = False  # a new lane change began
+    aborted: bool = False  # the opposite action during a lane change: back to the origin lane
+
+
+class LaneChange:
+    """Lane state of the ego on ``road``: its lane, the lane a change started from and the target.
+
+    ``y_m`` is the ego's lateral position at the start [m]; the ego starts in the nearest lane,
+    not changing lanes.
+    """
+
+    def __init__(self, road: Road, y_m: float, gains: PIDGains, abort_gains: PIDGains, done_m: float) -> None:
+        self.road = road
+        self.lane = road.nearest_lane(y_m)  # lane of the ego's centre
+        self.target_lane = self.lane
+        self.origin_lane = self.lane  # where the current change started (= target when none)
+        self.lane_changes = 0
+        self.gains, self.abort_gains, self.done_m = gains, abort_gains, done_m
+        self.pid = PID(gains)
+        self.pid.reset(output=0.0)
+
+    def copy(self) -> LaneChange:
+        """An independent copy (counterfactual rollouts); the road and gains are shared (immutable)."""
+        other = copy.copy(self)
+        other.pid = copy.copy(self.pid)
+        return other
+
+    @property
+    def in_progress(self) -> bool:
+        return self.target_lane != self.origin_lane
+
+    def valid_actions(self) -> tuple[Action, ...]:
+        """LK always; LLC / RLC when the lane they lead to exists (during a lane change one
+        continues it and the other aborts it: both valid)."""
+        if self.in_progress:
+            return (Action.LLC, Action.RLC, Action.LK)
+        return tuple(a for a in ACTION_ORDER if self.road.lane_after(self.origin_lane, a) is not None)
+
+    def command(self, action: Action) -> Command:
+        """Apply one meta-action to the target lane."""
+        if action is Action.LK:
+            return Command()
+        d = -1 if action is Action.LLC else 1
+        if self.in_progress:
+            if (self.target_lane - self.origin_lane) * d > 0:
+                return Command()  # same direction: the change continues
+            self.target_lane = self.origin_lane  # opposite: abort
+            self.pid.integral_ms = 0.0
+            self.pid.gains = self.abort_gains  # until the ego is back on the lane centre
+            return Command(aborted=True)
+        new = self.road.lane_after(self.origin_lane, action)
+        if new is None:
+            return Command(invalid=True)
+        self.target_lane = new
+        self.pid.integral_ms = 0.0  # the old lane's integral means nothing for the new one
+        return Command(started=True)
+
+    def lateral(self, y_m: float, vy_mps: float, dt_s: float) -> float:
+        """Lateral acceleration command [m/s²] towards the target lane's centre."""
+        return self.pid.update(self.road.centre_y_m(self.target_lane) - y_m, -vy_mps, dt_s)
+
+    def observe(self, y_m: float) -> None:
+        """Update the lanes after a dynamics step that left the ego's centre at ``y_m`` [m]."""
+        lane = self.road.lane_of(y_m)
+        if lane >= 0 and lane != self.lane:
+            self.lane_changes += 1
+            self.lane = lane
+        near_target = abs(y_m - self.road.centre_y_m(self.target_lane)) < self.done_m
+        if self.in_progress and near_target:
+            self.origin_lane = self.target_lane
+        elif self.pid.gains is not self.gains and near_target:
+            self.pid.gains = self.gains  # an abort is over

@@ -147,3 +147,32 @@ def test_sample_reads_and_looks_like_a_motorway() -> None:
         assert (v["traveledDistance"] > 900).sum() >= 50
         assert v["numLaneChanges"].sum() >= 10
         _assert_continuous_lane_changes(t)
+
+
+@needs_sumo
+def test_a_section_whose_warm_up_is_not_whole_steps_generates(tmp_path: Path) -> None:
+    # (1000 + 450) m / 20 m/s = 72.5 s, half a 0.04 s step: unrounded, two SUMO steps landed in
+    # one frame and the writer refused "a vehicle appears twice in one frame".
+    cfg = ScenarioConfig(length_m=450.0, duration_s=20.0, density_veh_per_km_lane=8.0)
+    assert cfg.warmup_time_s == pytest.approx(72.52)
+    assert main(["data", "generate", "--out", str(tmp_path), "--length-m", "450", "--duration-s", "20",
+                 "--density-veh-per-km-lane", "8", "--seed", "3"]) == 0
+    rec = read_recording(tmp_path, 1)
+    assert not rec.tracks.duplicated(["id", "frame"]).any() and rec.carriageways[2].x_extent_m <= 450.0 + 1e-6
+
+
+@needs_sumo
+def test_a_bottleneck_after_the_section_queues_traffic_into_it(tmp_path: Path) -> None:
+    free = ScenarioConfig(length_m=300.0, downstream_m=50.0, duration_s=30.0, density_veh_per_km_lane=24.0,
+                          warmup_s=150.0)
+    from dataclasses import replace
+
+    from sim.data.generate import generate_recording
+
+    speeds = {}
+    for name, cfg in (("free", free), ("bottleneck", replace(free, bottleneck_lanes=1))):
+        generate_recording(cfg, 1, 4, tmp_path / name)
+        rec = read_recording(tmp_path / name, 1)
+        assert {cw.n_lanes for cw in rec.carriageways.values()} == {3}  # the section keeps its lanes
+        speeds[name] = float(rec.tracks["vx_mps"].abs().median()) * 3.6
+    assert speeds["free"] > 80.0 and speeds["bottleneck"] < 40.0, speeds

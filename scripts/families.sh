@@ -2,7 +2,8 @@
 # The robustness table's data: every traffic family's held-out recordings (seed 100, two of
 # 120 s each, generated with SUMO into out/families/NAME), evaluated with DQN, IDM keep-lane and
 # IDM + MOBIL in replayed and in reactive traffic, written to docs/results/family_NAME[_reactive].json
-# (which scripts/render_results.py turns into the README's table).
+# (which scripts/render_results.py turns into the README's table), and every family's traffic
+# statistics beside highD's to docs/results/family_stats.json (python -m sim.data.sample FOLDER).
 #
 #   bash scripts/families.sh                               # the shipped checkpoint, into docs/results
 #   CHECKPOINT=runs/mix/dqn.pt RESULTS=out/mix-eval bash scripts/families.sh   # a candidate, elsewhere
@@ -11,7 +12,7 @@ cd "$(dirname "$0")/.."
 HL=.venv/bin/highwayllm
 RESULTS=${RESULTS:-docs/results}
 EPISODES=${EPISODES:-100}
-FAMILIES=${FAMILIES:-"free dense trucks assertive two-lane five-lane"}
+FAMILIES=${FAMILIES:-$(.venv/bin/python -c "from sim.data.families import FAMILIES; print(' '.join(FAMILIES))")}
 CKPT_ARGS=()
 [ -n "${CHECKPOINT:-}" ] && CKPT_ARGS=(--checkpoint "$CHECKPOINT")
 mkdir -p "$RESULTS"
@@ -29,3 +30,16 @@ for f in $FAMILIES; do
       --min-road-ahead-m 200 "${flags[@]}" "${CKPT_ARGS[@]}" --json "$RESULTS/family_$f$suffix.json"
   done
 done
+if [ "$RESULTS" = docs/results ]; then
+  .venv/bin/python - <<'PY'
+import json
+from pathlib import Path
+from sim.data.families import FAMILIES
+from sim.data.highd import find_recordings
+from sim.data.sample import pooled_statistics
+stats = {f: {k: round(v, 3) for k, v in pooled_statistics(find_recordings(Path("out/families") / f)).items()}
+         for f in FAMILIES if (Path("out/families") / f).is_dir()}
+Path("docs/results/family_stats.json").write_text(json.dumps(stats, indent=1) + "\n")
+print("[families] statistics -> docs/results/family_stats.json")
+PY
+fi

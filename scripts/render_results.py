@@ -1,6 +1,7 @@
-"""Render the README's result tables from the committed result files in docs/results/.
+"""Render the result tables of the READMEs from the committed result files in docs/results/.
 
-Each table sits in README.md between ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->``;
+Each table sits in README.md or the DQN checkpoint's card (``DOCUMENTS``) between
+``<!-- results:NAME -->`` and ``<!-- /results:NAME -->``;
 the text between them is what ``TABLES[NAME]`` renders from its JSON files, never typed by
 hand.  ``--check`` (run by the tests) fails when the README and the files disagree.
 
@@ -20,6 +21,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results"
 README = ROOT / "README.md"
+#: The files whose result blocks are rendered.
+DOCUMENTS = (README, ROOT / "service" / "policy" / "checkpoints" / "README.md")
 
 
 def _rate(r: dict) -> str:
@@ -122,7 +125,55 @@ def table_i() -> str:
     return "\n".join(lines)
 
 
-TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families}
+def dqn_mix() -> str:
+    """The DQN trained on a mix of families (scripts/train_mix.sh) against the shipped one, per family
+    (docs/results/dqn_mix/family_*.json beside docs/results/family_*.json)."""
+    sys.path.insert(0, str(ROOT))
+    from sim.data.families import FAMILIES
+
+    lines = ["| family | traffic | at-fault / 100 km: shipped DQN | mix DQN | IDM + MOBIL | mean speed [km/h]: "
+             "shipped | mix | MOBIL |", "|---|---|---|---|---|---|---|---|"]
+    mix_version = None
+    for name in FAMILIES:
+        for suffix, traffic in (("", "replayed"), ("_reactive", "reactive")):
+            mix_path = RESULTS / "dqn_mix" / f"family_{name}{suffix}.json"
+            if not mix_path.exists():
+                continue
+            mix = json.loads(mix_path.read_text())
+            mix_version = mix["model_version"]
+            shipped = json.loads((RESULTS / f"family_{name}{suffix}.json").read_text())["policies"]
+            m = mix["policies"]
+            lines.append(f"| {name} | {traffic} | {_rate(shipped['DQN']['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(m['DQN']['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(shipped['IDM + MOBIL']['per_100km']['at_fault_collisions'])} | "
+                         f"{shipped['DQN']['mean_speed_kmh']['mean']:.1f} | {m['DQN']['mean_speed_kmh']['mean']:.1f} | "
+                         f"{shipped['IDM + MOBIL']['mean_speed_kmh']['mean']:.1f} |")
+    lines += ["", f"Mix DQN `{mix_version}`; the same 100 episodes per policy, family and traffic mode as the "
+                  "README's robustness table. Source: `docs/results/dqn_mix/family_*.json`, "
+                  "`docs/results/family_*.json`."]
+    return "\n".join(lines)
+
+
+def family_stats() -> str:
+    """Each family's traffic statistics beside highD's (family_stats.json, ``python -m sim.data.sample``)."""
+    stats = json.loads((RESULTS / "family_stats.json").read_text())
+    lines = ["| family | vehicles (trucks) | section [m] | mean speed cars / trucks [km/h] | THW p10 / median / p90 "
+             "[s] | lane changes / vehicle-km | lane-change duration median [s] |", "|---|---|---|---|---|---|---|"]
+    for name, st in stats.items():
+        lines.append(f"| {name} | {st['vehicles']:.0f} ({st['trucks']:.0f}) | {st['section_length_m']:.0f} | "
+                     f"{st['mean_speed_car_kmh']:.1f} / {st['mean_speed_truck_kmh']:.1f} | "
+                     f"{st['thw_p10_s']:.2f} / {st['thw_median_s']:.2f} / {st['thw_p90_s']:.1f} | "
+                     f"{st['lane_changes_per_vehicle_km']:.2f} | {st['lc_duration_median_s']:.1f} |")
+    lines.append("| highD [1] | ~110,000 in 16.5 h | ~420 | ~100-120 / ~85 | typically 1-2 (median) | 0.12 "
+                 "| about 4-6 |")
+    lines += ["", "Each family: its 2 evaluation recordings of 120 s (seed 100). Source: "
+                  "`docs/results/family_stats.json`; definitions and the highD references [1] in "
+                  "`sim/data/sample/README.md`."]
+    return "\n".join(lines)
+
+
+TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families,
+                                        "family_stats": family_stats, "dqn_mix": dqn_mix}
 
 
 def render(text: str) -> str:
@@ -130,7 +181,7 @@ def render(text: str) -> str:
     def block(m: re.Match[str]) -> str:
         name = m.group(1)
         if name not in TABLES:
-            raise ValueError(f"README block results:{name} has no renderer; known: {sorted(TABLES)}")
+            raise ValueError(f"block results:{name} has no renderer; known: {sorted(TABLES)}")
         return f"<!-- results:{name} -->\n{TABLES[name]()}\n<!-- /results:{name} -->"
 
     return re.sub(r"<!-- results:(\w+) -->\n(?:.*?\n)?<!-- /results:\1 -->", block, text, flags=re.S)
@@ -138,17 +189,20 @@ def render(text: str) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--check", action="store_true", help="exit 1 when README.md's tables are stale")
+    ap.add_argument("--check", action="store_true", help="exit 1 when a document's tables are stale")
     args = ap.parse_args()
-    text = README.read_text()
-    new = render(text)
-    if args.check:
+    stale = []
+    for doc in DOCUMENTS:
+        text = doc.read_text()
+        new = render(text)
         if new != text:
-            print("README.md's result tables differ from docs/results/: run scripts/render_results.py",
-                  file=sys.stderr)
-            return 1
-        return 0
-    README.write_text(new)
+            stale.append(doc.relative_to(ROOT))
+            if not args.check:
+                doc.write_text(new)
+    if args.check and stale:
+        print(f"result tables of {', '.join(map(str, stale))} differ from docs/results/: run "
+              "scripts/render_results.py", file=sys.stderr)
+        return 1
     return 0
 
 

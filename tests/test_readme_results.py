@@ -14,8 +14,9 @@ render_results = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(render_results)
 
 
-def test_readme_tables_match_the_result_files() -> None:
-    text = (ROOT / "README.md").read_text()
+@pytest.mark.parametrize("doc", render_results.DOCUMENTS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_result_tables_match_the_result_files(doc: Path) -> None:
+    text = doc.read_text()
     assert "<!-- results:" in text
     assert render_results.render(text) == text, "stale: run .venv/bin/python scripts/render_results.py"
 

@@ -156,17 +156,25 @@ def dqn_mix() -> str:
 
 def family_stats() -> str:
     """Each family's traffic statistics beside highD's (family_stats.json, ``python -m sim.data.sample``)."""
+    sys.path.insert(0, str(ROOT))
+    from sim.data.families import FAMILIES
+    from sim.data.sumo import ScenarioConfig
+
     stats = json.loads((RESULTS / "family_stats.json").read_text())
-    lines = ["| family | vehicles (trucks) | section [m] | mean speed cars / trucks [km/h] | THW p10 / median / p90 "
-             "[s] | lane changes / vehicle-km | lane-change duration median [s] |", "|---|---|---|---|---|---|---|"]
+    lines = ["| family | vehicles (trucks) | section [m] | density asked / measured [veh/km/lane] | mean speed "
+             "cars / trucks [km/h] | THW p10 / median / p90 [s] | lane changes / vehicle-km | lane-change "
+             "duration median [s] |", "|---|---|---|---|---|---|---|---|"]
     for name, st in stats.items():
+        asked = ScenarioConfig(**FAMILIES[name].settings).density_veh_per_km_lane  # type: ignore[arg-type]
         lines.append(f"| {name} | {st['vehicles']:.0f} ({st['trucks']:.0f}) | {st['section_length_m']:.0f} | "
+                     f"{asked:g} / {st['density_veh_per_km_lane']:.1f} | "
                      f"{st['mean_speed_car_kmh']:.1f} / {st['mean_speed_truck_kmh']:.1f} | "
                      f"{st['thw_p10_s']:.2f} / {st['thw_median_s']:.2f} / {st['thw_p90_s']:.1f} | "
                      f"{st['lane_changes_per_vehicle_km']:.2f} | {st['lc_duration_median_s']:.1f} |")
-    lines.append("| highD [1] | ~110,000 in 16.5 h | ~420 | ~100-120 / ~85 | typically 1-2 (median) | 0.12 "
+    lines.append("| highD [1] | ~110,000 in 16.5 h | ~420 | | ~100-120 / ~85 | typically 1-2 (median) | 0.12 "
                  "| about 4-6 |")
-    lines += ["", "Each family: its 2 evaluation recordings of 120 s (seed 100). Source: "
+    lines += ["", "Each family: its 2 evaluation recordings of 120 s (seed 100); measured density = vehicles per "
+                  "frame over both directions' lane-km. Source: "
                   "`docs/results/family_stats.json`; definitions and the highD references [1] in "
                   "`sim/data/sample/README.md`."]
     return "\n".join(lines)

@@ -24,7 +24,8 @@ class Family:
 
 FAMILIES: dict[str, Family] = {
     "free": Family("free flow, 3 lanes, 12 veh/km/lane, 15 % trucks: the shipped sample's settings"),
-    "dense": Family("dense traffic, 26 veh/km/lane", {"density_veh_per_km_lane": 26.0}),
+    # Asked, not delivered: in free flow the generator caps at about 9.5 veh/km/lane (README, Traffic families).
+    "dense": Family("dense traffic, 26 veh/km/lane asked (about 9.5 delivered)", {"density_veh_per_km_lane": 26.0}),
     "trucks": Family("a higher truck share, 35 %", {"truck_share": 0.35}),
     "assertive": Family("assertive lane changers: eager to overtake, slow to return right, short headways",
                         {"car_lc_speed_gain": 1.5, "lc_keep_right": 0.3, "car_tau_range_s": (0.5, 1.0)}),

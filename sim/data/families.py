@@ -24,8 +24,10 @@ class Family:
 
 FAMILIES: dict[str, Family] = {
     "free": Family("free flow, 3 lanes, 12 veh/km/lane, 15 % trucks: the shipped sample's settings"),
-    # Asked, not delivered: in free flow the generator caps at about 9.5 veh/km/lane (README, Traffic families).
-    "dense": Family("dense traffic, 26 veh/km/lane asked (about 9.5 delivered)", {"density_veh_per_km_lane": 26.0}),
+    # Vehicles enter at the lane's mean speed: at their maximum speed SUMO could not insert more than
+    # about 9.5 veh/km/lane (ScenarioConfig.depart_speed; README, Traffic families).
+    "dense": Family("dense traffic, 26 veh/km/lane asked, vehicles entering at the lane's mean speed",
+                    {"density_veh_per_km_lane": 26.0, "depart_speed": "avg"}),
     "trucks": Family("a higher truck share, 35 %", {"truck_share": 0.35}),
     "assertive": Family("assertive lane changers: eager to overtake, slow to return right, short headways",
                         {"car_lc_speed_gain": 1.5, "lc_keep_right": 0.3, "car_tau_range_s": (0.5, 1.0)}),

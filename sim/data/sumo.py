@@ -92,6 +92,10 @@ class ScenarioConfig:
     # recorded section as stop-and-go waves (the congested family).  None = no bottleneck.
     bottleneck_lanes: int | None = None
     bottleneck_m: float = 500.0
+    # SUMO departSpeed of the flows: "max" (the shipped sample's) inserts each vehicle at its
+    # maximum speed, which needs a long gap at the road's start and caps free-flow traffic at about
+    # 9.5 veh/km/lane whatever density is asked; "avg" (the lane's mean speed) lets denser traffic in.
+    depart_speed: str = "max"
 
     def __post_init__(self) -> None:
         checks = {
@@ -111,6 +115,7 @@ class ScenarioConfig:
             "n_truck_types": self.n_truck_types >= 1,
             "bottleneck_lanes": self.bottleneck_lanes is None or 1 <= self.bottleneck_lanes < self.n_lanes,
             "bottleneck_m": self.bottleneck_m >= 50.0,
+            "depart_speed": self.depart_speed in ("max", "avg", "desired"),
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
@@ -302,11 +307,11 @@ def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
                 ET.SubElement(routes, "flow", id=f"{direction}_car{lane}", route=f"r_{direction}", type="cars",
                               begin="0", end=f"{end_s:.2f}",
                               probability=f"{total * (1.0 - cfg.truck_share) / cfg.n_lanes:.6f}",
-                              departLane=str(lane), departSpeed="max", departPos="base")
+                              departLane=str(lane), departSpeed=cfg.depart_speed, departPos="base")
         if cfg.truck_share > 0.0:
             ET.SubElement(routes, "flow", id=f"{direction}_truck", route=f"r_{direction}", type="trucks",
                           begin="0", end=f"{end_s:.2f}", probability=f"{min(total * cfg.truck_share, 1.0):.6f}",
-                          departLane="0", departSpeed="max", departPos="base")
+                          departLane="0", departSpeed=cfg.depart_speed, departPos="base")
     rou = folder / "traffic.rou.xml"
     ET.ElementTree(routes).write(rou)
     return Scenario(net, rou, tuple(types), end_s)

@@ -30,3 +30,21 @@ def test_a_family_sample_has_its_road_and_ego_candidates(name: str) -> None:
     assert {cw.n_lanes for cw in rec.carriageways.values()} == {cfg.n_lanes}
     assert rec.carriageways[2].x_extent_m == pytest.approx(cfg.length_m, abs=1.0)
     assert len(candidate_egos(rec, EpisodeConfig(min_road_ahead_m=200.0))) >= 10
+
+
+def _density_veh_per_km_lane(name: str) -> float:
+    (files,) = find_recordings(SAMPLES / name)
+    rec = read_recording(files)
+    lane_km = sum(cw.n_lanes for cw in rec.carriageways.values()) * rec.carriageways[2].x_extent_m / 1000.0
+    return float(rec.tracks.groupby("frame").size().mean()) / lane_km
+
+
+def test_dense_is_denser_than_free() -> None:
+    # With vehicles entering at their maximum speed SUMO delivered ~9.5 veh/km/lane for both;
+    # dense enters them at the lane's mean speed (ScenarioConfig.depart_speed).
+    assert _density_veh_per_km_lane("dense") > 1.5 * _density_veh_per_km_lane("free")
+
+
+def test_a_departure_speed_sumo_does_not_know_is_refused() -> None:
+    with pytest.raises(ValueError, match="depart_speed"):
+        ScenarioConfig(depart_speed="fast")

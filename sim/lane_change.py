@@ -19,6 +19,7 @@ Meta-action semantics (also mid-lane-change):
 
 from __future__ import annotations
 
+import bisect
 import copy
 from dataclasses import dataclass
 
@@ -45,6 +46,7 @@ class LaneChange:
 
     def __init__(self, road: Road, y_m: float, gains: PIDGains, abort_gains: PIDGains, done_m: float) -> None:
         self.road = road
+        self._markings, self._centres = road.markings_y_m, road.centres_y_m
         self.lane = road.nearest_lane(y_m)  # lane of the ego's centre
         self.target_lane = self.lane
         self.origin_lane = self.lane  # where the current change started (= target when none)
@@ -89,18 +91,23 @@ class LaneChange:
         self.pid.integral_ms = 0.0  # the old lane's integral means nothing for the new one
         return Command(started=True)
 
+    # lateral() and observe() run every tick (25 Hz per episode): plain attribute and tuple
+    # lookups, no property calls (they showed up as ~8 % of an episode's time in bench/sim.py).
+
     def lateral(self, y_m: float, vy_mps: float, dt_s: float) -> float:
         """Lateral acceleration command [m/s²] towards the target lane's centre."""
-        return self.pid.update(self.road.centre_y_m(self.target_lane) - y_m, -vy_mps, dt_s)
+        return self.pid.update(self._centres[self.target_lane] - y_m, -vy_mps, dt_s)
 
     def observe(self, y_m: float) -> None:
         """Update the lanes after a dynamics step that left the ego's centre at ``y_m`` [m]."""
-        lane = self.road.lane_of(y_m)
-        if lane >= 0 and lane != self.lane:
+        m = self._markings
+        lane = bisect.bisect_right(m, y_m) - 1  # Road.lane_of, inlined
+        if 0 <= lane < len(m) - 1 and lane != self.lane:
             self.lane_changes += 1
             self.lane = lane
-        near_target = abs(y_m - self.road.centre_y_m(self.target_lane)) < self.done_m
-        if self.in_progress and near_target:
-            self.origin_lane = self.target_lane
-        elif self.pid.gains is not self.gains and near_target:
+        target = self.target_lane
+        near_target = abs(y_m - self._centres[target]) < self.done_m
+        if target != self.origin_lane and near_target:
+            self.origin_lane = target
+        elif near_target and self.pid.gains is not self.gains:
             self.pid.gains = self.gains  # an abort is over

@@ -91,8 +91,8 @@ class LaneChange:
         self.pid.integral_ms = 0.0  # the old lane's integral means nothing for the new one
         return Command(started=True)
 
-    # lateral() and observe() run every tick (25 Hz per episode): plain attribute and tuple
-    # lookups, no property calls (they showed up as ~8 % of an episode's time in bench/sim.py).
+    # lateral() and observe() run every tick (25 Hz per episode, the simulator's hot path): plain
+    # attribute and tuple lookups, no property calls.
 
     def lateral(self, y_m: float, vy_mps: float, dt_s: float) -> float:
         """Lateral acceleration command [m/s²] towards the target lane's centre."""

@@ -93,8 +93,9 @@ class ScenarioConfig:
     bottleneck_lanes: int | None = None
     bottleneck_m: float = 500.0
     # SUMO departSpeed of the flows: "max" (the shipped sample's) inserts each vehicle at its
-    # maximum speed, which needs a long gap at the road's start and caps free-flow traffic at about
-    # 9.5 veh/km/lane whatever density is asked; "avg" (the lane's mean speed) lets denser traffic in.
+    # maximum speed; with it free-flow traffic was measured at about 9.5 veh/km/lane whatever
+    # density was asked (README, Traffic families); "avg" (the lane's mean speed) let the dense
+    # family reach 23.9.
     depart_speed: str = "max"
 
     def __post_init__(self) -> None:

@@ -35,26 +35,10 @@ if [ "$RESULTS" = docs/results ]; then
 import json
 from pathlib import Path
 from sim.data.families import FAMILIES
-from sim.data.highd import find_recordings, read_recording
+from sim.data.highd import find_recordings
 from sim.data.sample import pooled_statistics
-
-def density(files):
-    """Measured density [veh/km/lane]: vehicles per frame over both directions' lane-km."""
-    out = []
-    for f in files:
-        r = read_recording(f)
-        lane_km = sum(cw.n_lanes for cw in r.carriageways.values()) * r.carriageways[2].x_extent_m / 1000
-        out.append(r.tracks.groupby("frame").size().mean() / lane_km)
-    return sum(out) / len(out)
-
-stats = {}
-for f in FAMILIES:
-    folder = Path("out/families") / f
-    if folder.is_dir():
-        files = find_recordings(folder)
-        st = pooled_statistics(files)
-        st["density_veh_per_km_lane"] = density(files)
-        stats[f] = {k: round(v, 3) for k, v in st.items()}
+stats = {f: {k: round(v, 3) for k, v in pooled_statistics(find_recordings(Path("out/families") / f)).items()}
+         for f in FAMILIES if (Path("out/families") / f).is_dir()}
 Path("docs/results/family_stats.json").write_text(json.dumps(stats, indent=1) + "\n")
 print("[families] statistics -> docs/results/family_stats.json")
 PY

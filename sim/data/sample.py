@@ -53,9 +53,12 @@ def pooled_statistics(files: list[RecordingFiles]) -> dict[str, float]:
 
     if not files:
         raise ValueError("no recordings given")
-    tracks, metas, rate, length = [], [], None, None
+    tracks, metas, rate, length, densities = [], [], None, None, []
     for f in files:
         rec = read_recording(f)
+        # Density [veh/km/lane]: vehicles per frame over both directions' lane-km.
+        lane_km = sum(cw.n_lanes for cw in rec.carriageways.values()) * rec.carriageways[2].x_extent_m / 1000.0
+        densities.append(float(rec.tracks.groupby("frame").size().mean()) / lane_km)
         if rate is not None and rec.frame_rate_hz != rate:
             raise ValueError(f"recording {rec.recording_id} has frame rate {rec.frame_rate_hz}, others {rate}")
         rate = rec.frame_rate_hz
@@ -72,6 +75,7 @@ def pooled_statistics(files: list[RecordingFiles]) -> dict[str, float]:
     stats = recording_statistics(pd.concat(tracks, ignore_index=True), pd.concat(metas, ignore_index=True),
                                  float(rate), float(length))
     stats["recordings"] = float(len(files))
+    stats["density_veh_per_km_lane"] = sum(densities) / len(densities)  # mean over the recordings
     return stats
 
 

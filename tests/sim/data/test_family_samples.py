@@ -9,6 +9,7 @@ import pytest
 
 from sim.data.families import FAMILIES
 from sim.data.highd import find_recordings, read_recording
+from sim.data.sample import pooled_statistics
 from sim.data.sumo import ScenarioConfig
 from sim.episode import EpisodeConfig
 from sim.sampling import candidate_egos
@@ -33,10 +34,7 @@ def test_a_family_sample_has_its_road_and_ego_candidates(name: str) -> None:
 
 
 def _density_veh_per_km_lane(name: str) -> float:
-    (files,) = find_recordings(SAMPLES / name)
-    rec = read_recording(files)
-    lane_km = sum(cw.n_lanes for cw in rec.carriageways.values()) * rec.carriageways[2].x_extent_m / 1000.0
-    return float(rec.tracks.groupby("frame").size().mean()) / lane_km
+    return pooled_statistics(find_recordings(SAMPLES / name))["density_veh_per_km_lane"]
 
 
 def test_dense_is_denser_than_free() -> None:

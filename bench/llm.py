@@ -42,7 +42,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -53,10 +53,9 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from client.models import ACTION_ORDER, Action, Observation, PlanSource  # noqa: E402
-from service.llm import LLMConfig, LLMError, LLMReply, LLMTask, create_backend  # noqa: E402
+from service.llm import LLMConfig, LLMError, LLMReply, LLMTask, create_backend, resolve_prompt  # noqa: E402
 from service.llm.base import ChatMessage, LLMBackend  # noqa: E402
 from service.llm.local import default_model_path  # noqa: E402
-from service.llm.prompt_styles import plan_spec, safety_spec  # noqa: E402
 from service.planner import PlannerConfig, plan_trajectory  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
 from service.planner.validation import validate_waypoints  # noqa: E402
@@ -112,8 +111,7 @@ class RecordingBackend:
 
     def __init__(self, inner: LLMBackend) -> None:
         self.inner = inner
-        self.name, self.model, self.relative_positions = inner.name, inner.model, inner.relative_positions
-        self.prompt_style, self.adapter = inner.prompt_style, getattr(inner, "adapter", None)
+        self.name, self.model, self.adapter = inner.name, inner.model, getattr(inner, "adapter", None)
         self.replies: list[LLMReply | None] = []
 
     def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None,
@@ -227,8 +225,8 @@ def run_backend(label: str, backend: LLMBackend | None, queries: list[Query], cf
         if reply is not None and reply.text:
             try:
                 fb = fallback_plan(q.obs, q.action, q.neighbours, cfg)
-                xs, ys, _ = plan_spec(backend.prompt_style).waypoints(
-                    reply.text, q.obs, list(zip(fb.xs_m, fb.ys_m)), backend.relative_positions)
+                xs, ys, _ = cfg.prompt.plan.waypoints(
+                    reply.text, q.obs, list(zip(fb.xs_m, fb.ys_m)), cfg.prompt.relative_positions)
                 if np.all(np.isfinite([*xs, *ys])):
                     raw = np.stack([xs, ys], axis=-1)
                     res.raw_valid.append(not validate_waypoints(q.obs, q.action, xs, ys, cfg))
@@ -253,9 +251,8 @@ def run_backend(label: str, backend: LLMBackend | None, queries: list[Query], cf
 
 def prefix_cache_savings(backend, queries: list[Query], repeats: int, cfg: PlannerConfig) -> str:
     """Cold (context reset: whole prompt evaluated) vs warm (system message reused) generate() times,
-    with the backend's own prompt style and answer format."""
-    spec = plan_spec(backend.prompt_style)
-    sspec = safety_spec(backend.prompt_style)
+    with the prompt style and answer format of ``cfg.prompt``."""
+    spec, sspec = cfg.prompt.plan, cfg.prompt.safety
 
     def call(task: LLMTask, q: Query) -> None:
         if task is LLMTask.SAFETY:
@@ -265,7 +262,7 @@ def prefix_cache_savings(backend, queries: list[Query], repeats: int, cfg: Plann
             return
         fb = fallback_plan(q.obs, q.action, q.neighbours, cfg)
         backend.generate(task, spec.messages(q.obs, q.action, q.neighbours, cfg.plan_step_s,
-                                             backend.relative_positions, reference=list(zip(fb.xs_m, fb.ys_m))),
+                                             cfg.prompt.relative_positions, reference=list(zip(fb.xs_m, fb.ys_m))),
                          timeout_s=600, answer=spec.answer_for(q.action, cfg.min_lane_change_dy_m))
 
     lines = []
@@ -383,28 +380,29 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for name in backends:
             if name == "none":
-                b = create_backend(LLMConfig(backend="none"))
+                llm_cfg = LLMConfig(backend="none")
             elif name == "base":
-                b = create_backend(LLMConfig(backend="local", n_threads=args.threads, timeout_s=args.timeout_s,
-                                             use_adapter=False))
+                llm_cfg = LLMConfig(backend="local", n_threads=args.threads, timeout_s=args.timeout_s,
+                                    use_adapter=False)
             elif name == "guided":
-                from service.llm.tuned import TunedLocalBackend
-                b = TunedLocalBackend(LLMConfig(n_threads=args.threads, timeout_s=args.timeout_s, lora_merge="off"),
-                                      lora_path=GUIDED_ADAPTER)
+                llm_cfg = LLMConfig(n_threads=args.threads, timeout_s=args.timeout_s, lora_merge="off",
+                                    lora_path=GUIDED_ADAPTER)
             elif name == "tuned":
-                b = create_backend(LLMConfig(backend="local", n_threads=args.threads, timeout_s=args.timeout_s))
+                llm_cfg = LLMConfig(backend="local", n_threads=args.threads, timeout_s=args.timeout_s)
             else:  # the OpenAI-compatible backend against llama.cpp's server, tuned or base weights
                 from service.llm.merge import merged_model
                 from service.llm.tuned import default_adapter_path
                 tuned = name == "openai"
                 model = merged_model(default_model_path(), default_adapter_path()) if tuned else default_model_path()
                 server, url, _ = start_llama_server(args.threads, model)
-                b = create_backend(LLMConfig(backend="openai", openai_base_url=url, openai_model="smollm2",
-                                             timeout_s=args.timeout_s, prompt_style="fast" if tuned else None))
+                llm_cfg = LLMConfig(backend="openai", openai_base_url=url, openai_model="smollm2",
+                                    timeout_s=args.timeout_s, prompt_style="fast" if tuned else None)
+            b = create_backend(llm_cfg)
+            backend_cfg = replace(cfg, prompt=resolve_prompt(llm_cfg))
             label = BACKENDS[name]
-            results.append(run_backend(label, b, queries, cfg))
+            results.append(run_backend(label, b, queries, backend_cfg))
             if name in ("base", "tuned") and args.cache_repeats > 0:
-                cache_text += f"  {label}\n" + prefix_cache_savings(b, queries, args.cache_repeats, cfg) + "\n"
+                cache_text += f"  {label}\n" + prefix_cache_savings(b, queries, args.cache_repeats, backend_cfg) + "\n"
             if b is not None:
                 b.close()
             if server is not None:

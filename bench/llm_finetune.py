@@ -46,9 +46,10 @@ import numpy as np  # noqa: E402
 from _common import cpu_name, load_average  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
 from client.models import ACTION_ORDER, Action, Observation  # noqa: E402
-from service.llm.base import LLMError, LLMTask  # noqa: E402
+from service.llm import PromptSpec, resolve_prompt  # noqa: E402
+from service.llm.base import LLMBackend, LLMError, LLMTask  # noqa: E402
 from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig  # noqa: E402
-from service.llm.prompt_styles import plan_spec, safety_spec  # noqa: E402
+from service.llm.prompt_styles import safety_spec  # noqa: E402
 from service.planner.config import PlannerConfig  # noqa: E402
 from service.planner.fallback import fallback_plan  # noqa: E402
 from service.planner.validation import validate_waypoints  # noqa: E402
@@ -126,14 +127,12 @@ def cases_from(recordings, kb, n_per_maneuver: int, maneuvers, seed: int) -> lis
     return out
 
 
-def run_plan(cases: list[Case], backend, style: str, cfg: PlannerConfig, timeout_s: float,
+def run_plan(cases: list[Case], backend, prompt: PromptSpec, cfg: PlannerConfig, timeout_s: float,
              grammar: bool = False, bounded: bool = True) -> PlanStats:
     """``grammar``: decode the style's answer format with llama.cpp's grammar, not jump-forward;
     ``bounded=False``: without the lane change's bound on the last lateral position."""
-    spec = plan_spec(style)
-
+    spec, relative = prompt.plan, prompt.relative_positions
     st = PlanStats()
-    relative = bool(backend.relative_positions)
     for c in cases:
         st.n += 1
         fb = fallback_plan(c.obs, c.action, c.neighbours, cfg)
@@ -237,16 +236,19 @@ def parse_configs(text: str, default_threads: int) -> list[Config]:
     return out
 
 
-def _backend(cfg: Config, base_model: Path | None, adapter: Path):
+def _backend(cfg: Config, base_model: Path | None, adapter: Path) -> tuple[LLMBackend, PromptSpec]:
+    """The configuration's backend and its prompts: the configuration's style in the frame the
+    adapter was trained in."""
     from service.llm.local import LocalBackend
     from service.llm.tuned import TunedLocalBackend
 
-    llm_cfg = LLMConfig(n_threads=cfg.threads, model_path=base_model, use_adapter=cfg.model != "base",
+    tuned = cfg.model != "base"
+    llm_cfg = LLMConfig(n_threads=cfg.threads, model_path=base_model, use_adapter=tuned,
+                        lora_path=(GUIDED_ADAPTER if cfg.model == "guided-adapter" else adapter) if tuned else None,
+                        prompt_style=cfg.style,
                         lora_merge="off" if cfg.runtime or cfg.model == "guided-adapter" else "q8_0")
-    if cfg.model == "base":
-        return LocalBackend(llm_cfg)
-    path = GUIDED_ADAPTER if cfg.model == "guided-adapter" else adapter
-    return TunedLocalBackend(llm_cfg, lora_path=path)
+    backend = TunedLocalBackend(llm_cfg, lora_path=llm_cfg.lora_path) if tuned else LocalBackend(llm_cfg)
+    return backend, resolve_prompt(llm_cfg)
 
 
 def _tokens(values: list[int]) -> str:
@@ -327,10 +329,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'constant velocity':44s} validity   n/a   {_summary(cv)}")
         print(f"{'deterministic (none)':44s} validity {det_valid / len(cases):5.0%}   {_summary(det)}")
         for conf in configs:
-            backend = _backend(conf, args.model, adapter)
+            backend, prompt = _backend(conf, args.model, adapter)
             try:
-                grammar = conf.grammar and plan_spec(conf.style).answer_format.template is not None
-                st = run_plan(cases, backend, conf.style, cfg, args.timeout_s, grammar=grammar,
+                grammar = conf.grammar and prompt.plan.answer_format.template is not None
+                st = run_plan(cases, backend, prompt, cfg, args.timeout_s, grammar=grammar,
                               bounded=not conf.unbounded)
             finally:
                 backend.close()
@@ -353,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
             if key in done or conf.runtime or conf.grammar or conf.unbounded:
                 continue
             done.add(key)
-            backend = _backend(conf, args.model, adapter)
+            backend, _ = _backend(conf, args.model, adapter)
             try:
                 r = run_safety(safety_cases, backend, conf.style, cfg, args.timeout_s)
             finally:

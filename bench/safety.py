@@ -33,7 +33,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -44,7 +44,7 @@ from _common import cpu_name, load_average  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from client.models import Action  # noqa: E402
-from service.llm import LLMConfig, create_backend  # noqa: E402
+from service.llm import LLMConfig, create_backend, resolve_prompt  # noqa: E402
 from service.llm.base import LLMBackend  # noqa: E402
 from service.planner import PlannerConfig  # noqa: E402
 from service.safety import gap_acceptance, safety_check  # noqa: E402
@@ -117,7 +117,7 @@ def rule_allowed(rows: list[dict], cfg: PlannerConfig) -> list[bool]:
 def llm_allowed(backend: LLMBackend, rows: list[dict], cfg: PlannerConfig, desc: str
                 ) -> tuple[list[bool], list[float], int]:
     """Whether the LLM (without the gap rule's veto) lets each lane change run; latencies [ms]."""
-    no_rule = PlannerConfig(**{**cfg.__dict__, "safety_gap_rule": False})
+    no_rule = replace(cfg, safety_gap_rule=False)
     allowed, latency, failures = [], [], 0
     for r in tqdm(rows, desc=desc, unit="win", leave=False):
         t0 = time.perf_counter()
@@ -168,20 +168,21 @@ def main() -> int:
     table = [score("always agree (RL+IDM)", truth, [True] * len(picked)),
              score("always keep lane", truth, [False] * len(picked)),
              score("gap rule", truth, gap)]
-    makers = {
+    llm_configs = {
         "base": ("base model, paper prompt (blind choice)",
-                 lambda: create_backend(LLMConfig(backend="local", n_threads=args.threads, use_adapter=False,
-                                                  timeout_s=30.0))),
+                 LLMConfig(backend="local", n_threads=args.threads, use_adapter=False, timeout_s=30.0)),
+        # The planner adapter answering both tasks, with its own (fast) style: the safety layer before the judge.
         "previous": ("planner adapter, fast (blind choice)",
-                     lambda: _planner_only(args.threads)),
+                     LLMConfig(n_threads=args.threads, timeout_s=30.0, use_judge_adapter=False)),
         "judge": ("judge (shipped judge adapter, fast-judge)",
-                  lambda: create_backend(LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0))),
+                  LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0)),
     }
     for key in args.llms:
-        label, make = makers[key]
-        backend = make()
+        label, llm_cfg = llm_configs[key]
+        backend = create_backend(llm_cfg)
+        assert backend is not None  # noqa: S101 (every configuration above names a model)
         try:
-            allowed, lat, fails = llm_allowed(backend, picked, cfg, key)
+            allowed, lat, fails = llm_allowed(backend, picked, replace(cfg, prompt=resolve_prompt(llm_cfg)), key)
         finally:
             backend.close()
         table.append(score(label, truth, allowed, lat, fails))
@@ -215,13 +216,6 @@ def main() -> int:
                                                   "latency_p50_ms": float(np.percentile(s.latency_ms, 50))
                                                   if s.latency_ms else None} for s in table]}, indent=1))
     return 0
-
-
-def _planner_only(threads: int) -> LLMBackend:
-    """The planner adapter answering both tasks, with its own (fast) style: the safety layer before the judge."""
-    from service.llm.tuned import TunedLocalBackend
-
-    return TunedLocalBackend(LLMConfig(n_threads=threads, timeout_s=30.0), judge_path=None)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ from safety import sample  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from client.models import Action  # noqa: E402
-from service.llm import LLMConfig, create_backend, jump_forward  # noqa: E402
+from service.llm import LLMConfig, create_backend, jump_forward, resolve_prompt  # noqa: E402
 from service.planner import PlannerConfig  # noqa: E402
 from service.safety import gap_acceptance, safety_check  # noqa: E402
 from sim.data.highd import read_folder  # noqa: E402
@@ -54,9 +54,10 @@ def margins(rows: list[dict], threads: int) -> tuple[np.ndarray, np.ndarray, np.
         return choose(self, logits, allowed)
 
     jump_forward.TemplateDecoder._choose = keep  # type: ignore[method-assign]
-    backend = create_backend(LLMConfig(backend="local", n_threads=threads, timeout_s=30.0))
+    llm_cfg = LLMConfig(backend="local", n_threads=threads, timeout_s=30.0)
+    backend = create_backend(llm_cfg)
     cfg = PlannerConfig()
-    no_rule = PlannerConfig(safety_gap_rule=False)
+    no_rule = PlannerConfig(safety_gap_rule=False, prompt=resolve_prompt(llm_cfg))
     m, unsafe, gap = [], [], []
     try:
         for r in tqdm(rows, unit="win", leave=False):

@@ -19,7 +19,7 @@ from importlib import metadata
 from fastapi import APIRouter, Depends, FastAPI
 from fastapi.routing import APIRoute
 
-from service.cache import CacheConfig, RetrievalCache
+from service.cache import RetrievalCache
 from service.deps import Services, WorkerPool
 from service.errors import install_error_handlers
 from service.metrics import Metrics, MetricsMiddleware
@@ -84,7 +84,7 @@ def set_thread_counts(settings: Settings) -> None:
 
 def build_services(settings: Settings, metrics: Metrics) -> Services:
     """Load every part once (the lifespan calls this); ValueError / FileNotFoundError name what to fix."""
-    from service.llm import LLMConfig, create_backend
+    from service.llm import create_backend, resolve_prompt
     from service.planner import PlannerConfig, plan_trajectory
     from service.policy import DEFAULT_CHECKPOINT, load_policy
     from service.retrieval.kb import KnowledgeBase
@@ -98,21 +98,11 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
         raise ValueError(
             f"HIGHWAYLLM_PLAN_STEP_S={settings.plan_step_s} disagrees with the knowledge base at {settings.kb_dir}, "
             f"built with plan step {kb.plan_step_s} s: unset it or rebuild the KB with that step")
-    planner_config = PlannerConfig(plan_step_s=kb.plan_step_s, safety_gap_rule=settings.safety_gap_rule)
-    backend = create_backend(LLMConfig(
-        backend=settings.llm_backend, model_path=settings.llm_model_path, n_threads=settings.llm_threads,
-        n_ctx=settings.llm_ctx, seed=settings.llm_seed, openai_base_url=settings.openai_base_url,
-        openai_model=settings.openai_model,
-        openai_api_key=settings.openai_api_key.get_secret_value() if settings.openai_api_key else None,
-        timeout_s=settings.llm_timeout_s, relative_positions=settings.llm_relative_positions,
-        use_adapter=settings.llm_adapter and settings.llm_backend == "local", lora_path=settings.llm_lora_path,
-        use_judge_adapter=settings.llm_judge_adapter, judge_lora_path=settings.llm_judge_lora_path,
-        lora_merge=settings.llm_lora_merge, model_cache_dir=settings.model_cache,
-        prompt_style=settings.llm_prompt_style))
-    cache = RetrievalCache(CacheConfig(
-        url=settings.redis_url, enabled=settings.cache_enabled, ttl_s=settings.cache_ttl_s,
-        quantum=settings.cache_quantum, prefix=settings.cache_prefix, timeout_s=settings.redis_timeout_s,
-        retry_s=settings.redis_retry_s))
+    llm_config = settings.llm_config()
+    planner_config = PlannerConfig(plan_step_s=kb.plan_step_s, safety_gap_rule=settings.safety_gap_rule,
+                                   prompt=resolve_prompt(llm_config))
+    backend = create_backend(llm_config)
+    cache = RetrievalCache(settings.cache_config())
     if cache.enabled:
         up = cache.ping()
         metrics.redis_up.set(1 if up else 0)

@@ -1,7 +1,7 @@
 """The LLM safety layer (the paper's RL + IDM + LLM_safety) with deterministic gap acceptance.
 
 The LLM answers for the RL's proposed lane change, in the way its prompt style says
-(``service.llm.prompt_styles.safety_spec``): the shipped judge (``fast-judge``) sees the
+(``PlannerConfig.prompt``, ``service.llm.prompt_styles``): the shipped judge (``fast-judge``) sees the
 proposal and answers safe or the hazard that makes it unsafe; the paper's style has the LLM
 choose an action from the state alone, without seeing the proposal.  The proposal runs only
 when the LLM agrees, otherwise the ego keeps its lane.  On top, a deterministic
@@ -33,7 +33,6 @@ from typing import NotRequired, TypedDict, Unpack
 
 from client.models import Action, LLMUsage, Observation, PlanSource
 from service.llm.base import LLMBackend, LLMError, LLMTask
-from service.llm.prompt_styles import safety_spec
 from service.planner import usage_of
 from service.planner.config import PlannerConfig
 from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
@@ -144,7 +143,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
                            f"{gap.reason}; executing {executed.value}.")
 
     t0 = time.perf_counter()
-    spec = safety_spec(backend.prompt_style)
+    spec = cfg.prompt.safety
     messages = spec.messages(obs, proposed)
     timings["prompt"] = _ms(t0)
     t0 = time.perf_counter()
@@ -156,7 +155,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
         check = exc.check if isinstance(exc, LLMError) else "llm_error"
         if not isinstance(exc, LLMError):
             log.exception("safety: LLM backend %s raised", backend.name)
-        usage = usage_of(backend, exc.reply if isinstance(exc, LLMError) else None)
+        usage = usage_of(backend, exc.reply if isinstance(exc, LLMError) else None, spec.style)
         return done(llm_action=None, executed_action=Action.LK, agreed=False, gap_acceptance_ok=gap.ok,
                     fast_path=False, source=PlanSource.FALLBACK, llm=usage, failed_checks=(check,),
                     reason=f"LLM safety layer failed ({check}); keeping the lane. Gap acceptance: {gap.reason}.")
@@ -173,5 +172,5 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
     else:
         verdict = f"LLM and RL agree on {proposed.value} and the gaps are acceptable."
     return done(llm_action=llm_action, executed_action=executed, agreed=agreed, gap_acceptance_ok=gap.ok,
-                fast_path=False, source=PlanSource.LLM, llm=usage_of(backend, reply),
+                fast_path=False, source=PlanSource.LLM, llm=usage_of(backend, reply, spec.style),
                 reason=f"{verdict} LLM reason: {llm_reason or '(none given)'}")

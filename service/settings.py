@@ -14,13 +14,16 @@ import logging
 import os
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 from urllib.parse import urlsplit
 
 from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from service.llm.config import MergeWeights, PromptStyle
+from service.llm.config import LLMConfig, MergeWeights, PromptStyle
+
+if TYPE_CHECKING:
+    from service.cache import CacheConfig
 
 log = logging.getLogger(__name__)
 
@@ -216,6 +219,19 @@ class Settings(BaseSettings):
                              "HIGHWAYLLM_LLM_ADAPTER and HIGHWAYLLM_LLM_JUDGE_ADAPTER true")
         return self
 
+    def llm_config(self) -> LLMConfig:
+        """The LLM layer's configuration: every ``LLM_SETTINGS`` field from its setting."""
+        values: dict[str, Any] = {f: getattr(self, name) for f, name in LLM_SETTINGS.items()}
+        values["openai_api_key"] = self.openai_api_key.get_secret_value() if self.openai_api_key else None
+        values["use_adapter"] = self.llm_adapter and self.llm_backend == "local"  # only local models have one
+        return LLMConfig(**values)
+
+    def cache_config(self) -> CacheConfig:
+        """The retrieval cache's configuration: every ``CACHE_SETTINGS`` field from its setting."""
+        from service.cache import CacheConfig  # service.cache imports this module (redact_url)
+
+        return CacheConfig(**{f: getattr(self, name) for f, name in CACHE_SETTINGS.items()})
+
     @property
     def llm_deadline_s(self) -> float:
         """How long a route waits for LLM work before the fallback answers [s]."""
@@ -235,6 +251,28 @@ class Settings(BaseSettings):
             raise FileNotFoundError(f"GGUF model not found at {self.llm_model_path} (HIGHWAYLLM_LLM_MODEL_PATH)")
         if self.llm_lora_path is not None and not self.llm_lora_path.is_file():
             raise FileNotFoundError(f"LoRA adapter not found at {self.llm_lora_path} (HIGHWAYLLM_LLM_LORA_PATH)")
+
+
+#: ``LLMConfig`` field -> the setting (``HIGHWAYLLM_<SETTING>``) it comes from: the one place where
+#: the service's environment becomes the LLM layer's configuration.  ``openai_api_key`` and
+#: ``use_adapter`` are derived (a secret; no adapter but for local models); ``LLM_DEFAULTS`` keep
+#: ``LLMConfig``'s values.  tests/service/test_settings.py checks that every field is one of the three.
+LLM_SETTINGS: dict[str, str] = {
+    "backend": "llm_backend", "model_path": "llm_model_path", "n_threads": "llm_threads", "n_ctx": "llm_ctx",
+    "seed": "llm_seed", "openai_base_url": "openai_base_url", "openai_model": "openai_model",
+    "timeout_s": "llm_timeout_s", "relative_positions": "llm_relative_positions", "lora_path": "llm_lora_path",
+    "use_judge_adapter": "llm_judge_adapter", "judge_lora_path": "llm_judge_lora_path",
+    "lora_merge": "llm_lora_merge", "model_cache_dir": "model_cache", "prompt_style": "llm_prompt_style",
+}
+LLM_DERIVED: tuple[str, ...] = ("openai_api_key", "use_adapter")
+#: Not settings: token budgets sized to the answer grammars, greedy decoding (reproducible answers),
+#: llama.cpp's extra buffers off (they crash on some VMs; ``LLMConfig``'s comments say why).
+LLM_DEFAULTS: tuple[str, ...] = ("max_tokens_plan", "max_tokens_safety", "temperature", "extra_buffers")
+#: ``CacheConfig`` field -> its setting (every field is one).
+CACHE_SETTINGS: dict[str, str] = {
+    "url": "redis_url", "enabled": "cache_enabled", "ttl_s": "cache_ttl_s", "quantum": "cache_quantum",
+    "prefix": "cache_prefix", "timeout_s": "redis_timeout_s", "retry_s": "redis_retry_s",
+}
 
 
 def redact_url(url: str) -> str:

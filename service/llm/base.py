@@ -71,12 +71,14 @@ class LLMReply:
 
 @runtime_checkable
 class LLMBackend(Protocol):
-    """An LLM (or, for ``none``, the absence of one) behind one interface."""
+    """An LLM behind one interface: transport only, messages and an answer format in, text out.
 
-    name: str  # "local" | "openai" | "none"
+    What the messages say (prompt style, position frame) is the caller's
+    (``service.llm.prompt_styles.PromptSpec``); "no LLM" is no backend (``None``).
+    """
+
+    name: str  # "local" | "openai"
     model: str  # model name for responses
-    relative_positions: bool  # prompts and answers use positions relative to the ego
-    prompt_style: str  # the prompts it is sent (service.llm.prompt_styles): paper, compact or guided
 
     def generate(self, task: LLMTask, messages: list[ChatMessage], timeout_s: float | None = None,
                  answer: AnswerFormat | None = None) -> LLMReply:

@@ -38,9 +38,9 @@ class LLMConfig:
     openai_model: str | None = None
     openai_api_key: str | None = None
     timeout_s: float = 2.5  # [s] per-request deadline
-    #: Positions in prompts and answers relative to the ego (x0, y0) = (0, 0);
-    #: None = the backend's default: True for local and openai (measured better for small models
-    #: in bench/llm.py); none ignores it.
+    #: Positions in prompts and answers relative to the ego (x0, y0) = (0, 0); None = the adapter
+    #: card's, else True (``service.llm.resolve_prompt``, which turns both prompt settings into the
+    #: planner's ``PromptSpec``).
     relative_positions: bool | None = None
     #: Upper bounds on generated tokens (they also bound the time a call can take); they
     #: cover the longest answer the grammars allow (a reason can cost a token per character).
@@ -67,7 +67,7 @@ class LLMConfig:
     #: Folder of merged models; None = ``service.llm.merge.cache_dir()`` (HIGHWAYLLM_MODEL_CACHE, ...).
     model_cache_dir: Path | None = None
     #: Prompt style of plan and safety prompts; None = the LoRA adapter's own (its JSON card
-    #: beside the GGUF names the style it was trained on), else ``paper``.
+    #: beside the GGUF names the style it was trained on), else ``paper`` (``resolve_prompt``).
     prompt_style: PromptStyle | None = None
 
     def __post_init__(self) -> None:

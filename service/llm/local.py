@@ -131,10 +131,6 @@ class LocalBackend:
         self.path = cfg.model_path if cfg.model_path is not None else default_model_path()
         check_gguf(self.path)
         paths = {task: (task_paths or {}).get(task, self.path) for task in LLMTask}
-        # Relative positions by default: small numbers are fewer tokens and easier for a small model
-        # (bench/llm.py, SmolLM2-135M: 8/8 relative answers valid vs 6/8 absolute ones).
-        self.relative_positions = True if cfg.relative_positions is None else cfg.relative_positions
-        self.prompt_style: str = cfg.prompt_style or "paper"
         self.adapter: str | None = None  # the fine-tuned subclass names its LoRA adapter
         self.weights = "as in the GGUF file"
         t0 = time.perf_counter()

@@ -50,11 +50,6 @@ class OpenAIBackend:
             raise ValueError("backend 'openai' needs openai_base_url and openai_model")
         self.cfg = cfg
         self.model = cfg.openai_model
-        # Relative by default, as for the local backend: measured with SmolLM2-135M behind
-        # llama.cpp's server, 3/8 relative answers passed validation vs 0/8 absolute ones
-        # (bench/llm.py); absolute (the paper's framing) stays one setting away.
-        self.relative_positions = True if cfg.relative_positions is None else cfg.relative_positions
-        self.prompt_style: str = cfg.prompt_style or "paper"
         headers = {"Authorization": f"Bearer {cfg.openai_api_key}"} if cfg.openai_api_key else {}
         self._client = httpx.Client(base_url=cfg.openai_base_url.rstrip("/") + "/", headers=headers,
                                     timeout=cfg.timeout_s, transport=transport)

@@ -47,7 +47,7 @@ from typing import Protocol
 from client.models import Action, Observation, Slot
 from service.llm import prompts as paper
 from service.llm.base import ChatMessage
-from service.llm.config import PROMPT_STYLE_NAMES
+from service.llm.config import PROMPT_STYLE_NAMES, PromptStyle
 from service.llm.prompts import to_absolute
 from service.llm.schema import (
     JUDGE,
@@ -392,6 +392,34 @@ def plan_spec(name: str) -> PlanSpec:
     """The plan side of a style (prompt, answer format, decoding); ValueError naming the valid styles."""
     plan_messages, _ = prompt_style(name)
     return PlanSpec(style=name, messages=plan_messages, answer_format=_PLAN_FORMATS.get(name, PLAN_POSITIONS))
+
+
+@dataclass(frozen=True)
+class PromptSpec:
+    """The prompts the planner and the safety check send: a style and a position frame.
+
+    Owned by them (``PlannerConfig.prompt``), not by a backend: a backend only carries
+    messages and an answer format.  The service resolves it once at start-up
+    (``service.llm.resolve_prompt``: the configuration, else the adapter card).
+    """
+
+    style: PromptStyle = "paper"
+    #: Positions in prompts and answers relative to the ego (x0, y0) = (0, 0); the ``fast`` styles'
+    #: decimetre format is relative whatever this says.
+    relative_positions: bool = True
+
+    def __post_init__(self) -> None:
+        prompt_style(self.style)  # ValueError naming the valid styles
+        if not isinstance(self.relative_positions, bool):
+            raise ValueError(f"PromptSpec.relative_positions must be a bool, got {self.relative_positions!r}")
+
+    @property
+    def plan(self) -> PlanSpec:
+        return plan_spec(self.style)
+
+    @property
+    def safety(self) -> SafetySpec:
+        return safety_spec(self.style)
 
 
 def prompt_style(name: str) -> tuple[PlanMessages, SafetyMessages]:

@@ -1,6 +1,6 @@
-"""The local backend with the fine-tuned LoRA adapter (the service's default model), and its prompt style.
+"""The local backend with the fine-tuned LoRA adapter (the service's default model), and its cards.
 
-``TunedLocalBackend(cfg, lora_path, prompt_style)`` is ``service.llm.local.LocalBackend``
+``TunedLocalBackend(cfg, lora_path)`` is ``service.llm.local.LocalBackend``
 (same model loading, decoding, deadline, locking) plus:
 
 * the GGUF LoRA adapter, by default merged into the base and requantised
@@ -8,14 +8,13 @@
   the package's Q4_1); with ``lora_merge="off"`` (or a ``lora_scale`` other than 1)
   attached to each llama.cpp context at run time instead (``llama_adapter_lora_init``
   + ``llama_set_adapters_lora``, exactly what ``llama_cpp.Llama(lora_path=...)`` does);
-* ``prompt_style``: the style of prompts it is sent (``service.llm.prompt_styles``):
-  the argument, else ``LLMConfig.prompt_style``, else the style the adapter was
-  trained on (its JSON card, ``read_adapter_card``), else ``paper``;
 * the safety task's own adapter, the judge (``default_judge_path()``, trained on rollout
-  labels), merged into its own copy of the base for the safety context; the backend's
-  style is then the judge card's (``fast-judge``: the planner's ``fast`` plan prompt and
-  the judge's safety prompt);
-* ``relative_positions`` from the card too, unless ``LLMConfig.relative_positions`` is set;
+  labels), merged into its own copy of the base for the safety context (``choose_adapters``);
+* the prompts the adapters were trained on, from their JSON cards (``read_adapter_card``):
+  ``Adapters.trained``, the planner's style, or with a judge the judge card's (``fast-judge``:
+  the planner's ``fast`` plan prompt and the judge's safety prompt), and the position frame.
+  The backend does not send them itself: ``service.llm.resolve_prompt`` turns them into the
+  planner's and the safety check's ``PromptSpec``;
 * ``model`` = base + adapter names, ``adapter`` (``planner+judge``) and ``weights`` (what
   /readyz reports).
 
@@ -29,12 +28,13 @@ import json
 import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 from service.llm.base import LLMTask
-from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
+from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig, PromptStyle
 from service.llm.local import LocalBackend, check_gguf, default_model_path
 from service.llm.merge import merged_model
+from service.llm.prompt_styles import PromptSpec
 from service.llm.prompt_styles import prompt_style as _prompt_style
 
 if TYPE_CHECKING:
@@ -111,38 +111,55 @@ def adapter_prompt_style(lora_path: Path) -> str:
     return read_adapter_card(lora_path).prompt_style
 
 
+@dataclass(frozen=True)
+class Adapters:
+    """The adapters a fine-tuned backend serves and the prompts they were trained on."""
+
+    planner: Path  # answers /plan (and /safety-check without a judge)
+    judge: Path | None  # the safety task's own adapter
+    trained: PromptSpec  # the cards' style and position frame
+
+
+def choose_adapters(cfg: LLMConfig, lora_path: Path | None = None,
+                    judge_path: Path | str | None = "default") -> Adapters:
+    """Which adapters serve (``TunedLocalBackend``'s docstring) and their prompt spec; ValueError
+    naming a missing file or a judge that plans unlike its planner."""
+    planner = Path(lora_path) if lora_path is not None else default_adapter_path()
+    if not planner.is_file():
+        raise ValueError(f"LoRA adapter {str(planner)!r}: no such file")
+    card = read_adapter_card(planner)
+    shipped = judge_path == "default" and cfg.judge_lora_path is None
+    if judge_path == "default":
+        judge_path = (cfg.judge_lora_path or default_judge_path()) if cfg.use_judge_adapter else None
+    judge = Path(judge_path) if judge_path is not None else None
+    if judge is not None and not judge.is_file():
+        raise ValueError(f"judge LoRA adapter {str(judge)!r}: no such file")
+    if shipped and judge is not None and not _plans_alike(card, judge):
+        # Another planner adapter (its own prompt style): the shipped judge does not fit it, so
+        # the planner answers both tasks, as it was trained to; an explicit judge is an error.
+        log.info("the shipped judge does not fit planner %s (style %s): not used", planner.name, card.prompt_style)
+        judge = None
+    style = card.prompt_style
+    if judge is not None:
+        style = _judge_style(card.prompt_style, read_adapter_card(judge).prompt_style)
+    return Adapters(planner=planner, judge=judge,
+                    trained=PromptSpec(style=cast(PromptStyle, style), relative_positions=card.relative))
+
+
 class TunedLocalBackend(LocalBackend):
-    """``LocalBackend`` + a LoRA adapter + the adapter's prompt style (module docstring).
+    """``LocalBackend`` + a LoRA adapter (module docstring).
 
     ``judge_path``: the safety task's own adapter (its context answers /safety-check);
     ``"default"`` = the shipped judge when ``cfg.use_judge_adapter`` (``cfg.judge_lora_path``
-    overrides it), None = the planner's adapter answers both tasks.  With a judge the
-    prompt style is the judge's card's, which must plan like the planner's.
+    overrides it), None = the planner's adapter answers both tasks.  A judge must plan like
+    the planner (its card's style shares the planner's plan prompt).  The prompts it is
+    sent are the caller's (``service.llm.resolve_prompt`` reads them off the same cards).
     """
 
-    def __init__(self, cfg: LLMConfig, lora_path: Path | None = None, prompt_style: str | None = None,
-                 lora_scale: float = 1.0, judge_path: Path | str | None = "default") -> None:
-        self.lora_path = Path(lora_path) if lora_path is not None else default_adapter_path()
-        if not self.lora_path.is_file():
-            raise ValueError(f"LoRA adapter {str(self.lora_path)!r}: no such file")
-        card = read_adapter_card(self.lora_path)
-        shipped = judge_path == "default" and cfg.judge_lora_path is None
-        if judge_path == "default":
-            judge_path = (cfg.judge_lora_path or default_judge_path()) if cfg.use_judge_adapter else None
-        self.judge_path = Path(judge_path) if judge_path is not None else None
-        if self.judge_path is not None and not self.judge_path.is_file():
-            raise ValueError(f"judge LoRA adapter {str(self.judge_path)!r}: no such file")
-        if shipped and self.judge_path is not None and not _plans_alike(card, self.judge_path):
-            # Another planner adapter (its own prompt style): the shipped judge does not fit it, so
-            # the planner answers both tasks, as it was trained to; an explicit judge is an error.
-            log.info("the shipped judge does not fit planner %s (style %s): not used", self.lora_path.name,
-                     card.prompt_style)
-            self.judge_path = None
-        trained_style = card.prompt_style
-        if self.judge_path is not None:
-            trained_style = _judge_style(card.prompt_style, read_adapter_card(self.judge_path).prompt_style)
-        style = prompt_style or cfg.prompt_style or trained_style
-        _prompt_style(style)  # ValueError naming the valid styles
+    def __init__(self, cfg: LLMConfig, lora_path: Path | None = None, lora_scale: float = 1.0,
+                 judge_path: Path | str | None = "default") -> None:
+        chosen = choose_adapters(cfg, lora_path, judge_path)
+        self.lora_path, self.judge_path = chosen.planner, chosen.judge
         base = Path(cfg.model_path) if cfg.model_path is not None else default_model_path()
         check_gguf(base)  # a clear error before merging
         adapters = {LLMTask.PLAN: self.lora_path, LLMTask.SAFETY: self.judge_path or self.lora_path}
@@ -160,10 +177,8 @@ class TunedLocalBackend(LocalBackend):
         names = list(dict.fromkeys(p.name.removesuffix(".gguf") for p in adapters.values()))
         self.adapter = "+".join(names)
         self.model = f"{base.name.removesuffix('.gguf')}+{self.adapter}"
-        self.prompt_style = style
-        if cfg.relative_positions is None:  # the frame the adapter was trained in
-            self.relative_positions = card.relative
-        log.info("LoRA adapter(s) %s: %s, prompt style %s", self.adapter, self.weights, style)
+        log.info("LoRA adapter(s) %s: %s (trained on prompt style %s)", self.adapter, self.weights,
+                 chosen.trained.style)
 
 
 def _plans_alike(planner: AdapterCard, judge_path: Path) -> bool:

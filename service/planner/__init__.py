@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 
 from client.models import Action, LLMUsage, Observation, PlanSource, Validation, Waypoint
 from service.llm.base import LLMBackend, LLMError, LLMReply, LLMTask
-from service.llm.prompt_styles import plan_spec
 from service.planner.config import PlannerConfig
 from service.planner.fallback import FallbackPlan, fallback_plan
 from service.planner.validation import CHECKS, validate_waypoints
@@ -45,16 +44,16 @@ def _waypoints(xs: Sequence[float], ys: Sequence[float], dt: float) -> tuple[Way
     return tuple(Waypoint(t_s=k * dt, x_m=float(x), y_m=float(y)) for k, (x, y) in enumerate(zip(xs, ys), 1))
 
 
-def usage_of(backend: LLMBackend, reply: LLMReply | None) -> LLMUsage:
+def usage_of(backend: LLMBackend, reply: LLMReply | None, prompt_style: str) -> LLMUsage:
     """Model, adapter, prompt style and token counts of a reply (zero tokens when none arrived).
 
     ``adapter`` is an optional backend attribute (the fine-tuned local backend has one).
     """
     adapter: str | None = getattr(backend, "adapter", None)
     if reply is None:
-        return LLMUsage(model=backend.model, adapter=adapter, prompt_style=backend.prompt_style)
+        return LLMUsage(model=backend.model, adapter=adapter, prompt_style=prompt_style)
     return LLMUsage(model=reply.model or backend.model, prompt_tokens=reply.prompt_tokens,
-                    completion_tokens=reply.completion_tokens, adapter=adapter, prompt_style=backend.prompt_style)
+                    completion_tokens=reply.completion_tokens, adapter=adapter, prompt_style=prompt_style)
 
 
 def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neighbour],
@@ -81,9 +80,9 @@ def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neigh
     if backend is None:  # no LLM: the deterministic plan is the answer
         return fallback(PlanSource.RETRIEVAL, [], None)
 
-    relative = bool(backend.relative_positions)
+    relative, style = cfg.prompt.relative_positions, cfg.prompt.style
     t0 = time.perf_counter()
-    spec = plan_spec(backend.prompt_style)
+    spec = cfg.prompt.plan
     reference = list(zip(plan.xs_m, plan.ys_m))
     messages = spec.messages(obs, action, neighbours, dt, relative, reference=reference)
     timings["prompt"] = _ms(t0)
@@ -95,13 +94,13 @@ def plan_trajectory(obs: Observation, action: Action, neighbours: Sequence[Neigh
     except LLMError as exc:
         timings["llm"] = _ms(t0)
         log.info("plan: LLM failed (%s): %s", exc.check, exc)
-        return fallback(PlanSource.FALLBACK, [exc.check], usage_of(backend, exc.reply))
+        return fallback(PlanSource.FALLBACK, [exc.check], usage_of(backend, exc.reply, style))
     except Exception:  # a backend bug must not take the endpoint down: fall back and say so
         timings["llm"] = _ms(t0)
         log.exception("plan: LLM backend %s raised", backend.name)
-        return fallback(PlanSource.FALLBACK, ["llm_error"], usage_of(backend, None))
+        return fallback(PlanSource.FALLBACK, ["llm_error"], usage_of(backend, None, style))
     timings["llm"] = _ms(t0)
-    usage = usage_of(backend, reply)
+    usage = usage_of(backend, reply, style)
 
     t0 = time.perf_counter()
     failed = validate_waypoints(obs, action, xs, ys, cfg)

@@ -1,9 +1,12 @@
-"""Tunables of the planner, its validation and the safety check (one frozen dataclass)."""
+"""Tunables of the planner, its validation and the safety check (one frozen dataclass), and the
+prompts both send to an LLM."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+
+from service.llm.prompt_styles import PromptSpec
 
 
 @dataclass(frozen=True)
@@ -46,10 +49,17 @@ class PlannerConfig:
     # Whether a failed gap acceptance vetoes a lane change the LLM agreed with (True), or the
     # LLM's agreement alone decides (False; the paper's rule).  Without an LLM it always decides.
     safety_gap_rule: bool = True
+    #: What the planner and the safety check ask an LLM (style, position frame); the service sets it
+    #: from its configuration and the adapter's card (``service.llm.resolve_prompt``).
+    prompt: PromptSpec = PromptSpec()
 
     def __post_init__(self) -> None:
+        if not isinstance(self.prompt, PromptSpec):
+            raise ValueError(f"PlannerConfig.prompt must be a PromptSpec, got {self.prompt!r}")
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "prompt":
+                continue
             if f.name == "safety_gap_rule":
                 if not isinstance(v, bool):
                     raise ValueError(f"PlannerConfig.safety_gap_rule must be a bool, got {v!r}")

@@ -42,8 +42,6 @@ class FailingBackend:
     def __init__(self, backend: LLMBackend, error: LLMError) -> None:
         self.name = backend.name
         self.model = backend.model
-        self.relative_positions = backend.relative_positions
-        self.prompt_style = backend.prompt_style
         self.adapter = getattr(backend, "adapter", None)
         self._error = error
 

@@ -75,7 +75,7 @@ async def readyz(services: ServicesDep) -> JSONResponse:
                          versions={"policy": policy.version, "kb": retriever.version,
                                    "llm_backend": backend.name if backend else "none",
                                    "llm_model": backend.model if backend else "none",
-                                   "llm_prompt_style": backend.prompt_style if backend else "none",
+                                   "llm_prompt_style": services.planner_config.prompt.style if backend else "none",
                                    "llm_adapter": getattr(backend, "adapter", None) or "none",
                                    "llm_weights": getattr(backend, "weights", None) or "n/a"})
     return JSONResponse(body.model_dump(), status_code=503 if down else 200)

@@ -20,8 +20,6 @@ class StuckBackend:
 
     name = "local"
     model = "stuck-model"
-    relative_positions = True
-    prompt_style = "paper"
 
     def __init__(self, stuck_s: float) -> None:
         self.stuck_s = stuck_s

@@ -68,8 +68,6 @@ class TimingOutBackend:
 
     name = "local"
     model = "late-model"
-    relative_positions = True
-    prompt_style = "paper"
 
     def generate(self, task: LLMTask, messages: Sequence[dict[str, str]], timeout_s: float | None = None,
                  answer: object = None) -> None:

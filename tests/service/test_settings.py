@@ -116,3 +116,42 @@ def test_urls_in_errors_never_show_a_password(monkeypatch: pytest.MonkeyPatch) -
     with pytest.raises(ValueError, match="bad port") as err:
         load_settings()
     assert "s3cr3t" not in str(err.value)
+
+
+def test_every_llm_and_cache_field_comes_from_a_setting_or_says_why_not() -> None:
+    from dataclasses import fields
+
+    from service.cache import CacheConfig
+    from service.llm.config import LLMConfig
+    from service.settings import CACHE_SETTINGS, LLM_DEFAULTS, LLM_DERIVED, LLM_SETTINGS
+
+    llm = [f.name for f in fields(LLMConfig)]
+    assert sorted([*LLM_SETTINGS, *LLM_DERIVED, *LLM_DEFAULTS]) == sorted(llm)  # each once, none left out
+    assert sorted(CACHE_SETTINGS) == sorted(f.name for f in fields(CacheConfig))
+    assert set(LLM_SETTINGS.values()) | set(CACHE_SETTINGS.values()) <= set(Settings.model_fields)
+
+
+def test_settings_reach_the_llm_and_cache_configurations(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Non-default values of every mapped setting arrive in ``LLMConfig`` / ``CacheConfig`` unchanged."""
+    env = {"LLM_BACKEND": "openai", "OPENAI_BASE_URL": "http://llm.test/v1", "OPENAI_MODEL": "m",
+           "OPENAI_API_KEY": "sk-1", "LLM_THREADS": "1", "LLM_CTX": "1024", "LLM_SEED": "7",
+           "LLM_TIMEOUT_S": "1.5", "LLM_RELATIVE_POSITIONS": "false", "LLM_PROMPT_STYLE": "compact",
+           "LLM_ADAPTER": "false", "LLM_JUDGE_ADAPTER": "false", "LLM_LORA_MERGE": "f16",
+           "MODEL_CACHE": str(tmp_path), "LLM_MODEL_PATH": str(tmp_path / "m.gguf"),
+           "REDIS_URL": "redis://10.0.0.1:6380/2", "CACHE_ENABLED": "false", "CACHE_TTL_S": "60",
+           "CACHE_QUANTUM": "0.2", "CACHE_PREFIX": "x", "REDIS_TIMEOUT_S": "0.2", "REDIS_RETRY_S": "9"}
+    for name, value in env.items():
+        monkeypatch.setenv(ENV_PREFIX + name, value)
+    s = Settings()
+    llm, cache = s.llm_config(), s.cache_config()
+    assert (llm.backend, llm.openai_base_url, llm.openai_model, llm.openai_api_key) == (
+        "openai", "http://llm.test/v1", "m", "sk-1")
+    assert (llm.n_threads, llm.n_ctx, llm.seed, llm.timeout_s) == (1, 1024, 7, 1.5)
+    assert (llm.relative_positions, llm.prompt_style, llm.use_adapter, llm.use_judge_adapter) == (
+        False, "compact", False, False)
+    assert (llm.lora_merge, llm.model_cache_dir, llm.model_path) == ("f16", tmp_path, tmp_path / "m.gguf")
+    assert (cache.url, cache.enabled, cache.ttl_s, cache.quantum, cache.prefix, cache.timeout_s, cache.retry_s) == (
+        "redis://10.0.0.1:6380/2", False, 60, 0.2, "x", 0.2, 9.0)
+    # an adapter only for local models, whatever HIGHWAYLLM_LLM_ADAPTER says
+    monkeypatch.setenv(ENV_PREFIX + "LLM_ADAPTER", "true")
+    assert Settings().llm_config().use_adapter is False

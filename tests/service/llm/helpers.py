@@ -47,11 +47,8 @@ class ScriptedBackend:
 
     name = "scripted"
     model = "scripted-model"
-    def __init__(self, answer: Callable[[LLMTask, list[ChatMessage]], str] | str | LLMError,
-                 relative: bool = True, prompt_style: str = "paper") -> None:
+    def __init__(self, answer: Callable[[LLMTask, list[ChatMessage]], str] | str | LLMError) -> None:
         self.answer = answer
-        self.relative_positions = relative
-        self.prompt_style = prompt_style
         self.calls: list[tuple[LLMTask, list[ChatMessage]]] = []
         self.answers: list[object] = []  # the answer format of each call
 

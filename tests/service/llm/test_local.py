@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 from client.models import Action, PlanSource, Slot
-from service.llm import LLMConfig, LLMTask, LLMTimeoutError, create_backend
+from service.llm import LLMConfig, LLMTask, LLMTimeoutError, create_backend, resolve_prompt
 from service.llm.local import LocalBackend, default_model_path
 from service.llm.prompts import safety_messages
 from service.llm.schema import parse_safety_answer
@@ -36,7 +36,7 @@ def test_default_model_ships_with_the_package():
 def test_loads_offline(local):
     assert local.name == "local" and local.healthy()
     assert local.model.startswith("SmolLM2-135M-Instruct")
-    assert local.relative_positions is True  # the local default (see README)
+    assert resolve_prompt(LLMConfig(backend="local", use_adapter=False)).relative_positions is True  # README
 
 
 def test_plan_through_the_real_model_is_schema_valid(local):

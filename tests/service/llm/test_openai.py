@@ -14,13 +14,14 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from http.server import BaseHTTPRequestHandler, HTTPServer
 
 import httpx
 import pytest
 
 from client.models import Action, PlanSource
-from service.llm import LLMConfig, LLMTask, LLMTimeoutError, LLMUnavailableError, create_backend
+from service.llm import LLMConfig, LLMTask, LLMTimeoutError, LLMUnavailableError, create_backend, resolve_prompt
 from service.llm.local import default_model_path
 from service.llm.openai import OpenAIBackend
 from service.llm.prompts import safety_messages
@@ -62,7 +63,8 @@ def test_forced_tool_call_is_requested_and_parsed():
     assert req["path"] == "/v1/chat/completions" and req["auth"] == "Bearer k"
     assert req["body"]["tool_choice"] == {"type": "function", "function": {"name": "predict_next_states"}}
     assert req["body"]["tools"][0]["function"]["parameters"]["required"][0] == "t1_x"
-    assert backend.relative_positions is True and "x position 0.0" in req["body"]["messages"][1]["content"]
+    assert resolve_prompt(config()).relative_positions is True  # the default frame
+    assert "x position 0.0" in req["body"]["messages"][1]["content"]
     assert [w.x_m for w in out.waypoints] == [150.0, 180.0, 210.0]  # converted back to the road frame
 
 
@@ -74,8 +76,9 @@ def test_absolute_positions_setting():
     def handler(request: httpx.Request) -> httpx.Response:
         seen.append(json.loads(request.content))
         return httpx.Response(200, json=tool_response(args))
-    backend = OpenAIBackend(config(relative_positions=False), transport=httpx.MockTransport(handler))
-    out = plan_trajectory(o, Action.LK, [], backend, CFG)
+    cfg = config(relative_positions=False)
+    backend = OpenAIBackend(cfg, transport=httpx.MockTransport(handler))
+    out = plan_trajectory(o, Action.LK, [], backend, replace(CFG, prompt=resolve_prompt(cfg)))
     assert out.source is PlanSource.LLM and [w.x_m for w in out.waypoints] == [150.0, 180.0, 210.0]
     assert "x position 120.0" in seen[0]["messages"][1]["content"]
 
@@ -243,9 +246,11 @@ def test_real_server_safety_check(llama_server):
 def test_real_server_plans_with_the_tuned_model_and_the_decimetre_format(tuned_llama_server):
     """The OpenAI-compatible backend sends the tuned model the fast prompt and gets the decimetre
     answer back as a forced tool call (the JSON schema of service.llm.schema.PLAN_DM)."""
-    backend = create_backend(LLMConfig(backend="openai", openai_base_url=tuned_llama_server,
-                                       openai_model="smollm2", timeout_s=90.0, prompt_style="fast"))
-    out = plan_trajectory(obs(), Action.LLC, [neighbour(Action.LLC, dy=-3.4)], backend, CFG)
+    llm_cfg = LLMConfig(backend="openai", openai_base_url=tuned_llama_server, openai_model="smollm2",
+                        timeout_s=90.0, prompt_style="fast")
+    backend = create_backend(llm_cfg)
+    out = plan_trajectory(obs(), Action.LLC, [neighbour(Action.LLC, dy=-3.4)], backend,
+                          replace(CFG, prompt=resolve_prompt(llm_cfg)))
     assert backend.mode == "tools" and backend.tool_call_answers == 1
     assert out.source is PlanSource.LLM, out.validation.failed_checks
     assert out.llm is not None and out.llm.prompt_style == "fast"

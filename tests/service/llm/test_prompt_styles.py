@@ -12,7 +12,7 @@ from pydantic import ValidationError
 from client.models import Action, Slot
 from service.llm.base import LLMTask
 from service.llm.config import PROMPT_STYLE_NAMES, LLMConfig
-from service.llm.prompt_styles import PROMPT_STYLES, guided_plan_messages, prompt_style
+from service.llm.prompt_styles import PROMPT_STYLES, PromptSpec, guided_plan_messages, prompt_style
 from service.llm.template import Int
 from service.planner import plan_trajectory
 from service.planner.config import PlannerConfig
@@ -52,13 +52,12 @@ def test_guided_prompt_names_the_target_lane_traffic() -> None:
     assert "left lane: no lane." in guided_plan_messages(edge, Action.LLC, [], 1.0, True)[1]["content"]
 
 
-def test_planner_sends_the_backends_style_with_the_deterministic_plan() -> None:
+def test_planner_sends_its_configured_style_with_the_deterministic_plan() -> None:
     o = obs(lane=1)
     nbs = [neighbour(Action.RLC, dy=3.8)]
     cfg = PlannerConfig()
-    backend = ScriptedBackend(lambda task, msgs: plan_json(o, (30, 60, 90), (0.5, 1.8, 3.2), True),
-                              prompt_style="guided")
-    out = plan_trajectory(o, Action.RLC, nbs, backend, cfg)
+    backend = ScriptedBackend(lambda task, msgs: plan_json(o, (30, 60, 90), (0.5, 1.8, 3.2), True))
+    out = plan_trajectory(o, Action.RLC, nbs, backend, PlannerConfig(prompt=PromptSpec("guided")))
     assert out.source.value == "llm"
     det = fallback_plan(o, Action.RLC, nbs, cfg)
     task, messages = backend.calls[0]
@@ -70,10 +69,10 @@ def test_planner_sends_the_backends_style_with_the_deterministic_plan() -> None:
     assert paper.calls[0][1] == prompt_style("paper")[0](o, Action.RLC, nbs, cfg.plan_step_s, True)
 
 
-def test_safety_layer_sends_the_backends_style() -> None:
+def test_safety_layer_sends_its_configured_style() -> None:
     o = obs(lane=1)
-    backend = ScriptedBackend('{"action": "LLC", "reason": "LLC: left lane free"}', prompt_style="compact")
-    safety_check(o, Action.LLC, backend, PlannerConfig())
+    backend = ScriptedBackend('{"action": "LLC", "reason": "LLC: left lane free"}')
+    safety_check(o, Action.LLC, backend, PlannerConfig(prompt=PromptSpec("compact")))
     assert backend.calls[0][1] == prompt_style("compact")[1](o)
 
 
@@ -139,9 +138,8 @@ def test_the_planner_reads_a_decimetre_answer_relative_to_the_ego() -> None:
 
     o = obs(lane=1)
     nbs = [neighbour(Action.LLC, dy=-3.8)]
-    cfg = PlannerConfig()
-    backend = ScriptedBackend('{"p":[301,-6,602,-19,903,-35],"r":"LLC: left gap ahead free, behind free"}',
-                              prompt_style="fast", relative=False)  # the format is relative whatever the flag
+    cfg = PlannerConfig(prompt=PromptSpec("fast", relative_positions=False))  # the format is relative anyway
+    backend = ScriptedBackend('{"p":[301,-6,602,-19,903,-35],"r":"LLC: left gap ahead free, behind free"}')
     out = plan_trajectory(o, Action.LLC, nbs, backend, cfg)
     assert out.source.value == "llm", out.validation.failed_checks
     assert [w.x_m for w in out.waypoints] == pytest.approx([o.ego.x_m + d for d in (30.1, 60.2, 90.3)])
@@ -153,6 +151,15 @@ def test_the_planner_reads_a_decimetre_answer_relative_to_the_ego() -> None:
     assert backend.answers[0].template[-4] == Int(4, hi=-6)
     plan_trajectory(o, Action.LK, nbs, backend, cfg)
     assert backend.answers[1] is PLAN_DM
-    bad = ScriptedBackend('{"p":[1,2,3],"r":"short"}', prompt_style="fast")
+    bad = ScriptedBackend('{"p":[1,2,3],"r":"short"}')
     out = plan_trajectory(o, Action.LLC, nbs, bad, cfg)
     assert out.source.value == "fallback" and out.validation.failed_checks == ["schema"]
+
+
+def test_a_prompt_spec_names_the_valid_styles_and_belongs_to_the_planner_config() -> None:
+    with pytest.raises(ValueError, match="choose one of paper"):
+        PromptSpec("verbose")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="PlannerConfig.prompt"):
+        PlannerConfig(prompt="fast")  # type: ignore[arg-type]
+    spec = PlannerConfig(prompt=PromptSpec("fast-judge")).prompt
+    assert spec.plan.style == spec.safety.style == "fast-judge" and spec.safety.judge

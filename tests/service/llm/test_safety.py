@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
 from client.models import Action, PlanSource, Slot
 from service.llm.base import LLMTask, LLMTimeoutError
+from service.llm.prompt_styles import PromptSpec
 from service.planner.config import PlannerConfig
 from service.safety import gap_acceptance, safety_check
 from tests.service.llm.helpers import ScriptedBackend, car, obs
@@ -87,8 +89,12 @@ def test_no_target_lane_is_rejected():
     assert gap_acceptance(obs(lane=0), Action.LK, CFG).ok
 
 
+#: The planner configuration of the shipped judge's prompts.
+JUDGE_CFG = PlannerConfig(prompt=PromptSpec("fast-judge"))
+
+
 def judge(verdict: int) -> ScriptedBackend:
-    return ScriptedBackend(json.dumps({"v": verdict}), prompt_style="fast-judge")
+    return ScriptedBackend(json.dumps({"v": verdict}))
 
 
 def test_the_judge_sees_the_proposal_and_the_target_lane_and_is_asked_for_a_verdict():
@@ -96,7 +102,7 @@ def test_the_judge_sees_the_proposal_and_the_target_lane_and_is_asked_for_a_verd
 
     backend = judge(0)
     o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -40.0, 21.2, 33.0), car(Slot.PRECEDING, 30.0, 25.1, 28.0)])
-    out = safety_check(o, Action.LLC, backend, CFG)
+    out = safety_check(o, Action.LLC, backend, JUDGE_CFG)
     assert out.executed_action is Action.LLC and out.agreed and out.llm_action is Action.LLC
     assert backend.answers == [JUDGE]
     user = backend.calls[0][1][1]["content"]
@@ -107,15 +113,15 @@ def test_the_judge_sees_the_proposal_and_the_target_lane_and_is_asked_for_a_verd
 
 def test_an_unsafe_verdict_keeps_the_lane_and_says_why_with_the_observations_numbers():
     o = obs(surrounding=[car(Slot.RIGHT_FOLLOWING, -16.5, 28.95, 36.0)])
-    out = safety_check(o, Action.RLC, judge(2), CFG)
+    out = safety_check(o, Action.RLC, judge(2), JUDGE_CFG)
     assert out.executed_action is Action.LK and not out.agreed and out.llm_action is Action.LK
     assert "judge finds RLC unsafe" in out.reason and "right lane rear car gap 12 m, +6.0 m/s" in out.reason
 
 
 def test_the_gap_rule_vetoes_only_when_it_is_on():
     o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -8.0, 21.2, 36.0)])  # fails gap acceptance
-    assert safety_check(o, Action.LLC, judge(0), CFG).executed_action is Action.LK
-    out = safety_check(o, Action.LLC, judge(0), PlannerConfig(safety_gap_rule=False))
+    assert safety_check(o, Action.LLC, judge(0), JUDGE_CFG).executed_action is Action.LK
+    out = safety_check(o, Action.LLC, judge(0), replace(JUDGE_CFG, safety_gap_rule=False))
     assert out.executed_action is Action.LLC and not out.gap_acceptance_ok and "has no veto" in out.reason
     # Without an LLM the rule decides whatever the setting.
     assert safety_check(o, Action.LLC, None, PlannerConfig(safety_gap_rule=False)).executed_action \
@@ -123,5 +129,5 @@ def test_the_gap_rule_vetoes_only_when_it_is_on():
 
 
 def test_a_verdict_outside_the_format_fails_closed():
-    out = safety_check(obs(), Action.LLC, ScriptedBackend('{"v": 7}', prompt_style="fast-judge"), CFG)
+    out = safety_check(obs(), Action.LLC, ScriptedBackend('{"v": 7}'), JUDGE_CFG)
     assert out.executed_action is Action.LK and out.failed_checks == ("schema",)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from client.models import Action, Slot
+from service.llm import PromptSpec, resolve_prompt
 from service.llm.base import LLMTask
 
 pytestmark = [pytest.mark.llm, pytest.mark.slow]
@@ -25,11 +26,12 @@ def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
     vid = int(rec.tracks["id"].iloc[0])
     frame = int(rec.tracks.loc[rec.tracks["id"] == vid, "frame"].iloc[10])
     obs = observation_at(rec, vid, frame)
-    backend = TunedLocalBackend(LLMConfig(n_threads=1, timeout_s=120.0), judge_path=None)  # the planner alone
+    cfg = LLMConfig(n_threads=1, timeout_s=120.0, use_judge_adapter=False)
+    backend = TunedLocalBackend(cfg)  # the planner alone
     try:
         # the style its card names, the one it was trained on
-        assert backend.prompt_style == adapter_prompt_style(path) == "fast"
-        _, safety_messages = prompt_style(backend.prompt_style)
+        assert resolve_prompt(cfg).style == adapter_prompt_style(path) == "fast"
+        _, safety_messages = prompt_style(resolve_prompt(cfg).style)
         reply = backend.generate(LLMTask.SAFETY, safety_messages(obs, Action.LLC))
         answer = parse_safety_answer(reply.text)
         assert answer.reason.startswith(f"{answer.action.value}:")  # the trained reason format
@@ -50,11 +52,12 @@ def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() 
 
     judge = default_judge_path()
     assert judge is not None and judge.stat().st_size < 8_000_000
-    backend = TunedLocalBackend(LLMConfig(n_threads=1, timeout_s=120.0))
+    cfg = LLMConfig(n_threads=1, timeout_s=120.0)
+    backend = TunedLocalBackend(cfg)
     try:
-        assert backend.prompt_style == "fast-judge" and backend.judge_path == judge
+        assert resolve_prompt(cfg) == PromptSpec("fast-judge") and backend.judge_path == judge
         assert backend.adapter.endswith("+" + judge.name.removesuffix(".gguf"))
-        no_rule = PlannerConfig(safety_gap_rule=False)  # the judge's own verdict
+        no_rule = PlannerConfig(safety_gap_rule=False, prompt=resolve_prompt(cfg))  # the judge's own verdict
         closing = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -10.0, 21.2, 38.0)])  # 6 m behind, +8 m/s
         out = safety_check(closing, Action.LLC, backend, no_rule)
         assert out.llm_action is Action.LK and out.executed_action is Action.LK, out.reason

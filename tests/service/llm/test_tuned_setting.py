@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from service.llm import create_backend
+from service.llm import create_backend, resolve_prompt
 from service.llm.config import LLMConfig
 from service.llm.merge import merged_path
 from service.llm.tuned import default_adapter_path, default_judge_path
@@ -31,7 +31,8 @@ def test_the_tuned_model_is_the_default_and_the_base_one_setting_away(monkeypatc
         assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == sorted(
             [tuned.path.name, merged_path(base.path, judge, "q8_0").name])
         # the shipped adapter's card selects the prompts it was trained on
-        assert (base.prompt_style, tuned.prompt_style) == ("paper", "fast-judge")
+        assert (resolve_prompt(LLMConfig(backend="local", use_adapter=False)).style,
+                resolve_prompt(LLMConfig(backend="local")).style) == ("paper", "fast-judge")
     finally:
         base.close()
         tuned.close()

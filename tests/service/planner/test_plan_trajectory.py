@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from client.models import Action, PlanSource
+from service.llm import PromptSpec
 from service.llm.base import LLMMalformedError, LLMTask, LLMTimeoutError, LLMUnavailableError
 from service.planner import PlannerConfig, plan_trajectory
 from service.planner.validation import validate_waypoints
@@ -26,8 +29,9 @@ def test_none_backend_is_retrieval_never_llm():
 def test_valid_llm_answer_is_used_and_converted_to_absolute(relative):
     o = obs()
     answer = plan_json(o, (30.0, 60.0, 90.0), (-0.5, -1.8, -3.0), relative, reason="move left")
-    backend = ScriptedBackend(answer, relative=relative)
-    out = plan_trajectory(o, Action.LLC, [neighbour(Action.LLC)], backend, CFG)
+    backend = ScriptedBackend(answer)
+    cfg = replace(CFG, prompt=PromptSpec(relative_positions=relative))
+    out = plan_trajectory(o, Action.LLC, [neighbour(Action.LLC)], backend, cfg)
     assert out.source is PlanSource.LLM and out.validation.passed
     assert out.reason == "move left"
     assert [c for w in out.waypoints for c in (w.x_m, w.y_m)] == pytest.approx(

@@ -83,8 +83,8 @@ def test_gguf_adapter_loads_offline_and_agrees_with_transformers(tiny_run) -> No
     out, result, p_ids, a_ids = tiny_run
     gguf_path = export_gguf_adapter(out, out / "adapter.gguf")
     cfg = LLMConfig(n_threads=1, timeout_s=60.0, lora_merge="off")
-    tuned = TunedLocalBackend(cfg, lora_path=gguf_path, prompt_style="compact")
-    merged = TunedLocalBackend(replace(cfg, lora_merge="q8_0"), lora_path=gguf_path, prompt_style="compact")
+    tuned = TunedLocalBackend(cfg, lora_path=gguf_path)
+    merged = TunedLocalBackend(replace(cfg, lora_merge="q8_0"), lora_path=gguf_path)
     base = LocalBackend(cfg)
     try:
         nll_tuned = _llama_nll(tuned._llms[LLMTask.SAFETY], p_ids, a_ids)
@@ -110,10 +110,11 @@ def test_gguf_adapter_loads_offline_and_agrees_with_transformers(tiny_run) -> No
 
 def test_train_llm_cli_writes_an_adapter_with_its_card(tmp_path) -> None:
     """`highwayllm train llm` end to end (tiny): examples, adapter.gguf, and the card that tells
-    the service which prompts the adapter expects; the tuned backend then uses that style."""
+    the service which prompts the adapter expects; the service then sends that style."""
     import json
 
     from highwayllm.cli import main
+    from service.llm import PromptSpec, resolve_prompt
     from service.llm.config import LLMConfig
     from service.llm.tuned import TunedLocalBackend
 
@@ -125,10 +126,12 @@ def test_train_llm_cli_writes_an_adapter_with_its_card(tmp_path) -> None:
     assert card["prompt_style"] == "guided" and card["relative"] is True
     assert card["counts"] == {a: {"plan": 1, "safety": 1} for a in ("LLC", "RLC", "LK")}
     assert len((out / "examples.jsonl").read_text().splitlines()) == 6
-    backend = TunedLocalBackend(LLMConfig(n_threads=1, lora_merge="off"), lora_path=out / "adapter.gguf")
+    cfg = LLMConfig(n_threads=1, lora_merge="off", lora_path=out / "adapter.gguf")
+    assert resolve_prompt(cfg) == PromptSpec("guided", relative_positions=True)
+    assert resolve_prompt(replace(cfg, prompt_style="paper", relative_positions=False)) == PromptSpec(
+        "paper", relative_positions=False)  # the configuration wins
+    backend = TunedLocalBackend(cfg, lora_path=cfg.lora_path)
     try:
-        assert backend.prompt_style == "guided" and backend.relative_positions is True
-        assert TunedLocalBackend(LLMConfig(n_threads=1, prompt_style="paper", lora_merge="off"),
-                                 lora_path=out / "adapter.gguf").prompt_style == "paper"  # config wins
+        assert backend.judge_path is None  # the shipped judge plans unlike a guided planner
     finally:
         backend.close()

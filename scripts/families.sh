@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The robustness table's data: every traffic family's held-out recordings (seed 100, two of
-# 120 s each, generated with SUMO into out/families/NAME), evaluated with DQN, IDM keep-lane and
-# IDM + MOBIL in replayed and in reactive traffic, written to docs/results/family_NAME[_reactive].json
+# 120 s each, generated with SUMO into out/families/NAME), evaluated with DQN, DQN + gap rule, IDM
+# keep-lane and IDM + MOBIL in replayed and in reactive traffic, written to docs/results/family_NAME[_reactive].json
 # (which scripts/render_results.py turns into the README's table), and every family's traffic
 # statistics beside highD's to docs/results/family_stats.json (python -m sim.data.sample FOLDER).
 #
@@ -12,6 +12,7 @@ cd "$(dirname "$0")/.."
 HL=.venv/bin/highwayllm
 RESULTS=${RESULTS:-docs/results}
 EPISODES=${EPISODES:-100}
+WORKERS=${WORKERS:-1}  # evaluation worker processes (the figures do not depend on it)
 FAMILIES=${FAMILIES:-$(.venv/bin/python -c "from sim.data.families import FAMILIES; print(' '.join(FAMILIES))")}
 CKPT_ARGS=()
 [ -n "${CHECKPOINT:-}" ] && CKPT_ARGS=(--checkpoint "$CHECKPOINT")
@@ -27,7 +28,7 @@ for f in $FAMILIES; do
     [ "$mode" = reactive ] && { suffix=_reactive; flags=(--reactive); }
     echo "[families] $f, $mode traffic -> $RESULTS/family_$f$suffix.json"
     OMP_NUM_THREADS=1 $HL train evaluate --recordings "$data" --episodes "$EPISODES" --continue-after-collision \
-      --min-road-ahead-m 200 "${flags[@]}" "${CKPT_ARGS[@]}" --json "$RESULTS/family_$f$suffix.json"
+      --min-road-ahead-m 200 --workers "$WORKERS" "${flags[@]}" "${CKPT_ARGS[@]}" --json "$RESULTS/family_$f$suffix.json"
   done
 done
 if [ "$RESULTS" = docs/results ]; then

@@ -33,8 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     names = [n for n in FAMILIES if (args.results / f"family_{n}.json").exists()]
     if not names:
         ap.error(f"--results: no family_NAME.json in {args.results}; scripts/families.sh writes them")
-    fig, axes = plt.subplots(1, 2, figsize=(11, 0.9 * len(names) + 1.5), sharey=True)
-    colours = {"DQN": "tab:red", "IDM keep-lane": "tab:grey", "IDM + MOBIL": "tab:blue"}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 1.1 * len(names) + 1.5), sharey=True)
+    colours = {"DQN": "tab:red", "DQN + gap rule": "tab:orange", "IDM keep-lane": "tab:grey", "IDM + MOBIL": "tab:blue"}
+    rows = 5  # vertical slots per family: up to four policies and a gap
     version = ""
     for ax, suffix, title in ((axes[0], "", "replayed traffic"), (axes[1], "_reactive", "reactive traffic")):
         for i, name in enumerate(names):
@@ -42,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
             version = run["model_version"]
             for j, (policy, p) in enumerate(run["policies"].items()):
                 r = p["per_100km"]["at_fault_collisions"]
-                y = -(i * 4 + j)
+                y = -(i * rows + j)
                 ax.errorbar(r["rate"], y, xerr=[[r["rate"] - r["ci95_low"]], [r["ci95_high"] - r["rate"]]],
                             fmt="o", color=colours.get(policy, "k"), capsize=3,
                             label=policy if i == 0 else None)
@@ -50,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         ax.set_xlabel("ego-at-fault collisions per 100 km (95 % Poisson interval)")
         ax.grid(axis="x", alpha=0.3)
         ax.set_xlim(left=0)
-    axes[0].set_yticks([-(i * 4 + 1) for i in range(len(names))], names)
+    axes[0].set_yticks([-(i * rows + 1.5) for i in range(len(names))], names)
     axes[0].legend(loc="lower right", fontsize=8)
     fig.suptitle(f"Policies on traffic families (DQN {version})", fontsize=11)
     fig.tight_layout()

@@ -32,6 +32,7 @@ from sim.parallel import Parallelism, run_resumable
 from sim.sampling import sample_episodes
 
 if TYPE_CHECKING:
+    from service.planner.config import PlannerConfig
     from service.policy.network import QNetwork
 
 log = logging.getLogger(__name__)
@@ -89,10 +90,30 @@ def baselines() -> dict[str, ActionFn]:
     return {"IDM keep-lane": IDMKeepLane(), "IDM + MOBIL": MobilPolicy()}
 
 
+def with_gap_rule(act: ActionFn, cfg: PlannerConfig | None = None) -> ActionFn:
+    """``act`` behind the service's deterministic safety layer: a lane change runs only when the
+    gap rule (``service.safety.gap_acceptance``) passes, else the ego keeps its lane; what
+    ``/safety-check`` does without an LLM (the experiment's RL+IDM+LLM_safety with backend none)."""
+    from service.planner.config import PlannerConfig
+    from service.safety import gap_acceptance
+
+    rule = cfg or PlannerConfig()
+
+    def shielded(obs: Observation) -> Action:
+        action = act(obs)
+        return action if gap_acceptance(obs, action, rule).ok else Action.LK
+
+    return shielded
+
+
 def policies(policy: DecisionPolicy, include_baselines: bool = True) -> dict[str, ActionFn]:
-    """The evaluated policies by name: the DQN first, then the baselines."""
-    acts: dict[str, ActionFn] = {"DQN": lambda obs: policy.decide(obs).action}
+    """The evaluated policies by name: the DQN first, then the DQN behind the gap rule and the baselines."""
+    def dqn(obs: Observation) -> Action:
+        return policy.decide(obs).action
+
+    acts: dict[str, ActionFn] = {"DQN": dqn}
     if include_baselines:
+        acts["DQN + gap rule"] = with_gap_rule(dqn)
         acts.update(baselines())
     return acts
 

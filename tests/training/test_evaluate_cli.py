@@ -27,12 +27,23 @@ def test_evaluate_runs_all_policies_on_the_same_episodes(scene: SceneFactory, tm
     rec = scene(dense_traffic_specs(24), 25 * 40)
     cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)
     report = evaluate(load_policy(), {1: rec}, n_episodes=3, seed=0, episode_config=cfg, progress=False)
-    assert list(report.policies) == ["DQN", "IDM keep-lane", "IDM + MOBIL"]
+    assert list(report.policies) == ["DQN", "DQN + gap rule", "IDM keep-lane", "IDM + MOBIL"]
     for pr in report.policies.values():
         assert [(m.recording_id, m.ego_id) for m in pr.episodes] == list(report.pairs)
     assert report.policies["IDM keep-lane"].aggregate.stats["lane_changes"].mean == 0.0
     s = summary(report)
     assert s["DQN"]["episodes"] == 3 and "ego_rear_end" in s["DQN"]["collisions_by_kind_per_episode"]
+
+
+def test_the_gap_rule_keeps_the_lane_when_the_target_lane_is_taken() -> None:
+    from client.models import Action, Slot
+    from tests.service.llm.helpers import car, obs
+    from training.evaluate import with_gap_rule
+
+    change_left = with_gap_rule(lambda o: Action.LLC)
+    assert change_left(obs()) is Action.LLC  # an empty left lane
+    assert change_left(obs(surrounding=[car(Slot.LEFT_ALONGSIDE, 0.0, 21.2, 33.0)])) is Action.LK
+    assert change_left(obs(lane=0)) is Action.LK  # no lane on the left
 
 
 @pytest.mark.slow

@@ -171,7 +171,9 @@ class Observation(_Strict):
         default_factory=list, max_length=8,
         description="Vehicles within the radar range, at most one per slot.")
     lanes: LaneGeometry
-    time_s: Num = Field(default=0.0, ge=0.0, le=1e6, description="Simulation time [s] (informative).")
+    time_s: Num = Field(default=0.0, ge=0.0, le=1e6,
+                        description="Simulation time [s]. /safety-check takes a lateral motion at 0 for the "
+                                    "recording's own, never for a lane change under way.")
 
     @model_validator(mode="after")
     def _unique_slots(self) -> Observation:

@@ -16,8 +16,17 @@ gap-acceptance check of the target lane can only make the decision more conserva
   gap / v_follower >= ``min_follow_headway_s``, and, when it is closing in,
   TTC = gap / (v_follower - v_ego) >= ``min_ttc_s``.
 
-Fast path: when the RL proposes LK the answer is LK whatever the LLM would say, so
-the LLM is not asked (``fast_path=True``, ``llm_action=None``).
+A lane change under way (``lane_change_under_way``: after the first decision, the ego moving
+sideways faster than ``abort_min_vy_mps`` away from its lane's centre, not yet across the
+marking) is checked again at every decision with the same gap rule, without the LLM: when its
+target lane has become unsafe (a car alongside, a closing follower) the answer is the opposite
+action, which aborts the change (back to the lane it started from, ``sim.lane_change``), else
+the change goes on.  Only the opposite proposal (the RL aborting itself) passes unchecked.  A
+decision-time check alone misses the hazards that appear during the 4-5 s of a change; a
+setting (``PlannerConfig.safety_abort``) turns it off.
+
+Fast path: when the RL proposes LK (and no change under way is aborted) the answer is LK
+whatever the LLM would say, so the LLM is not asked (``fast_path=True``, ``llm_action=None``).
 
 Without a backend (``none``) there is no LLM: gap acceptance alone decides
 (``source=retrieval``).  When the LLM fails (timeout, malformed answer, server gone)
@@ -112,6 +121,26 @@ def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig) -> GapA
     return GapAcceptance(True, "the gaps to the new leader and follower are acceptable")
 
 
+def opposite(action: Action) -> Action:
+    """LLC <-> RLC (during a lane change: its abort); LK stays LK."""
+    return {Action.LLC: Action.RLC, Action.RLC: Action.LLC}.get(action, action)
+
+
+def lane_change_under_way(obs: Observation, cfg: PlannerConfig) -> Action | None:
+    """The lane change the ego is making and has not crossed into yet (LLC / RLC), else None.
+
+    Read off the observation alone, as ``sim.policies.MobilPolicy`` does: after the first decision
+    (``time_s`` > 0: a recorded ego may start with a lateral speed), moving sideways faster than
+    ``cfg.abort_min_vy_mps`` away from the centre of the lane its centre is in.  A lateral PID
+    returning to the centre moves towards it, so it is not taken for a change.
+    """
+    ego, lanes = obs.ego, obs.lanes
+    offset_m = ego.y_m - lanes.centre_y_m(lanes.ego_lane)
+    if obs.time_s <= 0.0 or abs(ego.vy_mps) <= cfg.abort_min_vy_mps or ego.vy_mps * offset_m <= 0.0:
+        return None
+    return Action.LLC if ego.vy_mps < 0 else Action.RLC  # y grows to the right (client.road)
+
+
 def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
@@ -126,6 +155,21 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
         timings["total"] = _ms(t_total)
         return SafetyOutcome(timings_ms=timings, **kw)
 
+    changing = lane_change_under_way(obs, cfg) if cfg.safety_abort else None
+    if changing is not None and proposed is not opposite(changing):
+        t0 = time.perf_counter()
+        gap = gap_acceptance(obs, changing, cfg)
+        timings["gap"] = _ms(t0)
+        if not gap.ok:
+            return done(llm_action=None, executed_action=opposite(changing), agreed=True, gap_acceptance_ok=False,
+                        fast_path=False, source=PlanSource.RETRIEVAL, llm=None,
+                        reason=f"{changing.value} under way and its target lane is no longer safe ({gap.reason}): "
+                               f"aborting with {opposite(changing).value}; LLM not consulted.")
+        if proposed is Action.LK or proposed is changing:  # nothing new to decide: the change goes on
+            return done(llm_action=None, executed_action=proposed, agreed=True, gap_acceptance_ok=True,
+                        fast_path=False, source=PlanSource.RETRIEVAL, llm=None,
+                        reason=f"{changing.value} under way and its target lane is still safe ({gap.reason}); "
+                               "LLM not consulted.")
     if proposed is Action.LK:
         return done(llm_action=None, executed_action=Action.LK, agreed=True, gap_acceptance_ok=True,
                     fast_path=True, reason="LK proposed: keeping the lane is always allowed; LLM not consulted.",

@@ -96,6 +96,10 @@ class Settings(BaseSettings):
         default=True, description="/safety-check: a failed deterministic gap acceptance vetoes a lane change the "
                                   "LLM agreed with (true), or the LLM's verdict alone decides (false, the paper's "
                                   "rule). Without an LLM gap acceptance always decides.")
+    safety_abort: bool = Field(
+        default=True, description="/safety-check: a lane change under way whose target lane fails gap acceptance "
+                                  "again is aborted (the answer is the opposite action), without the LLM; false = "
+                                  "a started change always goes on.")
     llm_threads: int = Field(default=2, ge=1, le=64,
                              description="llama.cpp threads (2: measured fastest on 2 cores, bench/llm.py).")
     llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")

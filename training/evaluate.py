@@ -91,17 +91,16 @@ def baselines() -> dict[str, ActionFn]:
 
 
 def with_gap_rule(act: ActionFn, cfg: PlannerConfig | None = None) -> ActionFn:
-    """``act`` behind the service's deterministic safety layer: a lane change runs only when the
-    gap rule (``service.safety.gap_acceptance``) passes, else the ego keeps its lane; what
-    ``/safety-check`` does without an LLM (the experiment's RL+IDM+LLM_safety with backend none)."""
+    """``act`` behind the service's deterministic safety layer (``service.safety.safety_check``
+    without an LLM, what ``/safety-check`` does with backend none): a lane change starts only when
+    the gap rule passes, and one under way is aborted when its target lane fails it again."""
     from service.planner.config import PlannerConfig
-    from service.safety import gap_acceptance
+    from service.safety import safety_check
 
     rule = cfg or PlannerConfig()
 
     def shielded(obs: Observation) -> Action:
-        action = act(obs)
-        return action if gap_acceptance(obs, action, rule).ok else Action.LK
+        return safety_check(obs, act(obs), None, rule).executed_action
 
     return shielded
 

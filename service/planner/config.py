@@ -49,6 +49,11 @@ class PlannerConfig:
     # Whether a failed gap acceptance vetoes a lane change the LLM agreed with (True), or the
     # LLM's agreement alone decides (False; the paper's rule).  Without an LLM it always decides.
     safety_gap_rule: bool = True
+    # Whether a lane change under way is aborted when its target lane fails the gap rule again
+    # (service.safety.lane_change_under_way); it counts as under way while the ego moves sideways
+    # faster than abort_min_vy_mps away from its lane's centre (MobilPolicy's settled_vy_mps).
+    safety_abort: bool = True
+    abort_min_vy_mps: float = 0.3  # [m/s]
     #: What the planner and the safety check ask an LLM (style, position frame); the service sets it
     #: from its configuration and the adapter's card (``service.llm.resolve_prompt``).
     prompt: PromptSpec = PromptSpec()
@@ -60,9 +65,9 @@ class PlannerConfig:
             v = getattr(self, f.name)
             if f.name == "prompt":
                 continue
-            if f.name == "safety_gap_rule":
+            if f.name in ("safety_gap_rule", "safety_abort"):
                 if not isinstance(v, bool):
-                    raise ValueError(f"PlannerConfig.safety_gap_rule must be a bool, got {v!r}")
+                    raise ValueError(f"PlannerConfig.{f.name} must be a bool, got {v!r}")
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"PlannerConfig.{f.name} must be a finite number >= 0, got {v!r}")

@@ -125,7 +125,8 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
                "/safety-check calls answered without the LLM (LK proposed); of the lane changes the LLM was "
                "asked about (`llm_consulted`), `llm_agreed_share`: those the LLM agreed with, "
                "`lane_changes_allowed_share`: those that ran (the LLM agreed and, where it is on, the gap "
-               "rule passed).\n",
+               "rule passed); `aborts`: lane changes under way that the safety layer aborted because their "
+               "target lane failed the gap rule again (without the LLM).\n",
                _markdown_table(["mode", "rates"], rate_rows) + "\n"]
     endpoint_rows = [[s.mode.paper_label, e, f"{v.median:.2f}", f"{v.p95:.2f}", str(v.n)]
                      for s in summaries for e, v in s.endpoint_latency_ms.items()]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from client.models import PlanSource
+from client.models import Action, PlanSource
 from sim.collisions import CollisionKind
 from sim.experiment.modes import PAPER_TABLE_I, Mode
 from sim.experiment.runner import EpisodeResult
@@ -53,9 +53,13 @@ def _shares(calls: list) -> dict[str, float]:
         shares["fallback_share"] = float(np.mean([c.source is PlanSource.FALLBACK for c in plans]))
     checks = [c for c in calls if c.endpoint == "safety-check"]
     if checks:
-        asked = [c for c in checks if not c.fast_path]
+        # The LLM was consulted when it answered (source llm) or failed (fallback); the fast path and
+        # the deterministic answers (a change under way, no backend) are source retrieval.
+        asked = [c for c in checks if c.source in (PlanSource.LLM, PlanSource.FALLBACK)]
         shares["safety_calls"] = len(checks)
         shares["fast_path_share"] = float(np.mean([bool(c.fast_path) for c in checks]))
+        # Lane changes under way that the safety layer aborted (it answered the opposite action).
+        shares["aborts"] = sum(c.executed is not None and c.executed not in (c.action, Action.LK) for c in checks)
         if asked:
             shares["llm_consulted"] = len(asked)
             shares["llm_answered_share"] = float(np.mean([c.llm_action is not None for c in asked]))

@@ -25,6 +25,26 @@ def test_a_vetoed_lane_change_shows_what_was_proposed_and_what_ran() -> None:
     assert (d.action, d.executed, d.verdict, d.source, d.reason) == ("LLC", "LK", "veto", "llm", "gap 12 m")
     assert _replay_decision(1.0, _safety(Action.RLC, Action.RLC, fast=False)).verdict == "agree"
     assert _replay_decision(1.0, _safety(Action.LK, Action.LK, fast=True)).verdict == "fast path"
+    assert _replay_decision(1.0, _safety(Action.LK, Action.RLC, fast=False)).verdict == "abort"
+
+
+def test_the_safety_shares_count_llm_consultations_apart_from_deterministic_answers() -> None:
+    from sim.experiment.table import _shares
+
+    def check(proposed: Action, executed: Action, source: PlanSource, fast: bool = False,
+              llm: Action | None = None) -> CallRecord:
+        return CallRecord("safety-check", 1.0, 2.0, proposed, source=source, executed=executed, fast_path=fast,
+                          llm_action=llm)
+
+    calls = [check(Action.LK, Action.LK, PlanSource.RETRIEVAL, fast=True),
+             check(Action.LLC, Action.LLC, PlanSource.LLM, llm=Action.LLC),  # the judge agreed, it ran
+             check(Action.RLC, Action.LK, PlanSource.LLM, llm=Action.LK),  # vetoed
+             check(Action.LK, Action.RLC, PlanSource.RETRIEVAL),  # a change under way aborted, no LLM
+             check(Action.LLC, Action.LLC, PlanSource.RETRIEVAL)]  # a change under way goes on, no LLM
+    shares = _shares(calls)
+    assert (shares["safety_calls"], shares["llm_consulted"], shares["aborts"]) == (5, 2, 1)
+    assert shares["llm_agreed_share"] == shares["lane_changes_allowed_share"] == 0.5
+    assert shares["fast_path_share"] == 0.2
 
 
 def test_a_plan_carries_its_waypoints_and_reason() -> None:

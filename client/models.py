@@ -129,6 +129,12 @@ class LaneGeometry(_Strict):
         description="Lateral positions of the lane markings [m], ascending; lane i lies between "
                     "markings i and i+1, lane 0 next to the median.")
     ego_lane: int = Field(ge=0, le=7, strict=True, description="Index of the ego's lane (0 = leftmost).")
+    changing_to: int | None = Field(
+        default=None, ge=0, le=7, strict=True,
+        description="The lane a lane change under way is heading to (the ego's own lane once its centre has "
+                    "crossed, the lane it started from after an abort), as the client's lane-change state "
+                    "machine knows it; null when none is under way or the client does not say. /safety-check "
+                    "checks the gaps of such a change again at every decision and aborts it when they fail.")
 
     @model_validator(mode="after")
     def _check(self) -> LaneGeometry:
@@ -137,12 +143,16 @@ class LaneGeometry(_Strict):
             raise ValueError("markings_y_m must ascend with lane widths between 2 and 6 m")
         if self.ego_lane >= len(m) - 1:
             raise ValueError(f"ego_lane {self.ego_lane} does not exist: markings bound {len(m) - 1} lanes")
+        if self.changing_to is not None and (self.changing_to >= len(m) - 1
+                                             or abs(self.changing_to - self.ego_lane) > 1):
+            raise ValueError(f"changing_to {self.changing_to} must be the ego lane {self.ego_lane} or next to it, "
+                             f"on a road of {len(m) - 1} lanes")
         return self
 
     @classmethod
-    def of(cls, road: Road, ego_lane: int) -> LaneGeometry:
-        """The wire form of ``road`` with the ego in ``ego_lane``."""
-        return cls(markings_y_m=list(road.markings_y_m), ego_lane=ego_lane)
+    def of(cls, road: Road, ego_lane: int, changing_to: int | None = None) -> LaneGeometry:
+        """The wire form of ``road`` with the ego in ``ego_lane`` (and changing to ``changing_to``)."""
+        return cls(markings_y_m=list(road.markings_y_m), ego_lane=ego_lane, changing_to=changing_to)
 
     @property
     def road(self) -> Road:
@@ -171,9 +181,7 @@ class Observation(_Strict):
         default_factory=list, max_length=8,
         description="Vehicles within the radar range, at most one per slot.")
     lanes: LaneGeometry
-    time_s: Num = Field(default=0.0, ge=0.0, le=1e6,
-                        description="Simulation time [s]. /safety-check takes a lateral motion at 0 for the "
-                                    "recording's own, never for a lane change under way.")
+    time_s: Num = Field(default=0.0, ge=0.0, le=1e6, description="Simulation time [s] (informative).")
 
     @model_validator(mode="after")
     def _unique_slots(self) -> Observation:

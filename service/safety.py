@@ -16,14 +16,14 @@ gap-acceptance check of the target lane can only make the decision more conserva
   gap / v_follower >= ``min_follow_headway_s``, and, when it is closing in,
   TTC = gap / (v_follower - v_ego) >= ``min_ttc_s``.
 
-A lane change under way (``lane_change_under_way``: after the first decision, the ego moving
-sideways faster than ``abort_min_vy_mps`` away from its lane's centre, not yet across the
-marking) is checked again at every decision with the same gap rule, without the LLM: when its
-target lane has become unsafe (a car alongside, a closing follower) the answer is the opposite
-action, which aborts the change (back to the lane it started from, ``sim.lane_change``), else
-the change goes on.  Only the opposite proposal (the RL aborting itself) passes unchecked.  A
-decision-time check alone misses the hazards that appear during the 4-5 s of a change; a
-setting (``PlannerConfig.safety_abort``) turns it off.
+A lane change under way whose centre has not crossed into its target lane yet
+(``lane_change_under_way``: the client says so in ``LaneGeometry.changing_to``) is checked
+again at every decision with the same gap rule, without the LLM: when its target lane has
+become unsafe (a car alongside, a closing follower) the answer is the opposite action, which
+aborts the change (back to the lane it started from, ``sim.lane_change``), else the change goes
+on.  The opposite proposal (the RL aborting the change itself) runs unchecked: it heads back
+into the ego's own lane.  A decision-time check alone misses the hazards that appear during the
+4-5 s of a change; a setting (``PlannerConfig.safety_abort``) turns it off.
 
 Fast path: when the RL proposes LK (and no change under way is aborted) the answer is LK
 whatever the LLM would say, so the LLM is not asked (``fast_path=True``, ``llm_action=None``).
@@ -126,19 +126,13 @@ def opposite(action: Action) -> Action:
     return {Action.LLC: Action.RLC, Action.RLC: Action.LLC}.get(action, action)
 
 
-def lane_change_under_way(obs: Observation, cfg: PlannerConfig) -> Action | None:
-    """The lane change the ego is making and has not crossed into yet (LLC / RLC), else None.
-
-    Read off the observation alone, as ``sim.policies.MobilPolicy`` does: after the first decision
-    (``time_s`` > 0: a recorded ego may start with a lateral speed), moving sideways faster than
-    ``cfg.abort_min_vy_mps`` away from the centre of the lane its centre is in.  A lateral PID
-    returning to the centre moves towards it, so it is not taken for a change.
-    """
-    ego, lanes = obs.ego, obs.lanes
-    offset_m = ego.y_m - lanes.centre_y_m(lanes.ego_lane)
-    if obs.time_s <= 0.0 or abs(ego.vy_mps) <= cfg.abort_min_vy_mps or ego.vy_mps * offset_m <= 0.0:
+def lane_change_under_way(obs: Observation) -> Action | None:
+    """The lane change the ego is making and has not crossed into yet (LLC / RLC), else None
+    (none under way, already across the marking, or the client does not say)."""
+    lanes = obs.lanes
+    if lanes.changing_to is None or lanes.changing_to == lanes.ego_lane:
         return None
-    return Action.LLC if ego.vy_mps < 0 else Action.RLC  # y grows to the right (client.road)
+    return Action.LLC if lanes.changing_to < lanes.ego_lane else Action.RLC  # lane 0 = leftmost
 
 
 def _ms(t0: float) -> float:
@@ -155,8 +149,13 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
         timings["total"] = _ms(t_total)
         return SafetyOutcome(timings_ms=timings, **kw)
 
-    changing = lane_change_under_way(obs, cfg) if cfg.safety_abort else None
-    if changing is not None and proposed is not opposite(changing):
+    changing = lane_change_under_way(obs) if cfg.safety_abort else None
+    if changing is not None and proposed is opposite(changing):
+        return done(llm_action=None, executed_action=proposed, agreed=True, gap_acceptance_ok=True, fast_path=False,
+                    source=PlanSource.RETRIEVAL, llm=None,
+                    reason=f"the RL aborts the {changing.value} under way (back into the ego's lane); "
+                           "LLM not consulted.")
+    if changing is not None:
         t0 = time.perf_counter()
         gap = gap_acceptance(obs, changing, cfg)
         timings["gap"] = _ms(t0)

@@ -203,8 +203,10 @@ class Episode:
         return self._traffic
 
     def observe(self) -> Observation:
-        """The paper's radar: 8 neighbour slots within the radar range, lanes, ego state."""
-        return observe(self.ego, self._traffic, self.road, self.time_s, self.config.radar_range_m)
+        """The paper's radar: 8 neighbour slots within the radar range, lanes (with the target lane
+        of a change under way), ego state."""
+        changing_to = self._lc.target_lane if self._lc.in_progress else None
+        return observe(self.ego, self._traffic, self.road, self.time_s, self.config.radar_range_m, changing_to)
 
     def neighbour_ids(self) -> dict[str, int]:
         """Vehicle id in each occupied neighbour slot (highD semantics), by slot name."""

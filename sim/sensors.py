@@ -71,8 +71,9 @@ def _clip(v: float, lo: float, hi: float) -> float:
 
 
 def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0,
-            radar_range_m: float = RADAR_RANGE_M) -> Observation:
-    """The Observation the service receives: ego state, up to 8 neighbours, lane geometry.
+            radar_range_m: float = RADAR_RANGE_M, changing_to: int | None = None) -> Observation:
+    """The Observation the service receives: ego state, up to 8 neighbours, lane geometry
+    (``changing_to``: the target lane of a lane change under way).
 
     Values are clipped into the wire model's physical ranges (e.g. a replayed vehicle
     recorded at -0.01 m/s is reported at 0 m/s).
@@ -93,7 +94,7 @@ def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0
         ay_mps2=_clip(ego.ay_mps2, -15.0, 15.0), length_m=_clip(ego.length_m, 0.51, 30.0),
         width_m=_clip(ego.width_m, 0.51, 4.0))
     return Observation(ego=state, surrounding=surrounding,
-                       lanes=LaneGeometry.of(road, ego_lane),
+                       lanes=LaneGeometry.of(road, ego_lane, changing_to),
                        time_s=max(0.0, float(time_s)))
 
 

@@ -49,11 +49,9 @@ class PlannerConfig:
     # Whether a failed gap acceptance vetoes a lane change the LLM agreed with (True), or the
     # LLM's agreement alone decides (False; the paper's rule).  Without an LLM it always decides.
     safety_gap_rule: bool = True
-    # Whether a lane change under way is aborted when its target lane fails the gap rule again
-    # (service.safety.lane_change_under_way); it counts as under way while the ego moves sideways
-    # faster than abort_min_vy_mps away from its lane's centre (MobilPolicy's settled_vy_mps).
+    # Whether a lane change under way (the client's LaneGeometry.changing_to) is aborted when its
+    # target lane fails the gap rule again (service.safety).
     safety_abort: bool = True
-    abort_min_vy_mps: float = 0.3  # [m/s]
     #: What the planner and the safety check ask an LLM (style, position frame); the service sets it
     #: from its configuration and the adapter's card (``service.llm.resolve_prompt``).
     prompt: PromptSpec = PromptSpec()

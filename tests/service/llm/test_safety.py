@@ -133,24 +133,26 @@ def test_a_verdict_outside_the_format_fails_closed():
     assert out.executed_action is Action.LK and out.failed_checks == ("schema",)
 
 
-def changing_left(surrounding: list | None = None, time_s: float = 5.0, vy: float = -0.8):
-    """The ego 0.8 m left of its lane's centre (25.1), moving left at ``vy`` [m/s]: an LLC under way."""
+def changing_left(surrounding: list | None = None, changing_to: int | None = 0):
+    """The ego 0.8 m left of its lane's centre (25.1), in an LLC to lane 0 not yet across the marking."""
     o = obs(surrounding=surrounding, y=24.3)
-    return o.model_copy(update={"time_s": time_s, "ego": o.ego.model_copy(update={"vy_mps": vy})})
+    return o.model_copy(update={"lanes": o.lanes.model_copy(update={"changing_to": changing_to})})
 
 
 def test_a_change_under_way_into_a_lane_gone_unsafe_is_aborted_without_the_llm():
     from service.safety import lane_change_under_way
 
     closing = [car(Slot.LEFT_FOLLOWING, -8.0, 21.2, 36.0)]  # appeared behind on the left, +6 m/s
-    assert lane_change_under_way(changing_left(closing), CFG) is Action.LLC
+    assert lane_change_under_way(changing_left(closing)) is Action.LLC
     for proposed in (Action.LK, Action.LLC):
         backend = says(Action.LLC)
         out = safety_check(changing_left(closing), proposed, backend, CFG)
         assert out.executed_action is Action.RLC and backend.calls == [] and not out.gap_acceptance_ok
         assert "aborting with RLC" in out.reason and out.source is PlanSource.RETRIEVAL
-    # The RL's own abort runs; a clear target lane lets the change go on, without the LLM either.
-    assert safety_check(changing_left(closing), Action.RLC, None, CFG).executed_action is Action.RLC
+    # The RL's own abort runs unchecked (back into its lane, whatever the right lane holds); a clear
+    # target lane lets the change go on, without the LLM either.
+    right_taken = closing + [car(Slot.RIGHT_ALONGSIDE, 0.0, 28.95, 30.0)]
+    assert safety_check(changing_left(right_taken), Action.RLC, None, CFG).executed_action is Action.RLC
     backend = says(Action.LLC)
     out = safety_check(changing_left(), Action.LK, backend, CFG)
     assert out.executed_action is Action.LK and backend.calls == [] and "still safe" in out.reason
@@ -159,9 +161,11 @@ def test_a_change_under_way_into_a_lane_gone_unsafe_is_aborted_without_the_llm()
                         PlannerConfig(safety_abort=False)).executed_action is Action.LK
 
 
-def test_a_lateral_motion_is_a_change_only_after_the_start_and_away_from_the_centre():
+def test_only_a_change_the_client_reports_and_not_yet_across_is_under_way():
     from service.safety import lane_change_under_way
 
-    assert lane_change_under_way(changing_left(time_s=0.0), CFG) is None  # the recording's own motion
-    assert lane_change_under_way(changing_left(vy=-0.2), CFG) is None  # slower than abort_min_vy_mps
-    assert lane_change_under_way(changing_left(vy=0.8), CFG) is None  # back towards the centre
+    assert lane_change_under_way(changing_left(changing_to=None)) is None  # none, or the client does not say
+    assert lane_change_under_way(changing_left(changing_to=1)) is None  # across: the ego's own lane
+    assert lane_change_under_way(changing_left(changing_to=2)) is Action.RLC
+    with pytest.raises(ValueError, match="changing_to 0 must be the ego lane 2 or next to it"):
+        obs(lane=2).lanes.model_validate({**obs(lane=2).lanes.model_dump(), "changing_to": 0})

@@ -143,10 +143,10 @@ class LaneGeometry(_Strict):
             raise ValueError("markings_y_m must ascend with lane widths between 2 and 6 m")
         if self.ego_lane >= len(m) - 1:
             raise ValueError(f"ego_lane {self.ego_lane} does not exist: markings bound {len(m) - 1} lanes")
-        if self.changing_to is not None and (self.changing_to >= len(m) - 1
-                                             or abs(self.changing_to - self.ego_lane) > 1):
-            raise ValueError(f"changing_to {self.changing_to} must be the ego lane {self.ego_lane} or next to it, "
-                             f"on a road of {len(m) - 1} lanes")
+        # Not necessarily next to ego_lane: a change started while the ego is still returning
+        # from an aborted one heads two lanes away.
+        if self.changing_to is not None and self.changing_to >= len(m) - 1:
+            raise ValueError(f"changing_to {self.changing_to} does not exist: markings bound {len(m) - 1} lanes")
         return self
 
     @classmethod

@@ -167,5 +167,5 @@ def test_only_a_change_the_client_reports_and_not_yet_across_is_under_way():
     assert lane_change_under_way(changing_left(changing_to=None)) is None  # none, or the client does not say
     assert lane_change_under_way(changing_left(changing_to=1)) is None  # across: the ego's own lane
     assert lane_change_under_way(changing_left(changing_to=2)) is Action.RLC
-    with pytest.raises(ValueError, match="changing_to 0 must be the ego lane 2 or next to it"):
-        obs(lane=2).lanes.model_validate({**obs(lane=2).lanes.model_dump(), "changing_to": 0})
+    with pytest.raises(ValueError, match="changing_to 3 does not exist"):
+        obs(lane=2).lanes.model_validate({**obs(lane=2).lanes.model_dump(), "changing_to": 3})

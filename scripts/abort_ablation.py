@@ -1,0 +1,71 @@
+"""The safety layer's abort, measured: the DQN behind the deterministic safety layer with and
+without ``PlannerConfig.safety_abort``, on each traffic family's evaluation recordings.
+
+Same episodes as ``scripts/families.sh`` (100 per family, seed 1234, replayed traffic, episodes
+go on after a collision, 200 m of road ahead at the start); writes
+``docs/results/abort_ablation.json`` (at-fault collisions, per 100 km, mean speed, lane changes).
+
+    .venv/bin/python scripts/abort_ablation.py [--families dense,congested] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from service.planner.config import PlannerConfig  # noqa: E402
+from service.policy import load_policy  # noqa: E402
+from sim.data.families import FAMILIES  # noqa: E402
+from sim.data.highd import read_folder  # noqa: E402
+from sim.episode import EpisodeConfig  # noqa: E402
+from sim.sampling import sample_episodes  # noqa: E402
+from training.evaluate import run_policy, with_gap_rule  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--families", default=",".join(FAMILIES), help="comma-separated families (default: all)")
+    ap.add_argument("--data", type=Path, default=ROOT / "out/families", help="folder of FAMILY/ recordings")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs/results/abort_ablation.json")
+    args = ap.parse_args(argv)
+    names = [n for n in args.families.split(",") if n]
+    unknown = sorted(set(names) - set(FAMILIES))
+    if unknown:
+        ap.error(f"--families: {unknown} are not families; choose from {', '.join(FAMILIES)}")
+    missing = [n for n in names if not (args.data / n).is_dir()]
+    if missing:
+        ap.error(f"--data: no recordings for {missing} in {args.data}; bash scripts/families.sh generates them")
+    cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200)
+    policy = load_policy()
+
+    def dqn(obs):  # type: ignore[no-untyped-def]
+        return policy.decide(obs).action
+
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for name in names:
+        recs = {r.recording_id: r for r in read_folder(args.data / name)}
+        pairs = sample_episodes(list(recs.values()), 100, 1234, cfg)
+        out[name] = {}
+        for label, rule in (("abort on", PlannerConfig()), ("abort off", PlannerConfig(safety_abort=False))):
+            eps = run_policy(label, with_gap_rule(dqn, rule), recs, pairs, cfg, progress=False).episodes
+            km = sum(m.distance_m for m in eps) / 1e3
+            events = sum(m.at_fault_collisions for m in eps)
+            out[name][label] = {"episodes": len(eps), "at_fault_collisions": events, "km": round(km, 2),
+                                "at_fault_per_100km": round(100.0 * events / km, 3),
+                                "mean_speed_kmh": round(sum(m.mean_speed_kmh for m in eps) / len(eps), 2),
+                                "lane_changes_per_episode": round(sum(m.lane_changes for m in eps) / len(eps), 3)}
+            print(f"{name:10s} {label:9s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
+                  f"/ 100 km)  {out[name][label]['mean_speed_kmh']:6.1f} km/h  "
+                  f"{out[name][label]['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
+    args.out.write_text(json.dumps({"policy": policy.version, "seed": 1234, "families": out}, indent=1) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

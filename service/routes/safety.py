@@ -28,7 +28,10 @@ router = APIRouter(tags=["planning"], route_class=JSONRoute)
                 "gap-acceptance check of the target lane passes, otherwise the vehicle keeps its lane (LK). "
                 "Proposing LK takes the fast path (the LLM is not consulted). When the LLM fails or is late (the "
                 "service waits at most llm_timeout_s + llm_deadline_margin_s) the ego keeps its lane (fail "
-                "closed) and `source` says fallback. With backend none, gap acceptance alone decides.")
+                "closed) and `source` says fallback. With backend none, gap acceptance alone decides. A lane "
+                "change under way (the observation's `lanes.changing_to`, not yet across the marking) is "
+                "checked again without the LLM: when its target lane fails gap acceptance the answer is the "
+                "opposite action, which aborts it (unless HIGHWAYLLM_SAFETY_ABORT=false).")
 async def safety_check(
         request: Annotated[SafetyCheckRequest, Body(openapi_examples=openapi_examples(SafetyCheckRequest))],
         services: ServicesDep) -> SafetyCheckResponse:

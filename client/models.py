@@ -57,6 +57,11 @@ class Action(str, Enum):
     RLC = "RLC"  # right lane change (y increases)
     LK = "LK"  # lane keeping
 
+    @property
+    def opposite(self) -> Action:
+        """LLC <-> RLC (during a lane change, the action that aborts it); LK stays LK."""
+        return {Action.LLC: Action.RLC, Action.RLC: Action.LLC}.get(self, self)
+
 
 ACTION_ORDER: tuple[Action, ...] = (Action.LLC, Action.RLC, Action.LK)
 """Index order of actions in Q-value vectors."""

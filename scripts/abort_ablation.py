@@ -18,6 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from client.models import Action, Observation  # noqa: E402
 from service.planner.config import PlannerConfig  # noqa: E402
 from service.policy import load_policy  # noqa: E402
 from sim.data.families import FAMILIES  # noqa: E402
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200)
     policy = load_policy()
 
-    def dqn(obs):  # type: ignore[no-untyped-def]
+    def dqn(obs: Observation) -> Action:
         return policy.decide(obs).action
 
     out: dict[str, dict[str, dict[str, float]]] = {}

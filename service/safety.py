@@ -121,11 +121,6 @@ def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig) -> GapA
     return GapAcceptance(True, "the gaps to the new leader and follower are acceptable")
 
 
-def opposite(action: Action) -> Action:
-    """LLC <-> RLC (during a lane change: its abort); LK stays LK."""
-    return {Action.LLC: Action.RLC, Action.RLC: Action.LLC}.get(action, action)
-
-
 def lane_change_under_way(obs: Observation) -> Action | None:
     """The lane change the ego is making and has not crossed into yet (LLC / RLC), else None
     (none under way, already across the marking, or the client does not say)."""
@@ -150,7 +145,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
         return SafetyOutcome(timings_ms=timings, **kw)
 
     changing = lane_change_under_way(obs) if cfg.safety_abort else None
-    if changing is not None and proposed is opposite(changing):
+    if changing is not None and proposed is changing.opposite:
         return done(llm_action=None, executed_action=proposed, agreed=True, gap_acceptance_ok=True, fast_path=False,
                     source=PlanSource.RETRIEVAL, llm=None,
                     reason=f"the RL aborts the {changing.value} under way (back into the ego's lane); "
@@ -160,10 +155,10 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
         gap = gap_acceptance(obs, changing, cfg)
         timings["gap"] = _ms(t0)
         if not gap.ok:
-            return done(llm_action=None, executed_action=opposite(changing), agreed=True, gap_acceptance_ok=False,
+            return done(llm_action=None, executed_action=changing.opposite, agreed=True, gap_acceptance_ok=False,
                         fast_path=False, source=PlanSource.RETRIEVAL, llm=None,
                         reason=f"{changing.value} under way and its target lane is no longer safe ({gap.reason}): "
-                               f"aborting with {opposite(changing).value}; LLM not consulted.")
+                               f"aborting with {changing.opposite.value}; LLM not consulted.")
         if proposed is Action.LK or proposed is changing:  # nothing new to decide: the change goes on
             return done(llm_action=None, executed_action=proposed, agreed=True, gap_acceptance_ok=True,
                         fast_path=False, source=PlanSource.RETRIEVAL, llm=None,

@@ -94,5 +94,5 @@ class MobilPolicy:
             ego, leader, follower, _car(obs.neighbour(pre)), _car(obs.neighbour(fol)), direction < 0,
             self.idm, self.mobil)[0]
         if unsafe:
-            return Action.RLC if action is Action.LLC else Action.LLC
+            return action.opposite
         return Action.LK

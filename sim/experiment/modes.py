@@ -69,6 +69,18 @@ class CallRecord:
     executed: Action | None = None
     fast_path: bool | None = None
 
+    @property
+    def verdict(self) -> str:
+        """What a safety check did with the proposal: "fast path", "agree" (it ran), "veto" (LK ran)
+        or "abort" (the opposite action ran: a lane change under way aborted); "" for other calls."""
+        if self.endpoint != "safety-check":
+            return ""
+        if self.fast_path:
+            return "fast path"
+        if self.executed is self.action:
+            return "agree"
+        return "veto" if self.executed is Action.LK else "abort"
+
 
 @dataclass
 class Decision:

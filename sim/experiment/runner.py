@@ -93,8 +93,7 @@ def _replay_decision(obs_time_s: float, decision: Decision) -> ReplayDecision:
             d.waypoints = [(w.x_m, w.y_m) for w in c.waypoints]
         elif c.endpoint == "safety-check":
             d.source, d.reason = (c.source.value if c.source else ""), c.reason
-            d.verdict = ("fast path" if c.fast_path else "agree" if c.executed is c.action
-                         else "veto" if c.executed is Action.LK else "abort")
+            d.verdict = c.verdict
     return d
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from client.models import Action, PlanSource
+from client.models import PlanSource
 from sim.collisions import CollisionKind
 from sim.experiment.modes import PAPER_TABLE_I, Mode
 from sim.experiment.runner import EpisodeResult
@@ -59,7 +59,7 @@ def _shares(calls: list) -> dict[str, float]:
         shares["safety_calls"] = len(checks)
         shares["fast_path_share"] = float(np.mean([bool(c.fast_path) for c in checks]))
         # Lane changes under way that the safety layer aborted (it answered the opposite action).
-        shares["aborts"] = sum(c.executed is not None and c.executed not in (c.action, Action.LK) for c in checks)
+        shares["aborts"] = sum(c.verdict == "abort" for c in checks)
         if asked:
             shares["llm_consulted"] = len(asked)
             shares["llm_answered_share"] = float(np.mean([c.llm_action is not None for c in asked]))

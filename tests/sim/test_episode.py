@@ -105,15 +105,18 @@ def test_lane_change_through_episode_and_invalid_actions(scene: SceneFactory) ->
     rec = scene([TrackSpec(1, 20.0, LANE_Y[0], 30.0)], n_frames=1000)
     ep = Episode(rec, 1, FREE)
     assert ep.valid_actions() == (Action.RLC, Action.LK)
+    assert ep.observe().lanes.changing_to is None  # the client tells the service of no change
     out = ep.apply(Action.LLC)  # no lane left of lane 0
     assert out.invalid_action and not out.lane_change_started and ep.target_lane == 0
     out = ep.apply(Action.RLC)
     assert out.lane_change_started and ep.lane_change_in_progress
+    assert ep.observe().lanes.changing_to == 1  # the change under way, as /safety-check reads it
     assert ep.valid_actions() == (Action.LLC, Action.RLC, Action.LK)
     for _ in range(5):
         ep.apply(Action.LK)  # LK continues the change
     assert ep.ego.y_m == pytest.approx(LANE_Y[1], abs=0.1)
     assert not ep.lane_change_in_progress and ep.metrics().lane_changes == 1
+    assert ep.observe().lanes.changing_to is None
     assert ep.metrics().invalid_actions == 1 and ep.metrics().collisions == ()
     # Abort: RLC then LLC before crossing the marking returns to lane 1.
     ep.apply(Action.RLC)

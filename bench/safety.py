@@ -6,13 +6,22 @@ recordings, labelled safe / unsafe by counterfactual rollout (``sim.labels``; bu
 Every classifier answers "may this lane change run?" for the same windows:
 
 * ``always agree`` (RL+IDM: every proposal runs), ``always keep lane`` (every one vetoed);
-* ``gap rule``: the deterministic gap acceptance of ``service.safety``;
+* ``gap rule, thresholds only``: the deterministic gap acceptance of ``service.safety`` at the
+  instant of the decision (gaps, headways, TTCs; the rule before its prediction);
+  ``gap rule + prediction``: the minimum gaps and the 5 s prediction of ``service.prediction``
+  (the new follower's braking, the TTCs) instead of the headway / TTC thresholds, the default;
+  ``gap rule, thresholds + prediction``: both, to show what the thresholds add to the prediction;
 * ``base model``: SmolLM2-135M without adapter, the paper's safety prompt (it picks an
   action without seeing the proposal; agreeing = picking the proposal);
 * ``planner adapter``: the shipped planner adapter answering the safety task as it did
   before the judge (``fast`` style: the same blind choice, compact prompt);
 * ``judge``: the shipped judge adapter with the ``fast-judge`` prompt (it sees the
-  proposal and answers safe or the hazard); ``judge + gap rule``: both must allow it.
+  proposal and answers safe or the hazard); ``judge + gap rule``: both must allow it (the
+  service's default), with the prediction and, for comparison, with the thresholds only.
+
+A last table scores the prediction's timing assumptions (when the ego's box enters the target lane,
+when its centre crosses the marking) on every window: its values are derived, not fitted, and this
+shows how much they matter.
 
 For the *unsafe* class (the veto is the positive answer): precision, recall and F1;
 ``safe agreement`` = the share of safe lane changes allowed to run; the confusion
@@ -114,6 +123,12 @@ def rule_allowed(rows: list[dict], cfg: PlannerConfig) -> list[bool]:
     return [gap_acceptance(observation_of(r), Action(r["action"]), cfg).ok for r in rows]
 
 
+def thresholds_and_prediction(rows: list[dict], cfg: PlannerConfig) -> list[bool]:
+    """Both rules must allow the lane change: the instantaneous thresholds and the prediction."""
+    instant = rule_allowed(rows, replace(cfg, safety_prediction=False))
+    return [a and b for a, b in zip(instant, rule_allowed(rows, cfg))]
+
+
 def llm_allowed(backend: LLMBackend, rows: list[dict], cfg: PlannerConfig, desc: str
                 ) -> tuple[list[bool], list[float], int]:
     """Whether the LLM (without the gap rule's veto) lets each lane change run; latencies [ms]."""
@@ -156,18 +171,27 @@ def main() -> int:
         source = str(args.labels)
     stats = statistics(rows)
     cfg = PlannerConfig()
+    thresholds = replace(cfg, safety_prediction=False)
     picked = sample(rows, n_llm, args.seed)
     truth_all = [bool(r["unsafe"]) for r in rows]
     truth = [bool(r["unsafe"]) for r in picked]
-    gap_all = rule_allowed(rows, cfg)
-    gap = rule_allowed(picked, cfg)
+    gap_all, gap = rule_allowed(rows, cfg), rule_allowed(picked, cfg)
+    instant = rule_allowed(picked, thresholds)
 
     table_all = [score("always agree (RL+IDM)", truth_all, [True] * len(rows)),
                  score("always keep lane", truth_all, [False] * len(rows)),
-                 score("gap rule", truth_all, gap_all)]
+                 score("gap rule, thresholds only", truth_all, rule_allowed(rows, thresholds)),
+                 score("gap rule + prediction", truth_all, gap_all),
+                 score("gap rule, thresholds + prediction", truth_all, thresholds_and_prediction(rows, cfg))]
     table = [score("always agree (RL+IDM)", truth, [True] * len(picked)),
              score("always keep lane", truth, [False] * len(picked)),
-             score("gap rule", truth, gap)]
+             score("gap rule, thresholds only", truth, instant),
+             score("gap rule + prediction", truth, gap)]
+    timing = []
+    for entry, cross in ((1.5, 2.0), (0.5, 2.0), (2.5, 2.0), (1.5, 1.0), (1.5, 3.0), (0.0, 0.0)):
+        pc = replace(cfg.prediction, lane_entry_s=entry, lane_cross_s=cross)
+        label = f"entry {entry:g} s, crossing {cross:g} s" + (" (default)" if pc == cfg.prediction else "")
+        timing.append(score(label, truth_all, rule_allowed(rows, replace(cfg, prediction=pc))))
     llm_configs = {
         "base": ("base model, paper prompt (blind choice)",
                  LLMConfig(backend="local", n_threads=args.threads, use_adapter=False, timeout_s=30.0)),
@@ -187,7 +211,10 @@ def main() -> int:
             backend.close()
         table.append(score(label, truth, allowed, lat, fails))
         if key == "judge":
-            table.append(score("judge + gap rule", truth, [a and g for a, g in zip(allowed, gap)], lat, fails))
+            table.append(score("judge + gap rule + prediction", truth, [a and g for a, g in zip(allowed, gap)],
+                               lat, fails))
+            table.append(score("judge + gap rule, thresholds only", truth,
+                               [a and g for a, g in zip(allowed, instant)], lat, fails))
 
     head = ("| classifier | windows | unsafe precision | unsafe recall | unsafe F1 | safe agreement | "
             "confusion TP FN / FP TN | latency p50 / p90 [ms] | LLM failures |\n|---|---|---|---|---|---|---|---|---|")
@@ -201,6 +228,8 @@ def main() -> int:
         f"## Stratified sample the LLMs answered ({len(picked)} windows, {sum(truth)} unsafe, seed {args.seed})", "",
         head, *(s.row() for s in table), "",
         f"## Rules on every window ({len(rows)})", "", head, *(s.row() for s in table_all), "",
+        f"## The prediction's timing, gap rule + prediction on every window ({len(rows)})", "",
+        head.replace("| classifier |", "| timing |"), *(s.row() for s in timing), "",
         f"Conditions: {cpu_name()}, {os.cpu_count()} cores, llama.cpp threads {args.threads}, load "
         f"{load_average()} at the end; latency = service.safety.safety_check in-process (prompt + LLM + "
         f"parse), without the gap rule's veto; {time.perf_counter() - t_start:.0f} s in all.",

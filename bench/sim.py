@@ -33,8 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from _common import cpu_name as _cpu  # noqa: E402  (bench/ is sys.path[0] when run as a script)
 
+from client.idm import idm_acceleration  # noqa: E402
 from client.models import Action  # noqa: E402
-from sim.control.idm import idm_acceleration  # noqa: E402
 from sim.control.pid import PID  # noqa: E402
 from sim.data.highd import Recording, read_recording  # noqa: E402
 from sim.episode import Episode, EpisodeConfig  # noqa: E402

@@ -8,13 +8,16 @@ when the LLM agrees, otherwise the ego keeps its lane.  On top, a deterministic
 gap-acceptance check of the target lane can only make the decision more conservative
 (its veto is a setting, ``PlannerConfig.safety_gap_rule``):
 
-* the target lane must exist and nobody may drive alongside in it;
-* new leader (ahead in the target lane): bumper gap >= ``min_gap_m``, time headway
-  gap / v_ego >= ``min_lead_headway_s``, and, when the ego is closing in,
-  TTC = gap / (v_ego - v_leader) >= ``min_ttc_s``;
-* new follower (behind in the target lane): bumper gap >= ``min_gap_m``, time headway
-  gap / v_follower >= ``min_follow_headway_s``, and, when it is closing in,
-  TTC = gap / (v_follower - v_ego) >= ``min_ttc_s``.
+* the target lane must exist, nobody may drive alongside in it, and the bumper gaps to the new
+  leader and follower must be >= ``min_gap_m``;
+* by default (``PlannerConfig.safety_prediction``) the next 5 s, predicted (``service.prediction``):
+  the new follower must not have to brake harder than b_safe (4 m/s²) behind the ego, and no TTC
+  with the new leader or follower may fall below 1.5 s;
+* without the prediction, instantaneous thresholds stand in for it: time headway gap / v_ego >=
+  ``min_lead_headway_s`` to the new leader and gap / v_follower >= ``min_follow_headway_s`` of the
+  new follower, and, when closing in, TTC >= ``min_ttc_s`` to either.  With the prediction they
+  only vetoed safe lane changes: on the held-out rollout labels they add 0.01 unsafe recall for
+  0.10 less safe agreement (``bench/safety.py``), so the prediction replaces them.
 
 A lane change under way whose centre has not crossed into its target lane yet
 (``lane_change_under_way``: the client says so in ``LaneGeometry.changing_to``) is checked
@@ -40,10 +43,11 @@ import time
 from dataclasses import dataclass, field
 from typing import NotRequired, TypedDict, Unpack
 
-from client.models import Action, LLMUsage, Observation, PlanSource
+from client.models import Action, LLMUsage, Observation, PlanSource, SurroundingVehicle
 from service.llm.base import LLMBackend, LLMError, LLMTask
 from service.planner import usage_of
 from service.planner.config import PlannerConfig
+from service.prediction import predict_change
 from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 
 log = logging.getLogger(__name__)
@@ -86,8 +90,10 @@ class _OutcomeFields(TypedDict):
     failed_checks: NotRequired[tuple[str, ...]]
 
 
-def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig) -> GapAcceptance:
-    """Deterministic headway / TTC check of the target lane (module docstring); LK always passes."""
+def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig, under_way: bool = False) -> GapAcceptance:
+    """Deterministic check of the target lane: its gaps and their prediction, or the instantaneous
+    thresholds (module docstring); LK always passes.  ``under_way``: the change has started (the
+    prediction has the ego in the target lane now)."""
     if action is Action.LK:
         return GapAcceptance(True, "lane keeping needs no gap")
     if target_lane(obs, action) is None:
@@ -96,22 +102,33 @@ def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig) -> GapA
     lead_slot, along_slot, follow_slot = TARGET_LANE_SLOTS[action]
     if obs.neighbour(along_slot) is not None:
         return GapAcceptance(False, "a vehicle is alongside in the target lane")
-    lead = obs.neighbour(lead_slot)
+    lead, follow = obs.neighbour(lead_slot), obs.neighbour(follow_slot)
+    for who, other in (("to the new leader", lead), ("to the new follower", follow)):
+        if other is not None and (gap := bumper_gap_m(ego, other)) < cfg.min_gap_m:
+            return GapAcceptance(False, f"gap {who} {gap:.1f} m < {cfg.min_gap_m:g} m")
+    if cfg.safety_prediction:
+        failure = predict_change(obs, action, cfg.prediction, under_way).failure(cfg.prediction)
+        if failure is not None:
+            return GapAcceptance(False, failure)
+        return GapAcceptance(True, "the gaps to the new leader and follower are acceptable and stay so "
+                                   f"for {cfg.prediction.horizon_s:g} s")
+    return _instant_thresholds(obs, lead, follow, cfg)
+
+
+def _instant_thresholds(obs: Observation, lead: SurroundingVehicle | None, follow: SurroundingVehicle | None,
+                        cfg: PlannerConfig) -> GapAcceptance:
+    """The headway / TTC thresholds of the rule without its prediction (module docstring)."""
+    ego = obs.ego
     if lead is not None:
         gap = bumper_gap_m(ego, lead)
-        if gap < cfg.min_gap_m:
-            return GapAcceptance(False, f"gap to the new leader {gap:.1f} m < {cfg.min_gap_m:g} m")
         if ego.vx_mps > 0 and gap / ego.vx_mps < cfg.min_lead_headway_s:
             return GapAcceptance(False, f"headway to the new leader {gap / ego.vx_mps:.2f} s "
                                         f"< {cfg.min_lead_headway_s:g} s")
         closing = ego.vx_mps - lead.vx_mps
         if closing > 0 and gap / closing < cfg.min_ttc_s:
             return GapAcceptance(False, f"TTC to the new leader {gap / closing:.1f} s < {cfg.min_ttc_s:g} s")
-    follow = obs.neighbour(follow_slot)
     if follow is not None:
         gap = bumper_gap_m(ego, follow)
-        if gap < cfg.min_gap_m:
-            return GapAcceptance(False, f"gap to the new follower {gap:.1f} m < {cfg.min_gap_m:g} m")
         if follow.vx_mps > 0 and gap / follow.vx_mps < cfg.min_follow_headway_s:
             return GapAcceptance(False, f"headway of the new follower {gap / follow.vx_mps:.2f} s "
                                         f"< {cfg.min_follow_headway_s:g} s")
@@ -152,7 +169,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
                            "LLM not consulted.")
     if changing is not None:
         t0 = time.perf_counter()
-        gap = gap_acceptance(obs, changing, cfg)
+        gap = gap_acceptance(obs, changing, cfg, under_way=True)
         timings["gap"] = _ms(t0)
         if not gap.ok:
             return done(llm_action=None, executed_action=changing.opposite, agreed=True, gap_acceptance_ok=False,

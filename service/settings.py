@@ -100,6 +100,11 @@ class Settings(BaseSettings):
         default=True, description="/safety-check: a lane change under way whose target lane fails gap acceptance "
                                   "again is aborted (the answer is the opposite action), without the LLM; false = "
                                   "a started change always goes on.")
+    safety_prediction: bool = Field(
+        default=True, description="/safety-check: gap acceptance predicts the next 5 s of the lane change "
+                                  "(service.prediction): the new follower must not have to brake harder than "
+                                  "4 m/s², no TTC under 1.5 s; false = instantaneous headway / TTC thresholds "
+                                  "instead (the rule before the prediction).")
     llm_threads: int = Field(default=2, ge=1, le=64,
                              description="llama.cpp threads (2: measured fastest on 2 cores, bench/llm.py).")
     llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")

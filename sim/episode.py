@@ -29,9 +29,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from client.idm import IDMParams, idm_acceleration
 from client.models import RADAR_RANGE_M, Action, Observation, Waypoint
 from sim.collisions import Collision, CollisionDetector
-from sim.control.idm import IDMParams, idm_acceleration
 from sim.control.pid import PIDGains
 from sim.control.waypoints import WaypointTracker, WaypointTrackerParams
 from sim.data.highd import Recording
@@ -56,7 +56,7 @@ class EpisodeConfig:
     max_time_s: float = 60.0  # time limit [s]
     stop_on_collision: bool = True  # end the episode at the first collision
     min_road_ahead_m: float = 300.0  # ego candidates need this much road ahead of their front at start [m]
-    idm: IDMParams = IDMParams()  # longitudinal control (paper's values, sim/control/idm.py)
+    idm: IDMParams = IDMParams()  # longitudinal control (paper's values, client/idm.py)
     pid: PIDGains = PIDGains()  # lateral control (sim/control/pid.py)
     # Lateral control while aborting a lane change: a safety manoeuvre, so the comfort
     # limits give way to firmer ones (same gains; |ay| <= 3 m/s2, jerk <= 10 m/s3).

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from client.idm import IDMParams, idm_acceleration
 from client.models import Action, Observation, Slot
 from client.road import Road
-from sim.control.idm import IDMParams, idm_acceleration
 from sim.experiment.modes import Driver
 from sim.sensors import observe
 from sim.vehicle import VehicleState

@@ -43,8 +43,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from client.idm import IDMParams, idm_acceleration
 from client.models import Action, Observation
-from sim.control.idm import IDMParams, idm_acceleration
 from sim.episode import Episode
 
 INF = float("inf")

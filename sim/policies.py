@@ -11,8 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from client.idm import IDMParams
 from client.models import Action, Observation, Slot, SurroundingVehicle
-from sim.control.idm import IDMParams
 from sim.control.mobil import Car, MOBILParams, evaluate_change
 
 

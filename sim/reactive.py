@@ -10,7 +10,7 @@ and Waymax's IDM agents) a replayed vehicle *takes over* from its replay when
   band it occupies, or enters within ``LOOKAHEAD_S`` at their relative lateral speed (it
   would hit it, it is merging in behind it, or the ego is changing into its lane), and
 * its bumper gap to that leader is below IDM's desired gap ``s*(v, v - v_leader)``
-  (``sim.control.idm.desired_gap_m``): a human there would already be braking.
+  (``client.idm.desired_gap_m``): a human there would already be braking.
 
 From then on it drives IDM (the ego's parameters, its own speed at takeover as the desired
 speed) behind the nearest leader in its
@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sim.control.idm import IDMParams, idm_acceleration
+from client.idm import IDMParams, idm_acceleration
 from sim.vehicle import VehicleState
 from sim.world import Traffic
 

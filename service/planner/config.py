@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass, fields
 
 from service.llm.prompt_styles import PromptSpec
+from service.prediction import PredictionConfig
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,7 @@ class PlannerConfig:
     front_headway_s: float = 0.5  # [s] (half the IDM time gap: replanning every tick tightens it)
     # Safety check: deterministic gap acceptance in the target lane (see service.safety).
     min_gap_m: float = 2.0  # bumper gap to the new leader and follower [m]
+    # The instantaneous thresholds, used when the prediction is off (safety_prediction=False).
     min_lead_headway_s: float = 1.0  # gap / ego speed to the new leader [s]
     min_follow_headway_s: float = 0.5  # gap / follower speed to the new follower [s]
     min_ttc_s: float = 4.0  # time to collision with the new leader or follower when closing [s]
@@ -52,6 +54,11 @@ class PlannerConfig:
     # Whether a lane change under way (the client's LaneGeometry.changing_to) is aborted when its
     # target lane fails the gap rule again (service.safety).
     safety_abort: bool = True
+    # Whether the gap rule predicts the change (service.prediction: the new follower must not have to
+    # brake harder than b_safe, no TTC under the critical one, over the next 5 s) instead of the
+    # instantaneous headway / TTC thresholds above.
+    safety_prediction: bool = True
+    prediction: PredictionConfig = PredictionConfig()
     #: What the planner and the safety check ask an LLM (style, position frame); the service sets it
     #: from its configuration and the adapter's card (``service.llm.resolve_prompt``).
     prompt: PromptSpec = PromptSpec()
@@ -59,11 +66,13 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.prompt, PromptSpec):
             raise ValueError(f"PlannerConfig.prompt must be a PromptSpec, got {self.prompt!r}")
+        if not isinstance(self.prediction, PredictionConfig):
+            raise ValueError(f"PlannerConfig.prediction must be a PredictionConfig, got {self.prediction!r}")
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "prompt":
+            if f.name in ("prompt", "prediction"):
                 continue
-            if f.name in ("safety_gap_rule", "safety_abort"):
+            if f.name in ("safety_gap_rule", "safety_abort", "safety_prediction"):
                 if not isinstance(v, bool):
                     raise ValueError(f"PlannerConfig.{f.name} must be a bool, got {v!r}")
                 continue

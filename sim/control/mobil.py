@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from sim.control.idm import IDMParams, idm_acceleration
+from client.idm import IDMParams, idm_acceleration
 
 
 @dataclass(frozen=True)

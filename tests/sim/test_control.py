@@ -6,8 +6,8 @@ import math
 
 import pytest
 
+from client.idm import IDMParams, desired_gap_m, idm_acceleration
 from client.models import Waypoint
-from sim.control.idm import IDMParams, desired_gap_m, idm_acceleration
 from sim.control.pid import PID, PIDGains
 from sim.control.waypoints import WaypointTracker, validate_waypoints
 from sim.vehicle import VehicleLimits, VehicleState, step

@@ -80,7 +80,8 @@ def test_none_backend_uses_gap_acceptance_alone():
     ([car(Slot.LEFT_FOLLOWING, -40.0, 21.2, 28.0)], True, "acceptable"),
 ])
 def test_gap_acceptance_thresholds(surrounding, ok, words):
-    g = gap_acceptance(obs(surrounding=surrounding), Action.LLC, CFG)
+    """The rule without its prediction: instantaneous headway / TTC thresholds."""
+    g = gap_acceptance(obs(surrounding=surrounding), Action.LLC, replace(CFG, safety_prediction=False))
     assert g.ok is ok and words in g.reason
 
 
@@ -101,13 +102,13 @@ def test_the_judge_sees_the_proposal_and_the_target_lane_and_is_asked_for_a_verd
     from service.llm.schema import JUDGE
 
     backend = judge(0)
-    o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -40.0, 21.2, 33.0), car(Slot.PRECEDING, 30.0, 25.1, 28.0)])
+    o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -124.5, 21.2, 33.0), car(Slot.PRECEDING, 30.0, 25.1, 28.0)])
     out = safety_check(o, Action.LLC, backend, JUDGE_CFG)
     assert out.executed_action is Action.LLC and out.agreed and out.llm_action is Action.LLC
     assert backend.answers == [JUDGE]
     user = backend.calls[0][1][1]["content"]
     # The proposal, the leader and the target lane's follower: gap [m], speed relative to the ego, TTC.
-    assert user.startswith("LLC.") and "front 26 -2 ttc 13" in user and "behind 36 +3 ttc 12" in user
+    assert user.startswith("LLC.") and "front 26 -2 ttc 13" in user and "behind 120 +3 ttc 40" in user
     assert "right" not in user  # the other side does not decide a left change
 
 

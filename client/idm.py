@@ -56,7 +56,7 @@ def idm_acceleration(v_mps: float, gap_m: float | None, v_lead_mps: float | None
     ``None`` for both means a free road.  A gap <= 0 (overlap) gives full braking.
     The result is clipped to [-b_max, a_max].
     """
-    free = 1.0 - (max(v_mps, 0.0) / p.v0_mps) ** p.delta
+    free = 1.0 - math.pow(max(v_mps, 0.0) / p.v0_mps, p.delta)  # math.pow: a float (mypy strict)
     if gap_m is None or v_lead_mps is None:
         a = p.a_max_mps2 * free
     elif gap_m <= 0.0:

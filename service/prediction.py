@@ -1,0 +1,117 @@
+"""A short prediction of a proposed lane change: will the new follower have to brake hard?
+
+The gap rule's thresholds (``service.safety``) look at one instant; most unsafe lane changes
+of the rollout labels (``sim.labels``) are ones where the *new follower* would have to brake
+harder than b_safe a second or three later, often because the ego itself slows behind a slower
+new leader.  This predicts the next ``prediction_horizon_s`` from the observation alone:
+
+* the others drive at constant speed (what the radar shows, nothing more);
+* the ego follows IDM (``client.idm``, the paper's parameters, as the simulator's ego does)
+  behind the slower of its own leader and the target lane's leader until its centre crosses the
+  marking (``lane_cross_s`` after the decision), behind the target lane's leader after;
+* from ``lane_entry_s`` on (the ego's box enters the target lane) the new follower is behind the
+  ego: its IDM acceleration there is what it would have to brake; the TTC of the new follower to
+  the ego and of the ego to the new leader is watched too.
+
+The lane change fails when the new follower would have to brake harder than ``b_safe_mps2``
+(MOBIL's safety criterion, Kesting 2007, evaluated along the prediction as the labels evaluate it
+along the rollout) or a TTC falls below ``critical_ttc_s``.  Timing: the simulator's PID lane
+change moves the box's outer edge across the marking ~1.5 s after the decision and the centre
+~2.1 s after (3.75 m lanes of the shipped sample, an ego starting on its lane centre); the
+labels' horizon is 5 s, b_safe 4 m/s² (the paper's value), the critical TTC 1.5 s
+(traffic-conflict studies).  None of these was fitted;
+``bench/safety.py`` scores other entry / crossing times beside them.
+What it cannot see: a vehicle that is not in the target lane's slots now (one cutting in from two
+lanes over, or entering the radar range), the leading vehicles' braking.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from client.idm import IDMParams, idm_acceleration
+from client.models import Action, Observation, Slot, SurroundingVehicle
+from service.scene import TARGET_LANE_SLOTS
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class PredictionConfig:
+    """Horizon and thresholds of the prediction (module docstring says why these values)."""
+
+    horizon_s: float = 5.0  # how far ahead [s]
+    step_s: float = 0.1  # integration step [s] (the simulator's tick)
+    lane_entry_s: float = 1.5  # the ego's box enters the target lane [s after the decision]
+    lane_cross_s: float = 2.0  # the ego's centre crosses the marking: its old leader no longer counts [s]
+    b_safe_mps2: float = 4.0  # the hardest braking a lane change may impose on the new follower [m/s2]
+    critical_ttc_s: float = 1.5  # [s]
+    idm: IDMParams = IDMParams()
+
+    def __post_init__(self) -> None:
+        for name in ("horizon_s", "step_s", "b_safe_mps2", "critical_ttc_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"PredictionConfig.{name} must be a positive finite number, got {v!r}")
+        for name in ("lane_entry_s", "lane_cross_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"PredictionConfig.{name} must be a finite number >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class ChangePrediction:
+    """What the prediction of one lane change found."""
+
+    follower_accel_mps2: float  # the lowest IDM acceleration of the new follower behind the ego [m/s2]; inf: none
+    follower_accel_at_s: float | None  # when [s after the decision]
+    min_ttc_s: float  # the lowest TTC of the new follower to the ego or of the ego to the new leader [s]; inf: none
+    ttc_at_s: float | None
+    ttc_with: str | None  # "new leader" or "new follower"
+
+    def failure(self, cfg: PredictionConfig) -> str | None:
+        """Why the lane change fails the prediction, in words; None when it passes."""
+        if self.follower_accel_mps2 < -cfg.b_safe_mps2:
+            return (f"the new follower would have to brake at {-self.follower_accel_mps2:.1f} m/s² "
+                    f"{self.follower_accel_at_s:.1f} s from now (> b_safe {cfg.b_safe_mps2:g} m/s²)")
+        if self.min_ttc_s < cfg.critical_ttc_s:
+            return (f"TTC with the {self.ttc_with} would fall to {self.min_ttc_s:.1f} s "
+                    f"{self.ttc_at_s:.1f} s from now (< {cfg.critical_ttc_s:g} s)")
+        return None
+
+
+def _gap_m(rear_x_m: float, rear_len_m: float, front_x_m: float, front_len_m: float) -> float:
+    return front_x_m - rear_x_m - (front_len_m + rear_len_m) / 2.0
+
+
+def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = PredictionConfig(),
+                   under_way: bool = False) -> ChangePrediction:
+    """Predict ``action`` (LLC or RLC) from ``obs`` (module docstring).  ``under_way``: the change
+    has started already, so the ego counts as entering the target lane now."""
+    lead_slot, _, follow_slot = TARGET_LANE_SLOTS[action]
+    ego = obs.ego
+    lead, follow, front = obs.neighbour(lead_slot), obs.neighbour(follow_slot), obs.neighbour(Slot.PRECEDING)
+    entry_s = 0.0 if under_way else cfg.lane_entry_s
+    cross_s = 0.0 if under_way else cfg.lane_cross_s
+    x, v = ego.x_m, ego.vx_mps
+    a_f, a_f_at, ttc, ttc_at, ttc_with = INF, None, INF, None, None
+    for k in range(int(round(cfg.horizon_s / cfg.step_s))):
+        t = k * cfg.step_s
+        leaders: list[SurroundingVehicle] = [o for o in (lead, front if t < cross_s else None) if o is not None]
+        accel = idm_acceleration(v, None, None, cfg.idm) if not leaders else INF
+        for o in leaders:
+            gap = _gap_m(x, ego.length_m, o.x_m + o.vx_mps * t, o.length_m)
+            accel = min(accel, idm_acceleration(v, gap, o.vx_mps, cfg.idm))
+            if o is lead and gap > 0 and v > o.vx_mps and gap / (v - o.vx_mps) < ttc:
+                ttc, ttc_at, ttc_with = gap / (v - o.vx_mps), t, "new leader"
+        if follow is not None and t >= entry_s - 1e-9:
+            gap = _gap_m(follow.x_m + follow.vx_mps * t, follow.length_m, x, ego.length_m)
+            a = idm_acceleration(follow.vx_mps, gap, v, cfg.idm)  # full braking when the boxes overlap
+            if a < a_f:
+                a_f, a_f_at = a, t
+            if gap > 0 and follow.vx_mps > v and gap / (follow.vx_mps - v) < ttc:
+                ttc, ttc_at, ttc_with = gap / (follow.vx_mps - v), t, "new follower"
+        v = max(0.0, v + accel * cfg.step_s)
+        x += v * cfg.step_s
+    return ChangePrediction(a_f, a_f_at, ttc, ttc_at, ttc_with)

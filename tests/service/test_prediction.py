@@ -1,0 +1,89 @@
+"""The gap rule's prediction of a lane change (service.prediction): the new follower's braking, the TTCs."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from client.models import Action, Slot
+from service.planner.config import PlannerConfig
+from service.prediction import PredictionConfig, predict_change
+from service.safety import gap_acceptance
+from tests.service.llm.helpers import car, obs
+
+CFG = PlannerConfig()
+LEFT, RIGHT = 21.2, 28.95  # lane centres beside the ego's (helpers.MARKINGS)
+
+
+def test_an_empty_target_lane_passes():
+    p = predict_change(obs(), Action.LLC)
+    assert p.follower_accel_mps2 == float("inf") and p.min_ttc_s == float("inf")
+    assert p.failure(PredictionConfig()) is None
+    assert gap_acceptance(obs(), Action.LLC, CFG).ok
+
+
+def test_a_close_faster_follower_passes_the_thresholds_but_would_have_to_brake_hard():
+    # 35 m behind at +3 m/s: headway 1.06 s and TTC 12 s pass the instant's thresholds; an IDM follower
+    # at 33 m/s wants ~70 m there, so it would brake at its limit once the ego is in its lane.
+    o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -40.0, LEFT, 33.0)])
+    assert gap_acceptance(o, Action.LLC, replace(CFG, safety_prediction=False)).ok
+    p = predict_change(o, Action.LLC)
+    assert p.follower_accel_mps2 < -4.0 and p.follower_accel_at_s == pytest.approx(1.5)
+    verdict = gap_acceptance(o, Action.LLC, CFG)
+    assert not verdict.ok and "new follower would have to brake at" in verdict.reason and "b_safe 4" in verdict.reason
+
+
+def test_with_the_prediction_the_instantaneous_thresholds_do_not_apply():
+    # A leader 25 m ahead at the ego's speed: headway 0.68 s < 1 s fails the thresholds; the ego
+    # eases off behind it and nobody has to brake for the ego, so the prediction lets it run.
+    o = obs(surrounding=[car(Slot.LEFT_PRECEDING, 29.5, LEFT, 30.0)])
+    assert not gap_acceptance(o, Action.LLC, replace(CFG, safety_prediction=False)).ok
+    assert gap_acceptance(o, Action.LLC, CFG).ok
+    # The minimum bumper gap still holds.
+    assert "gap to the new leader" in gap_acceptance(obs(surrounding=[car(Slot.LEFT_PRECEDING, 6.0, LEFT, 30.0)]),
+                                                     Action.LLC, CFG).reason
+
+
+def test_a_far_follower_passes():
+    o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -120.0, LEFT, 32.0)])
+    assert gap_acceptance(o, Action.LLC, CFG).ok
+
+
+def test_a_slow_new_leader_makes_the_ego_brake_in_front_of_its_new_follower():
+    # The follower keeps 1.5 s behind at the ego's speed (fine now), but the new leader 40 m ahead drives
+    # 10 m/s slower: the ego brakes behind it and the follower, at constant speed, runs into the ego.
+    surrounding = [car(Slot.RIGHT_FOLLOWING, -50.0, RIGHT, 30.0), car(Slot.RIGHT_PRECEDING, 60.0, RIGHT, 22.0)]
+    o = obs(surrounding=surrounding)
+    assert gap_acceptance(o, Action.RLC, replace(CFG, safety_prediction=False)).ok
+    assert not gap_acceptance(o, Action.RLC, CFG).ok
+    alone = obs(surrounding=surrounding[1:])  # without the follower nobody has to brake for the ego
+    assert predict_change(alone, Action.RLC).follower_accel_mps2 == float("inf")
+
+
+def test_a_change_under_way_has_the_follower_behind_the_ego_now():
+    o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -40.0, LEFT, 33.0)])
+    assert predict_change(o, Action.LLC, under_way=True).follower_accel_at_s == pytest.approx(0.0)
+
+
+def test_the_ttc_with_the_new_leader_is_watched():
+    # Closing at 14 m/s on a leader 70 m ahead: TTC 5 s now, and the ego's IDM brakes late enough
+    # that the TTC falls under 1.5 s.
+    o = obs(vx=34.0, surrounding=[car(Slot.LEFT_PRECEDING, 74.5, LEFT, 20.0)])
+    p = predict_change(o, Action.LLC)
+    assert p.ttc_with == "new leader"
+    assert (p.min_ttc_s < 1.5) == (p.failure(PredictionConfig()) is not None)
+
+
+@pytest.mark.parametrize("field, value", [("horizon_s", 0.0), ("step_s", -0.1), ("b_safe_mps2", float("nan")),
+                                          ("lane_entry_s", -1.0)])
+def test_the_prediction_config_is_validated(field: str, value: float):
+    with pytest.raises(ValueError, match=f"PredictionConfig.{field}"):
+        PredictionConfig(**{field: value})
+
+
+def test_the_prediction_belongs_to_the_planner_config():
+    with pytest.raises(ValueError, match="PlannerConfig.prediction"):
+        PlannerConfig(prediction="5 s")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="PlannerConfig.safety_prediction"):
+        PlannerConfig(safety_prediction=1)  # type: ignore[arg-type]

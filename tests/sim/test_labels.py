@@ -85,3 +85,24 @@ def test_the_recorded_driver_proposes_the_humans_lane_change(tmp_path: Path) -> 
                                  TrackSpec(2, 200.0, RIGHT, 30.0)], n_frames=300)
     ep = Episode(rec, EGO, EpisodeConfig(max_time_s=2.9))
     assert recorded_driver()(ep, ep.observe()) is Action.LLC
+
+
+@pytest.mark.parametrize("others, expected_unsafe", [
+    ((TrackSpec(2, 20.0, LEFT, 33.0),), True),  # 35 m behind, +3 m/s: passes headway / TTC thresholds
+    ((TrackSpec(2, 10.0, LEFT, 30.0), TrackSpec(3, 120.0, LEFT, 22.0)), True),  # the ego brakes behind a slow leader
+    ((TrackSpec(2, -60.0, LEFT, 30.0),), False),
+    ((TrackSpec(3, 110.0, LEFT, 30.0),), False),  # a leader 45 m ahead at the ego's speed
+])
+def test_the_service_rule_with_its_prediction_agrees_with_the_rollout_label(tmp_path: Path, others, expected_unsafe):
+    """The service's gap rule predicts what the rollout labels measure (service.prediction)."""
+    from dataclasses import replace
+
+    from service.planner.config import PlannerConfig
+    from service.safety import gap_acceptance
+
+    ep = _episode(tmp_path, *others)
+    obs = ep.observe()
+    assert label_lane_change(ep, Action.LLC).unsafe is expected_unsafe
+    assert gap_acceptance(obs, Action.LLC, PlannerConfig()).ok is not expected_unsafe
+    if expected_unsafe and len(others) == 1:  # the rule before its prediction let this one run
+        assert gap_acceptance(obs, Action.LLC, replace(PlannerConfig(), safety_prediction=False)).ok

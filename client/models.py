@@ -377,7 +377,9 @@ class SafetyCheckResponse(_Strict):
     llm_action: Action | None = Field(description="The LLM's own choice; null when it was not asked.")
     executed_action: Action = Field(description="proposed_action when all agree, otherwise LK.")
     agreed: bool
-    gap_acceptance_ok: bool = Field(description="Deterministic headway/TTC check of the target lane.")
+    gap_acceptance_ok: bool = Field(description="Deterministic gap rule of the target lane: minimum gaps and a 5 s "
+                                                "prediction (the new follower's braking, TTC); headway / TTC "
+                                                "thresholds instead with HIGHWAYLLM_SAFETY_PREDICTION=false.")
     fast_path: bool = Field(description="True when the LLM was not consulted (LK proposed).")
     reason: str
     source: PlanSource

@@ -123,12 +123,6 @@ def rule_allowed(rows: list[dict], cfg: PlannerConfig) -> list[bool]:
     return [gap_acceptance(observation_of(r), Action(r["action"]), cfg).ok for r in rows]
 
 
-def thresholds_and_prediction(rows: list[dict], cfg: PlannerConfig) -> list[bool]:
-    """Both rules must allow the lane change: the instantaneous thresholds and the prediction."""
-    instant = rule_allowed(rows, replace(cfg, safety_prediction=False))
-    return [a and b for a, b in zip(instant, rule_allowed(rows, cfg))]
-
-
 def llm_allowed(backend: LLMBackend, rows: list[dict], cfg: PlannerConfig, desc: str
                 ) -> tuple[list[bool], list[float], int]:
     """Whether the LLM (without the gap rule's veto) lets each lane change run; latencies [ms]."""
@@ -176,13 +170,14 @@ def main() -> int:
     truth_all = [bool(r["unsafe"]) for r in rows]
     truth = [bool(r["unsafe"]) for r in picked]
     gap_all, gap = rule_allowed(rows, cfg), rule_allowed(picked, cfg)
-    instant = rule_allowed(picked, thresholds)
+    instant_all, instant = rule_allowed(rows, thresholds), rule_allowed(picked, thresholds)
 
     table_all = [score("always agree (RL+IDM)", truth_all, [True] * len(rows)),
                  score("always keep lane", truth_all, [False] * len(rows)),
-                 score("gap rule, thresholds only", truth_all, rule_allowed(rows, thresholds)),
+                 score("gap rule, thresholds only", truth_all, instant_all),
                  score("gap rule + prediction", truth_all, gap_all),
-                 score("gap rule, thresholds + prediction", truth_all, thresholds_and_prediction(rows, cfg))]
+                 # Both must allow it: what the thresholds add to the prediction.
+                 score("gap rule, thresholds + prediction", truth_all, [a and g for a, g in zip(instant_all, gap_all)])]
     table = [score("always agree (RL+IDM)", truth, [True] * len(picked)),
              score("always keep lane", truth, [False] * len(picked)),
              score("gap rule, thresholds only", truth, instant),

@@ -53,13 +53,13 @@ def main(argv: list[str] | None = None) -> int:
         pairs = sample_episodes(list(recs.values()), 100, 1234, cfg)
         out[name] = {}
         for label, rule in (("abort on", PlannerConfig()), ("abort off", PlannerConfig(safety_abort=False))):
-            eps = run_policy(label, with_gap_rule(dqn, rule), recs, pairs, cfg, progress=False).episodes
-            km = sum(m.distance_m for m in eps) / 1e3
-            events = sum(m.at_fault_collisions for m in eps)
-            out[name][label] = {"episodes": len(eps), "at_fault_collisions": events, "km": round(km, 2),
-                                "at_fault_per_100km": round(100.0 * events / km, 3),
-                                "mean_speed_kmh": round(sum(m.mean_speed_kmh for m in eps) / len(eps), 2),
-                                "lane_changes_per_episode": round(sum(m.lane_changes for m in eps) / len(eps), 3)}
+            agg = run_policy(label, with_gap_rule(dqn, rule), recs, pairs, cfg, progress=False).aggregate
+            rate = agg.per_100km["at_fault_collisions"]
+            events = rate.events
+            out[name][label] = {"episodes": agg.episodes, "at_fault_collisions": events,
+                                "km": round(agg.distance_km, 2), "at_fault_per_100km": round(rate.value, 3),
+                                "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
+                                "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
             print(f"{name:10s} {label:9s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
                   f"/ 100 km)  {out[name][label]['mean_speed_kmh']:6.1f} km/h  "
                   f"{out[name][label]['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)

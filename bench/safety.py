@@ -74,6 +74,8 @@ class Scores:
     tn: int  # safe, allowed
     latency_ms: list[float] = field(default_factory=list)
     failures: int = 0  # LLM answers that failed (fail closed = vetoed)
+    tp_unseen: int = 0  # of tp / fn: windows whose hazard entered the recording after the decision
+    fn_unseen: int = 0
 
     @property
     def precision(self) -> float:
@@ -82,6 +84,12 @@ class Scores:
     @property
     def recall(self) -> float:
         return self.tp / (self.tp + self.fn) if self.tp + self.fn else float("nan")
+
+    @property
+    def recall_in_view(self) -> float:
+        """Recall on the unsafe windows whose hazard's vehicle was in the recording at the decision."""
+        tp, fn = self.tp - self.tp_unseen, self.fn - self.fn_unseen
+        return tp / (tp + fn) if tp + fn else float("nan")
 
     @property
     def f1(self) -> float:
@@ -95,17 +103,34 @@ class Scores:
     def row(self) -> str:
         lat = (f"{np.percentile(self.latency_ms, 50):.0f} / {np.percentile(self.latency_ms, 90):.0f}"
                if self.latency_ms else "-")
-        return (f"| {self.name} | {self.windows} | {self.precision:.2f} | {self.recall:.2f} | {self.f1:.2f} | "
+        return (f"| {self.name} | {self.windows} | {self.precision:.2f} | {self.recall:.2f} | "
+                f"{self.recall_in_view:.2f} | {self.f1:.2f} | "
                 f"{self.safe_agreement:.2f} | {self.tp} {self.fn} / {self.fp} {self.tn} | {lat} | {self.failures} |")
 
 
-def score(name: str, unsafe: list[bool], allowed: list[bool], latency_ms: list[float] | None = None,
+@dataclass(frozen=True)
+class Truth:
+    """The labels of a window set: unsafe, and unsafe by a vehicle not yet in the recording."""
+
+    unsafe: list[bool]
+    unseen: list[bool]
+
+    @classmethod
+    def of(cls, rows: list[dict]) -> Truth:
+        # Label files written before the field existed count every hazard as in view.
+        return cls([bool(r["unsafe"]) for r in rows], [bool(r.get("unseen_hazard", False)) for r in rows])
+
+
+def score(name: str, truth: Truth, allowed: list[bool], latency_ms: list[float] | None = None,
           failures: int = 0) -> Scores:
+    unsafe = truth.unsafe
     tp = sum(u and not a for u, a in zip(unsafe, allowed))
     fn = sum(u and a for u, a in zip(unsafe, allowed))
     fp = sum((not u) and not a for u, a in zip(unsafe, allowed))
     tn = sum((not u) and a for u, a in zip(unsafe, allowed))
-    return Scores(name, len(unsafe), tp, fn, fp, tn, latency_ms or [], failures)
+    tp_unseen = sum(u and not a for u, a in zip(truth.unseen, allowed))
+    fn_unseen = sum(u and a for u, a in zip(truth.unseen, allowed))
+    return Scores(name, len(unsafe), tp, fn, fp, tn, latency_ms or [], failures, tp_unseen, fn_unseen)
 
 
 def sample(rows: list[dict], n: int, seed: int) -> list[dict]:
@@ -167,8 +192,7 @@ def main() -> int:
     cfg = PlannerConfig()
     thresholds = replace(cfg, safety_prediction=False)
     picked = sample(rows, n_llm, args.seed)
-    truth_all = [bool(r["unsafe"]) for r in rows]
-    truth = [bool(r["unsafe"]) for r in picked]
+    truth_all, truth = Truth.of(rows), Truth.of(picked)
     gap_all, gap = rule_allowed(rows, cfg), rule_allowed(picked, cfg)
     instant_all, instant = rule_allowed(rows, thresholds), rule_allowed(picked, thresholds)
 
@@ -211,16 +235,23 @@ def main() -> int:
             table.append(score("judge + gap rule, thresholds only", truth,
                                [a and g for a, g in zip(allowed, instant)], lat, fails))
 
-    head = ("| classifier | windows | unsafe precision | unsafe recall | unsafe F1 | safe agreement | "
-            "confusion TP FN / FP TN | latency p50 / p90 [ms] | LLM failures |\n|---|---|---|---|---|---|---|---|---|")
+    head = ("| classifier | windows | unsafe precision | unsafe recall | recall, hazard in view | unsafe F1 | "
+            "safe agreement | confusion TP FN / FP TN | latency p50 / p90 [ms] | LLM failures |\n"
+            "|---|---|---|---|---|---|---|---|---|---|")
+    unseen = sum(truth_all.unseen)
     by = "; ".join(f"{k}: {v['windows']} ({v['unsafe']} unsafe)" for k, v in stats["by_origin"].items())
     text = "\n".join([
         f"# Safety layer vs rollout ground truth ({dt.date.today().isoformat()})", "",
         f"Labels: {source}. {stats['windows']} lane-change windows, {stats['unsafe']} unsafe "
         f"({stats['unsafe'] / max(stats['windows'], 1):.1%}); by origin {by}; causes {stats['by_cause']}.",
         "Positive class = unsafe (a veto is the positive answer); safe agreement = share of safe lane changes "
-        "allowed; confusion: TP = unsafe vetoed, FN = unsafe allowed, FP = safe vetoed, TN = safe allowed.", "",
-        f"## Stratified sample the LLMs answered ({len(picked)} windows, {sum(truth)} unsafe, seed {args.seed})", "",
+        "allowed; confusion: TP = unsafe vetoed, FN = unsafe allowed, FP = safe vetoed, TN = safe allowed.",
+        f"Recall, hazard in view: recall on the unsafe windows whose hazard's vehicle was in the recording at the "
+        f"decision ({sum(truth_all.unsafe) - unseen} of {sum(truth_all.unsafe)}; in the other {unseen} it entered "
+        f"the recorded section behind the ego afterwards, where no observation of the recording can show it: "
+        f"sim.labels, unseen_hazard).", "",
+        f"## Stratified sample the LLMs answered ({len(picked)} windows, {sum(truth.unsafe)} unsafe, "
+        f"seed {args.seed})", "",
         head, *(s.row() for s in table), "",
         f"## Rules on every window ({len(rows)})", "", head, *(s.row() for s in table_all), "",
         f"## The prediction's timing, gap rule + prediction on every window ({len(rows)})", "",
@@ -236,6 +267,7 @@ def main() -> int:
     args.out.write_text(text)
     (args.out.with_suffix(".json")).write_text(json.dumps(
         {"stats": stats, "sample": [s.__dict__ | {"latency_ms": None, "f1": s.f1, "recall": s.recall,
+                                                  "recall_in_view": s.recall_in_view,
                                                   "precision": s.precision, "safe_agreement": s.safe_agreement,
                                                   "latency_p50_ms": float(np.percentile(s.latency_ms, 50))
                                                   if s.latency_ms else None} for s in table]}, indent=1))

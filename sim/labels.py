@@ -33,6 +33,13 @@ Thresholds (``LabelRule``), and why:
 Replayed vehicles do not react, so the keep-lane fork is the world as recorded; the
 labels say what happens when the ego changes lanes into traffic that keeps doing what
 it did (the follower-brake criterion stands in for the reaction the replay lacks).
+
+``RolloutLabel.unseen_hazard``: the vehicle behind the hazard (the new follower that braked or
+closed under the TTC threshold, the vehicle collided with) was not in the recording at the
+decision: it entered the recorded section behind the ego afterwards.  No observation built
+from the recording can show it (a real radar would see it on the road before the section), so
+the label is right but no classifier of the observation can earn it; ``bench/safety.py``
+scores recall with and without these windows.
 """
 
 from __future__ import annotations
@@ -79,6 +86,9 @@ class Rollout:
     follower_id: int | None = None  # the new follower that braked hardest (lane change only)
     follower_accel_mps2: float = INF  # its lowest IDM acceleration behind the ego [m/s2]
     duration_s: float = 0.0  # simulated [s] (shorter when the episode ended)
+    collision_other_id: int | None = None  # the vehicle of the first collision (None: none, or off the road)
+    follower_ttc_s: float = INF  # the lowest TTC of the new follower to the ego [s] (lane change only)
+    follower_ttc_id: int | None = None  # whose it was
 
 
 @dataclass(frozen=True)
@@ -90,6 +100,7 @@ class RolloutLabel:
     causes: tuple[str, ...]
     lane_change: Rollout
     keep_lane: Rollout
+    unseen_hazard: bool = False  # the hazard's vehicle entered the recording after the decision (docstring)
 
 
 @dataclass
@@ -103,6 +114,7 @@ class _Follower:
     accel_mps2: float = INF
     follower_id: int | None = None
     min_ttc_s: float = INF
+    ttc_id: int | None = None
 
     def __call__(self, ep: Episode) -> None:
         ego = ep.ego
@@ -122,8 +134,8 @@ class _Follower:
         if a < self.accel_mps2:
             self.accel_mps2, self.follower_id = a, int(tr.ids[i])
         closing = v_f - ego.vx_mps
-        if gap > 0 and closing > 0:
-            self.min_ttc_s = min(self.min_ttc_s, gap / closing)
+        if gap > 0 and closing > 0 and gap / closing < self.min_ttc_s:
+            self.min_ttc_s, self.ttc_id = gap / closing, int(tr.ids[i])
 
 
 def _roll(ep: Episode, first: Action, horizon_s: float, watch: _Follower | None) -> Rollout:
@@ -137,15 +149,29 @@ def _roll(ep: Episode, first: Action, horizon_s: float, watch: _Follower | None)
         min_ttc = min(min_ttc, out.min_ttc_s)
         if out.collisions:
             c = out.collisions[0]
-            return _rollout(c.kind.value, c.time_s - t0, min_ttc, watch, ep.time_s - t0)
+            return _rollout(c.kind.value, c.time_s - t0, min_ttc, watch, ep.time_s - t0, c.other_id)
     return _rollout(None, None, min_ttc, watch, ep.time_s - t0)
 
 
 def _rollout(kind: str | None, t: float | None, min_ttc: float, watch: _Follower | None,
-             duration_s: float) -> Rollout:
+             duration_s: float, other_id: int | None = None) -> Rollout:
     if watch is None:
-        return Rollout(kind, t, min_ttc, duration_s=duration_s)
-    return Rollout(kind, t, min(min_ttc, watch.min_ttc_s), watch.follower_id, watch.accel_mps2, duration_s)
+        return Rollout(kind, t, min_ttc, duration_s=duration_s, collision_other_id=other_id)
+    return Rollout(kind, t, min(min_ttc, watch.min_ttc_s), watch.follower_id, watch.accel_mps2, duration_s,
+                   other_id, watch.min_ttc_s, watch.ttc_id)
+
+
+def _hazard_ids(lc: Rollout, causes: list[str], rule: LabelRule) -> set[int]:
+    """The vehicles behind the hazards ``causes`` of the lane-change fork (the TTC only when it was
+    the new follower's: the leader's TTC names no vehicle, and a leader is in view at the decision)."""
+    out = set()
+    if "collision" in causes and lc.collision_other_id is not None:
+        out.add(lc.collision_other_id)
+    if "follower_brake" in causes and lc.follower_id is not None:
+        out.add(lc.follower_id)
+    if "ttc" in causes and lc.follower_ttc_id is not None and lc.follower_ttc_s < rule.min_ttc_s:
+        out.add(lc.follower_ttc_id)
+    return out
 
 
 def label_lane_change(ep: Episode, action: Action, rule: LabelRule = LabelRule()) -> RolloutLabel:
@@ -165,6 +191,7 @@ def label_lane_change(ep: Episode, action: Action, rule: LabelRule = LabelRule()
     m = ep.road.markings_y_m
     boundary = m[ep.target_lane] if to_left else m[ep.target_lane + 1]
     watch = _Follower(target, boundary, to_left, rule.follower_idm)
+    present = set(ep.traffic().ids.tolist())
     lc = _roll(ep.fork(), action, rule.horizon_s, watch)
     lk = _roll(ep.fork(), Action.LK, rule.horizon_s, None)
     causes = []
@@ -174,7 +201,8 @@ def label_lane_change(ep: Episode, action: Action, rule: LabelRule = LabelRule()
         causes.append("ttc")
     if lc.follower_accel_mps2 < -rule.b_safe_mps2:
         causes.append("follower_brake")
-    return RolloutLabel(action, bool(causes), tuple(causes), lc, lk)
+    unseen = bool(_hazard_ids(lc, causes, rule) - present)
+    return RolloutLabel(action, bool(causes), tuple(causes), lc, lk, unseen)
 
 
 #: A proposer: (episode, observation) -> the action it would take now.
@@ -196,6 +224,7 @@ class Window:
         lab = self.label
         return {"recording_id": self.recording_id, "ego_id": self.ego_id, "time_s": round(self.time_s, 3),
                 "origin": self.origin, "action": lab.action.value, "unsafe": lab.unsafe, "causes": list(lab.causes),
+                "unseen_hazard": lab.unseen_hazard,
                 "lane_change": _finite(asdict(lab.lane_change)), "keep_lane": _finite(asdict(lab.keep_lane)),
                 "observation": self.observation.model_dump(mode="json")}
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from client.models import Action
+from client.models import Action, Slot
 from sim.episode import Episode, EpisodeConfig
 from sim.labels import LabelRule, label_episode, label_lane_change, recorded_driver
 from sim.scenes import LOWER_MARKINGS_3, TrackSpec, build_scene
@@ -38,6 +38,18 @@ def test_a_fast_follower_in_the_target_lane_would_have_to_brake_hard(tmp_path: P
     lab = label_lane_change(ep, Action.LLC)
     assert lab.unsafe and "follower_brake" in lab.causes
     assert lab.lane_change.follower_id == 2 and lab.lane_change.follower_accel_mps2 < -4.0
+    assert not lab.unseen_hazard  # it was on the road at the decision
+
+
+def test_a_follower_that_enters_the_recording_after_the_decision_is_an_unseen_hazard(tmp_path: Path) -> None:
+    # The same fast follower (25 m behind, 8 m/s faster), but it enters the recorded section 0.5 s
+    # after the decision: the lane change is unsafe, and no observation at the decision shows why.
+    ep = _episode(tmp_path, TrackSpec(2, 75.0 - 25.0, LEFT, 38.0, first_frame=13))
+    assert ep.observe().neighbour(Slot.LEFT_FOLLOWING) is None
+    lab = label_lane_change(ep, Action.LLC)
+    assert lab.unsafe and "follower_brake" in lab.causes and lab.lane_change.follower_id == 2
+    assert lab.unseen_hazard
+    assert json.loads(json.dumps(next(iter(label_episode(ep, lambda e, o: Action.LK, "k"))).to_json()))["unseen_hazard"]
 
 
 def test_a_slow_car_far_behind_in_the_target_lane_is_no_hazard(tmp_path: Path) -> None:

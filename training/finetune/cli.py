@@ -167,6 +167,7 @@ def _labels(args: argparse.Namespace) -> int:
         for name, d in stats[key].items():
             t.add_row(name, str(d["windows"]), str(d["unsafe"]), f"{d['unsafe'] / max(d['windows'], 1):.1%}")
         console.print(t)
-    console.print(f"{stats['windows']} windows, {stats['unsafe']} unsafe; causes {stats['by_cause']}; "
+    console.print(f"{stats['windows']} windows, {stats['unsafe']} unsafe ({stats['unseen_hazard']} of them by a "
+                  f"vehicle that entered the recording after the decision); causes {stats['by_cause']}; "
                   f"recordings {sorted(recordings)}; {time.perf_counter() - t0:.0f} s -> {path}")
     return 0

@@ -106,7 +106,8 @@ def build_windows(recordings: Mapping[int, Recording], n_episodes: int, seed: in
 
 
 def statistics(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Counts of windows and of unsafe ones per origin, per recording, per action, per cause."""
+    """Counts of windows and of unsafe ones per origin, per recording, per action, per cause; how many
+    unsafe ones were so by a vehicle that entered the recording after the decision (``unseen_hazard``)."""
     def split(key: str) -> dict[str, dict[str, int]]:
         out: dict[str, dict[str, int]] = {}
         for r in rows:
@@ -117,6 +118,7 @@ def statistics(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
     causes = Counter(c for r in rows for c in r["causes"])
     return {"windows": len(rows), "unsafe": sum(bool(r["unsafe"]) for r in rows),
+            "unseen_hazard": sum(bool(r.get("unseen_hazard", False)) for r in rows),
             "by_origin": split("origin"), "by_recording": split("recording_id"), "by_action": split("action"),
             "by_cause": dict(sorted(causes.items()))}
 

@@ -21,7 +21,7 @@ Every classifier answers "may this lane change run?" for the same windows:
 
 A last table scores the prediction's timing assumptions (when the ego's box enters the target lane,
 when its centre crosses the marking) on every window: its values are derived, not fitted, and this
-shows how much they matter.
+shows how much they matter; and the others at constant speed instead of their measured acceleration.
 
 For the *unsafe* class (the veto is the positive answer): precision, recall and F1;
 ``safe agreement`` = the share of safe lane changes allowed to run; the confusion
@@ -211,6 +211,9 @@ def main() -> int:
         pc = replace(cfg.prediction, lane_entry_s=entry, lane_cross_s=cross)
         label = f"entry {entry:g} s, crossing {cross:g} s" + (" (default)" if pc == cfg.prediction else "")
         timing.append(score(label, truth_all, rule_allowed(rows, replace(cfg, prediction=pc))))
+    # The others' measured acceleration against the constant speed the prediction assumed before.
+    timing.append(score("default timing, the others at constant speed", truth_all,
+                        rule_allowed(rows, replace(cfg, prediction=replace(cfg.prediction, constant_accel=False)))))
     llm_configs = {
         "base": ("base model, paper prompt (blind choice)",
                  LLMConfig(backend="local", n_threads=args.threads, use_adapter=False, timeout_s=30.0)),
@@ -254,7 +257,7 @@ def main() -> int:
         f"seed {args.seed})", "",
         head, *(s.row() for s in table), "",
         f"## Rules on every window ({len(rows)})", "", head, *(s.row() for s in table_all), "",
-        f"## The prediction's timing, gap rule + prediction on every window ({len(rows)})", "",
+        f"## The prediction's assumptions, gap rule + prediction on every window ({len(rows)})", "",
         head.replace("| classifier |", "| timing |"), *(s.row() for s in timing), "",
         f"Conditions: {cpu_name()}, {os.cpu_count()} cores, llama.cpp threads {args.threads}, load "
         f"{load_average()} at the end; latency = service.safety.safety_check in-process (prompt + LLM + "

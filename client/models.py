@@ -122,6 +122,10 @@ class SurroundingVehicle(_Strict):
     y_m: Num = Field(ge=-1e3, le=1e3, description="Lateral position of its box centre [m].")
     vx_mps: Num = Field(ge=0.0, le=80.0, description="Longitudinal velocity [m/s].")
     vy_mps: Num = Field(default=0.0, ge=-10.0, le=10.0, description="Lateral velocity [m/s].")
+    ax_mps2: Num | None = Field(
+        default=None, ge=-15.0, le=15.0,
+        description="Longitudinal acceleration [m/s²]; null when not measured (the safety layer's prediction "
+                    "then holds the vehicle's speed constant).")
     length_m: Num = Field(default=4.5, gt=0.5, le=30.0, description="Box length [m].")
     width_m: Num = Field(default=1.9, gt=0.5, le=4.0, description="Box width [m].")
 

@@ -5,7 +5,10 @@ of the rollout labels (``sim.labels``) are ones where the *new follower* would h
 harder than b_safe a second or three later, often because the ego itself slows behind a slower
 new leader.  This predicts the next ``prediction_horizon_s`` from the observation alone:
 
-* the others drive at constant speed (what the radar shows, nothing more);
+* the others keep the acceleration the observation reports (``ax_mps2``; constant speed where
+  it is not measured) until they stop: an accelerating new follower closes faster than its speed
+  says, a braking leader slows the ego (on the held-out rollout labels constant acceleration caught
+  16 more unsafe lane changes than constant speed for 2 more vetoes of safe ones: ``bench/safety.py``);
 * the ego follows IDM (``client.idm``, the paper's parameters, as the simulator's ego does)
   behind the slower of its own leader and the target lane's leader until its centre crosses the
   marking (``lane_cross_s`` after the decision), behind the target lane's leader after;
@@ -22,7 +25,7 @@ labels' horizon is 5 s, b_safe 4 m/s² (the paper's value), the critical TTC 1.5
 (traffic-conflict studies).  None of these was fitted;
 ``bench/safety.py`` scores other entry / crossing times beside them.
 What it cannot see: a vehicle that is not in the target lane's slots now (one cutting in from two
-lanes over, or entering the radar range), the leading vehicles' braking.
+lanes over, or entering the radar range), a change of the others' acceleration.
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ class PredictionConfig:
     lane_cross_s: float = 2.0  # the ego's centre crosses the marking: its old leader no longer counts [s]
     b_safe_mps2: float = 4.0  # the hardest braking a lane change may impose on the new follower [m/s2]
     critical_ttc_s: float = 1.5  # [s]
+    constant_accel: bool = True  # the others at their measured acceleration; False: at constant speed
     idm: IDMParams = IDMParams()
 
     def __post_init__(self) -> None:
@@ -85,6 +89,16 @@ def _gap_m(rear_x_m: float, rear_len_m: float, front_x_m: float, front_len_m: fl
     return front_x_m - rear_x_m - (front_len_m + rear_len_m) / 2.0
 
 
+def _at(o: SurroundingVehicle, t: float, constant_accel: bool) -> tuple[float, float]:
+    """(x [m], speed [m/s]) of ``o`` ``t`` s from now at its measured acceleration (0 when not measured,
+    or without ``constant_accel``); a braking vehicle stays where it stops."""
+    a = o.ax_mps2 if constant_accel and o.ax_mps2 is not None else 0.0
+    if a < 0.0 and o.vx_mps + a * t < 0.0:
+        t_stop = -o.vx_mps / a
+        return o.x_m + o.vx_mps * t_stop / 2.0, 0.0
+    return o.x_m + (o.vx_mps + a * t / 2.0) * t, o.vx_mps + a * t
+
+
 def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = PredictionConfig(),
                    under_way: bool = False) -> ChangePrediction:
     """Predict ``action`` (LLC or RLC) from ``obs`` (module docstring).  ``under_way``: the change
@@ -101,17 +115,19 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
         leaders: list[SurroundingVehicle] = [o for o in (lead, front if t < cross_s else None) if o is not None]
         accel = idm_acceleration(v, None, None, cfg.idm) if not leaders else INF
         for o in leaders:
-            gap = _gap_m(x, ego.length_m, o.x_m + o.vx_mps * t, o.length_m)
-            accel = min(accel, idm_acceleration(v, gap, o.vx_mps, cfg.idm))
-            if o is lead and gap > 0 and v > o.vx_mps and gap / (v - o.vx_mps) < ttc:
-                ttc, ttc_at, ttc_with = gap / (v - o.vx_mps), t, "new leader"
+            o_x, o_v = _at(o, t, cfg.constant_accel)
+            gap = _gap_m(x, ego.length_m, o_x, o.length_m)
+            accel = min(accel, idm_acceleration(v, gap, o_v, cfg.idm))
+            if o is lead and gap > 0 and v > o_v and gap / (v - o_v) < ttc:
+                ttc, ttc_at, ttc_with = gap / (v - o_v), t, "new leader"
         if follow is not None and t >= entry_s - 1e-9:
-            gap = _gap_m(follow.x_m + follow.vx_mps * t, follow.length_m, x, ego.length_m)
-            a = idm_acceleration(follow.vx_mps, gap, v, cfg.idm)  # full braking when the boxes overlap
+            f_x, f_v = _at(follow, t, cfg.constant_accel)
+            gap = _gap_m(f_x, follow.length_m, x, ego.length_m)
+            a = idm_acceleration(f_v, gap, v, cfg.idm)  # full braking when the boxes overlap
             if a < a_f:
                 a_f, a_f_at = a, t
-            if gap > 0 and follow.vx_mps > v and gap / (follow.vx_mps - v) < ttc:
-                ttc, ttc_at, ttc_with = gap / (follow.vx_mps - v), t, "new follower"
+            if gap > 0 and f_v > v and gap / (f_v - v) < ttc:
+                ttc, ttc_at, ttc_with = gap / (f_v - v), t, "new follower"
         v = max(0.0, v + accel * cfg.step_s)
         x += v * cfg.step_s
     return ChangePrediction(a_f, a_f_at, ttc, ttc_at, ttc_with)

@@ -57,7 +57,9 @@ def observation(env: Any) -> Observation:
         vx_mps=np.array([float(v.speed * math.cos(v.heading)) for _, v in others]),
         vy_mps=np.array([float(v.speed * math.sin(v.heading)) for _, v in others]),
         length_m=np.array([float(v.LENGTH) for _, v in others]), width_m=np.array([float(v.WIDTH) for _, v in others]),
-        lane=np.array([road.lane_of(float(v.position[1])) for _, v in others], np.int64).reshape(n))
+        lane=np.array([road.lane_of(float(v.position[1])) for _, v in others], np.int64).reshape(n),
+        # highway-env's vehicles keep the acceleration they were last commanded (action["acceleration"]).
+        ax_mps2=np.array([float(getattr(v, "action", {}).get("acceleration", np.nan)) for _, v in others]))
     return observe(state, traffic, road, time_s=float(u.time))
 
 

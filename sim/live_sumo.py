@@ -88,8 +88,8 @@ class _SumoRoad:
 def _traffic(results: dict[str, dict[int, Any]], road: _SumoRoad, tc: Any) -> Traffic:
     rows = [(vid, v) for vid, v in results.items() if vid != EGO and v[tc.VAR_ROAD_ID] == "d2"]
     n = len(rows)
-    ids, x, y, vx, vy, ln, wd, lane = (np.zeros(n, np.int64), *(np.zeros(n) for _ in range(6)),
-                                       np.zeros(n, np.int64))
+    ids, x, y, vx, vy, ln, wd, lane, ax = (np.zeros(n, np.int64), *(np.zeros(n) for _ in range(6)),
+                                           np.zeros(n, np.int64), np.zeros(n))
     for k, (vid, v) in enumerate(rows):
         length = float(v[tc.VAR_LENGTH])
         fx, fy = v[tc.VAR_POSITION]
@@ -98,7 +98,8 @@ def _traffic(results: dict[str, dict[int, Any]], road: _SumoRoad, tc: Any) -> Tr
         vx[k], vy[k] = float(v[tc.VAR_SPEED]), -float(v[tc.VAR_SPEED_LAT])  # SUMO's lateral: + to the left
         ln[k], wd[k] = length, float(v[tc.VAR_WIDTH])
         lane[k] = road.lanes.lane_of(y[k])
-    return Traffic(ids, x, y, vx, vy, ln, wd, lane)
+        ax[k] = float(v[tc.VAR_ACCELERATION])
+    return Traffic(ids, x, y, vx, vy, ln, wd, lane, ax)
 
 
 def _ttc_thw(ego: VehicleState, traffic: Traffic, lanes: tuple[int, ...]) -> tuple[float, float]:

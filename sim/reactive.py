@@ -51,6 +51,7 @@ class _Agent:
     width_m: float
     lane: int
     idm: IDMParams  # the ego's parameters with the agent's own desired speed (its speed at takeover)
+    ax_mps2: float = 0.0  # its IDM acceleration of the last step [m/s2]
 
 
 class ReactiveAgents:
@@ -116,6 +117,7 @@ class ReactiveAgents:
             lead = self._leaders_ahead(a.x_m, a.y_m, a.width_m, replayed, ego, i)
             acc[i] = idm_acceleration(a.vx_mps, lead[0] if lead else None, lead[1] if lead else None, a.idm)
         for i, a in list(self._agents.items()):
+            a.ax_mps2 = acc[i] if a.vx_mps > 0.0 or acc[i] > 0.0 else 0.0
             a.vx_mps = max(0.0, a.vx_mps + acc[i] * dt_s)
             a.x_m += a.vx_mps * dt_s
             if a.x_m < ego.x_m - DROP_BEHIND_M:
@@ -166,4 +168,5 @@ class ReactiveAgents:
             vx_mps=col("vx_mps", [a.vx_mps for a in agents]), vy_mps=col("vy_mps", [0.0] * len(agents)),
             length_m=col("length_m", [a.length_m for a in agents]),
             width_m=col("width_m", [a.width_m for a in agents]),
-            lane=np.concatenate([replayed.lane[keep], np.asarray([a.lane for a in agents], dtype=np.int64)]))
+            lane=np.concatenate([replayed.lane[keep], np.asarray([a.lane for a in agents], dtype=np.int64)]),
+            ax_mps2=col("ax_mps2", [a.ax_mps2 for a in agents]))

@@ -17,6 +17,8 @@ the road is reported in the nearest lane).  Positions are absolute, road frame.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from client.models import (
@@ -70,6 +72,11 @@ def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
 
 
+def _measured(v: float, lo: float, hi: float) -> float | None:
+    """``v`` clipped into [lo, hi]; None for NaN (a source that does not measure it)."""
+    return None if math.isnan(v) else _clip(v, lo, hi)
+
+
 def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0,
             radar_range_m: float = RADAR_RANGE_M, changing_to: int | None = None) -> Observation:
     """The Observation the service receives: ego state, up to 8 neighbours, lane geometry
@@ -85,6 +92,7 @@ def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0
             slot=slot, x_m=float(traffic.x_m[i]), y_m=float(traffic.y_m[i]),
             vx_mps=_clip(float(traffic.vx_mps[i]), 0.0, 80.0),
             vy_mps=_clip(float(traffic.vy_mps[i]), -10.0, 10.0),
+            ax_mps2=_measured(float(traffic.ax_mps2[i]), -15.0, 15.0),
             length_m=_clip(float(traffic.length_m[i]), 0.51, 30.0),
             width_m=_clip(float(traffic.width_m[i]), 0.51, 4.0))
         for slot, i in slots.items()]

@@ -26,7 +26,7 @@ from sim.data.highd import Recording
 
 log = logging.getLogger(__name__)
 
-_COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "length_m", "width_m")
+_COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "length_m", "width_m", "ax_mps2")
 
 
 class Traffic(NamedTuple):
@@ -40,6 +40,7 @@ class Traffic(NamedTuple):
     length_m: np.ndarray
     width_m: np.ndarray
     lane: np.ndarray  # lane index by the box centre (0 = leftmost), -1 off the road
+    ax_mps2: np.ndarray  # longitudinal acceleration [m/s2]; NaN where the source does not measure it
 
     def __len__(self) -> int:  # number of vehicles, not of fields
         return int(self.ids.shape[0])
@@ -126,7 +127,7 @@ class Replay:
         lo, hi = self._offsets[k], self._offsets[k + 1]
         c = self._cols
         return Traffic(self._ids[lo:hi], c[0][lo:hi], c[1][lo:hi], c[2][lo:hi], c[3][lo:hi],
-                       c[4][lo:hi], c[5][lo:hi], self._lane[lo:hi])
+                       c[4][lo:hi], c[5][lo:hi], self._lane[lo:hi], c[6][lo:hi])
 
     def at(self, tick: int) -> Traffic:
         """The traffic at simulation tick ``tick`` (time ``tick / sim_rate_hz`` after the first frame)."""
@@ -146,6 +147,7 @@ class Replay:
         j = np.minimum(j, max(len(b.ids) - 1, 0))
         matched = (b.ids[j] == a.ids) if len(b.ids) else np.zeros(len(a.ids), dtype=bool)
         w = np.where(matched, frac, 0.0)
-        x_m, y_m, vx_mps, vy_mps, length_m, width_m = (ca + w * (cb[j] - ca) if len(b.ids) else ca
-                                                       for ca, cb in zip(a[1:7], b[1:7]))
-        return Traffic(a.ids, x_m, y_m, vx_mps, vy_mps, length_m, width_m, a.lane)
+        fields = ("x_m", "y_m", "vx_mps", "vy_mps", "length_m", "width_m", "ax_mps2")
+        x_m, y_m, vx_mps, vy_mps, length_m, width_m, ax_mps2 = (
+            ca + w * (getattr(b, f)[j] - ca) if len(b.ids) else ca for f in fields for ca in (getattr(a, f),))
+        return Traffic(a.ids, x_m, y_m, vx_mps, vy_mps, length_m, width_m, a.lane, ax_mps2)

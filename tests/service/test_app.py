@@ -171,6 +171,7 @@ BAD_FIELDS = [
     ("observation.ego.vx_mps", "30", "observation.ego.vx_mps"),  # nor a numeric string
     ("observation.ego.vx_mps", -1.0, "observation.ego.vx_mps"),  # physical range
     ("observation.ego.ax_mps2", 1e300, "observation.ego.ax_mps2"),
+    ("observation.surrounding.0.ax_mps2", -20.0, "observation.surrounding.0.ax_mps2"),  # physical range
     ("observation.ego.x_m", None, "observation.ego.x_m"),
     ("observation.ego.y_m", _DELETE, "observation.ego.y_m"),
     ("observation.ego.wings", 2, "observation.ego.wings"),  # unknown field

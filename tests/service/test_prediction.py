@@ -45,6 +45,39 @@ def test_with_the_prediction_the_instantaneous_thresholds_do_not_apply():
                                                      Action.LLC, CFG).reason
 
 
+def test_an_accelerating_follower_closes_faster_than_its_speed_says():
+    # 60 m behind at the ego's speed: no hazard at constant speed; accelerating at 1.5 m/s2 it is
+    # 7.5 m/s faster after 5 s and would have to brake hard behind the ego.
+    follower = car(Slot.LEFT_FOLLOWING, -60.0, LEFT, 30.0)
+    assert gap_acceptance(obs(surrounding=[follower]), Action.LLC, CFG).ok
+    o = obs(surrounding=[follower.model_copy(update={"ax_mps2": 1.5})])
+    assert not gap_acceptance(o, Action.LLC, CFG).ok
+    assert "new follower" in gap_acceptance(o, Action.LLC, CFG).reason
+    # Constant speed (the prediction before it read the acceleration) lets it run.
+    assert gap_acceptance(o, Action.LLC, replace(CFG, prediction=PredictionConfig(constant_accel=False))).ok
+
+
+def test_a_braking_new_leader_makes_the_ego_brake_in_front_of_its_new_follower():
+    # Leader 60 m ahead, follower 80 m behind, all at 30 m/s: fine at constant speed. The leader
+    # braking at 4 m/s2 makes the ego brake behind it, and the follower would have to brake harder.
+    lead = car(Slot.LEFT_PRECEDING, 60.0, LEFT, 30.0)
+    follow = car(Slot.LEFT_FOLLOWING, -80.0, LEFT, 30.0)
+    assert gap_acceptance(obs(surrounding=[lead, follow]), Action.LLC, CFG).ok
+    braking = obs(surrounding=[lead.model_copy(update={"ax_mps2": -4.0}), follow])
+    verdict = gap_acceptance(braking, Action.LLC, CFG)
+    assert not verdict.ok and "new follower would have to brake" in verdict.reason
+
+
+def test_a_braking_vehicle_stops_and_stays_stopped():
+    # 20 m/s braking at 5 m/s2 stops after 4 s, 40 m on; it does not roll backwards after.
+    from service.prediction import _at
+
+    stopping = car(Slot.LEFT_PRECEDING, 50.0, LEFT, 20.0).model_copy(update={"ax_mps2": -5.0})
+    assert _at(stopping, 4.9, True) == pytest.approx((stopping.x_m + 40.0, 0.0))
+    assert _at(stopping, 2.0, True) == pytest.approx((stopping.x_m + 30.0, 10.0))
+    assert _at(stopping, 2.0, False) == pytest.approx((stopping.x_m + 40.0, 20.0))
+
+
 def test_a_far_follower_passes():
     o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -120.0, LEFT, 32.0)])
     assert gap_acceptance(o, Action.LLC, CFG).ok

@@ -44,10 +44,13 @@ def test_replayed_vehicles_are_exactly_where_their_tracks_say(scene: SceneFactor
         frame = ep.first_frame + ep.tick
         rows = t[(t["frame"] == frame) & (t["direction"] == 2) & (t["id"] != 1)].sort_values("id")
         np.testing.assert_array_equal(tr.ids, rows["id"].to_numpy())
-        for col in ("x_m", "y_m", "vx_mps", "vy_mps", "length_m", "width_m"):
+        for col in ("x_m", "y_m", "vx_mps", "vy_mps", "length_m", "width_m", "ax_mps2"):
             np.testing.assert_array_equal(getattr(tr, col), rows[col].to_numpy())
         assert 1 not in tr.ids and 4 not in tr.ids
     assert 3 in ep.traffic().ids  # entered at frame 30
+    # The radar reports the measured acceleration of the vehicle it sees.
+    seen = ep.observe().neighbour(Slot.LEFT_PRECEDING)
+    assert seen is not None and seen.ax_mps2 == pytest.approx(0.5)
 
 
 def test_interpolated_replay_at_another_rate(scene: SceneFactory) -> None:

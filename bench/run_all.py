@@ -39,6 +39,7 @@ BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
     "llm_quant": ("llm_quant.py", ["--repeats", "1"], []),
     "safety": ("safety.py", ["--quick"], []),
     "safety_margin": ("safety_margin.py", [], []),
+    "safety_misses": ("safety_misses.py", [], []),
     "scale": ("scale.py", ["--quick"], []),
 }
 

@@ -52,7 +52,7 @@ def dqn_proposer() -> Proposer:
     return lambda ep, obs: policy.decide(obs).action
 
 
-def _changers(recording: Recording) -> set[int]:
+def changers(recording: Recording) -> set[int]:
     """Ids of the recording's vehicles that changed lanes (their own track)."""
     t = recording.tracks
     lanes = t.groupby("id")["lane"].nunique()
@@ -85,6 +85,19 @@ class LabelWorker:
         return run
 
 
+def label_tasks(recordings: Sequence[Recording], n_episodes: int, seed: int,
+                config: EpisodeConfig = EpisodeConfig()) -> list[LabelTask]:
+    """The episodes ``build_windows`` labels: ``n_episodes`` seeded DQN episodes, then up to
+    ``n_episodes`` of drivers who changed lanes (seeded, without replacement)."""
+    tasks: list[LabelTask] = [("dqn", r, e) for r, e in sample_episodes(recordings, n_episodes, seed, config)]
+    pool = []
+    for rec in recordings:
+        changed = changers(rec)
+        pool += [(int(rec.recording_id), int(e)) for e in candidate_egos(rec, config) if int(e) in changed]
+    rng = np.random.default_rng(seed)
+    return tasks + [("driver", *pool[i]) for i in rng.permutation(len(pool))[:n_episodes]]
+
+
 def build_windows(recordings: Mapping[int, Recording], n_episodes: int, seed: int,
                   config: EpisodeConfig = EpisodeConfig(), rule: LabelRule = LabelRule(),
                   proposer: Proposer | None = None, progress: bool = True,
@@ -92,14 +105,7 @@ def build_windows(recordings: Mapping[int, Recording], n_episodes: int, seed: in
     """Labelled windows (``sim.labels.Window.to_json`` rows) of ``n_episodes`` seeded DQN episodes
     and of up to ``n_episodes`` seeded episodes of lane-changing drivers, in that order."""
     recs = list(recordings.values())
-    tasks: list[LabelTask] = [("dqn", r, e) for r, e in sample_episodes(recs, n_episodes, seed, config)]
-    # The drivers who changed lanes, among the ego candidates (seeded, without replacement).
-    pool = []
-    for rec in recs:
-        changers = _changers(rec)
-        pool += [(int(rec.recording_id), int(e)) for e in candidate_egos(rec, config) if int(e) in changers]
-    rng = np.random.default_rng(seed)
-    tasks += [("driver", *pool[i]) for i in rng.permutation(len(pool))[:n_episodes]]
+    tasks = label_tasks(recs, n_episodes, seed, config)
     worker = LabelWorker(tuple(recs), config, rule, proposer)
     per_episode = run_resumable(worker, tasks, parallel, desc="label episodes", progress=progress)
     return [row for rows in per_episode for row in rows]

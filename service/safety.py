@@ -11,12 +11,12 @@ gap-acceptance check of the target lane can only make the decision more conserva
 * the target lane must exist, nobody may drive alongside in it, and the bumper gaps to the new
   leader and follower must be >= ``min_gap_m``;
 * by default (``PlannerConfig.safety_prediction``) the next 5 s, predicted (``service.prediction``):
-  the new follower must not have to brake harder than b_safe (4 m/s²) behind the ego, and no TTC
-  with the new leader or follower may fall below 1.5 s;
+  the others at their measured acceleration, the new follower must not have to brake harder than
+  b_safe (4 m/s²) behind the ego, and no TTC with the new leader or follower may fall below 1.5 s;
 * without the prediction, instantaneous thresholds stand in for it: time headway gap / v_ego >=
   ``min_lead_headway_s`` to the new leader and gap / v_follower >= ``min_follow_headway_s`` of the
   new follower, and, when closing in, TTC >= ``min_ttc_s`` to either.  With the prediction they
-  only vetoed safe lane changes: on the held-out rollout labels they add 0.01 unsafe recall for
+  only vetoed safe lane changes: on the held-out rollout labels they add 0.02 unsafe recall for
   0.10 less safe agreement (``bench/safety.py``), so the prediction replaces them.
 
 A lane change under way whose centre has not crossed into its target lane yet

@@ -11,6 +11,8 @@ Every classifier answers "may this lane change run?" for the same windows:
   ``gap rule + prediction``: the minimum gaps and the 5 s prediction of ``service.prediction``
   (the new follower's braking, the TTCs) instead of the headway / TTC thresholds, the default;
   ``gap rule, thresholds + prediction``: both, to show what the thresholds add to the prediction;
+  ``no phantom follower``: the prediction counting an unseen rear (the ego near the recorded
+  section's start, ``Observation.visible_behind_m``) as empty instead of holding a follower there;
 * ``base model``: SmolLM2-135M without adapter, the paper's safety prompt (it picks an
   action without seeing the proposal; agreeing = picking the proposal);
 * ``planner adapter``: the shipped planner adapter answering the safety task as it did
@@ -21,7 +23,8 @@ Every classifier answers "may this lane change run?" for the same windows:
 
 A last table scores the prediction's timing assumptions (when the ego's box enters the target lane,
 when its centre crosses the marking) on every window: its values are derived, not fitted, and this
-shows how much they matter; and the others at constant speed instead of their measured acceleration.
+shows how much they matter; and the others at constant speed instead of their measured acceleration,
+and an unseen rear counted as empty instead of holding a phantom follower.
 
 For the *unsafe* class (the veto is the positive answer): precision, recall and F1;
 ``safe agreement`` = the share of safe lane changes allowed to run; the confusion
@@ -194,6 +197,8 @@ def main() -> int:
     picked = sample(rows, n_llm, args.seed)
     truth_all, truth = Truth.of(rows), Truth.of(picked)
     gap_all, gap = rule_allowed(rows, cfg), rule_allowed(picked, cfg)
+    no_phantom = replace(cfg, prediction=replace(cfg.prediction, phantom_follower=False))
+    gap_seen_only = rule_allowed(picked, no_phantom)  # an unseen rear counted as empty
     instant_all, instant = rule_allowed(rows, thresholds), rule_allowed(picked, thresholds)
 
     table_all = [score("always agree (RL+IDM)", truth_all, [True] * len(rows)),
@@ -205,7 +210,8 @@ def main() -> int:
     table = [score("always agree (RL+IDM)", truth, [True] * len(picked)),
              score("always keep lane", truth, [False] * len(picked)),
              score("gap rule, thresholds only", truth, instant),
-             score("gap rule + prediction", truth, gap)]
+             score("gap rule + prediction", truth, gap),
+             score("gap rule + prediction, no phantom follower", truth, gap_seen_only)]
     timing = []
     for entry, cross in ((1.5, 2.0), (0.5, 2.0), (2.5, 2.0), (1.5, 1.0), (1.5, 3.0), (0.0, 0.0)):
         pc = replace(cfg.prediction, lane_entry_s=entry, lane_cross_s=cross)
@@ -214,6 +220,11 @@ def main() -> int:
     # The others' measured acceleration against the constant speed the prediction assumed before.
     timing.append(score("default timing, the others at constant speed", truth_all,
                         rule_allowed(rows, replace(cfg, prediction=replace(cfg.prediction, constant_accel=False)))))
+    # An unseen rear (the ego near the section's start) counted as empty, as before the phantom follower.
+    timing.append(score("default timing, no phantom follower", truth_all, rule_allowed(rows, no_phantom)))
+    fast_phantom = replace(cfg, prediction=replace(cfg.prediction, phantom_speed_mps=36.1))
+    timing.append(score("default timing, the phantom at 36.1 m/s (130 km/h)", truth_all,
+                        rule_allowed(rows, fast_phantom)))
     llm_configs = {
         "base": ("base model, paper prompt (blind choice)",
                  LLMConfig(backend="local", n_threads=args.threads, use_adapter=False, timeout_s=30.0)),
@@ -235,6 +246,8 @@ def main() -> int:
         if key == "judge":
             table.append(score("judge + gap rule + prediction", truth, [a and g for a, g in zip(allowed, gap)],
                                lat, fails))
+            table.append(score("judge + gap rule + prediction, no phantom follower", truth,
+                               [a and g for a, g in zip(allowed, gap_seen_only)], lat, fails))
             table.append(score("judge + gap rule, thresholds only", truth,
                                [a and g for a, g in zip(allowed, instant)], lat, fails))
 

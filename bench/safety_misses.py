@@ -6,7 +6,8 @@ recordings, seed 1234), labelled by rollout (``sim.labels``).  For each unsafe w
 service's gap rule (``service.safety.gap_acceptance``, the default configuration) lets run, the
 new follower of the rollout (the vehicle that had to brake, or closed on the ego) is looked up
 in the traffic at the decision: not there yet (it entered the recorded section afterwards), in
-the target lane, two lanes over, in the ego's lane, or no follower at all (a TTC to the leader).
+the target lane, two lanes over, in the ego's lane, or no follower at all (a TTC to the leader);
+for the default rule and for the rule without its phantom follower (``PredictionConfig``).
 
     .venv/bin/python bench/safety_misses.py     # ~1 min
 """
@@ -17,6 +18,7 @@ import json
 import sys
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -52,32 +54,40 @@ def where(ep: Episode, action: Action, follower_id: int | None) -> str:
 def main() -> int:
     t0 = time.perf_counter()
     recs = {r.recording_id: r for r in read_folder(SAMPLE_DIR, list(HELDOUT_IDS))}
-    config, cfg, episodes, seed = EpisodeConfig(), PlannerConfig(), 100, 1234
+    config, episodes, seed = EpisodeConfig(), 100, 1234
+    default = PlannerConfig()
+    rules = {"default": default,
+             "no phantom follower": replace(default, prediction=replace(default.prediction, phantom_follower=False))}
     # The episodes of training.finetune.judge_data.build_windows, labelled in-process to keep the episode at hand.
     tasks = label_tasks(list(recs.values()), episodes, seed, config)
     proposers = {"dqn": dqn_proposer(), "driver": recorded_driver()}
-    counts: Counter[str] = Counter()
+    counts: dict[str, Counter[str]] = {name: Counter() for name in rules}
     windows = unsafe = 0
     for origin, rid, ego in tasks:
         ep = Episode(recs[rid], ego, config)
         for w in label_episode(ep, proposers[origin], origin, LabelRule()):
             windows += 1
             unsafe += w.label.unsafe
-            if w.label.unsafe and gap_acceptance(w.observation, w.label.action, cfg).ok:
-                counts[where(ep, w.label.action, w.label.lane_change.follower_id)] += 1
-    missed = sum(counts.values())
+            if not w.label.unsafe:
+                continue
+            for name, cfg in rules.items():
+                if gap_acceptance(w.observation, w.label.action, cfg).ok:
+                    counts[name][where(ep, w.label.action, w.label.lane_change.follower_id)] += 1
+    places = sorted({k for c in counts.values() for k in c}, key=lambda k: -counts["no phantom follower"][k])
     lines = [f"# The gap rule's misses on the held-out rollout labels ({time.strftime('%Y-%m-%d')})", "",
-             f"{windows} windows, {unsafe} unsafe; the rule (default configuration) lets {missed} unsafe ones run. "
-             "Where the rollout's new follower was at the decision:", "",
-             "| the hazard's vehicle at the decision | misses |", "|---|---|",
-             *(f"| {k} | {v} |" for k, v in counts.most_common()), "",
+             f"{windows} windows, {unsafe} unsafe; the unsafe ones the rule lets run, by where the rollout's new "
+             "follower was at the decision:", "",
+             "| the hazard's vehicle at the decision | " + " | ".join(f"misses, {n}" for n in rules) + " |",
+             "|---|" + "---|" * len(rules),
+             *(f"| {k} | " + " | ".join(str(counts[n][k]) for n in rules) + " |" for k in places),
+             "| all | " + " | ".join(str(sum(counts[n].values())) for n in rules) + " |", "",
              f"Command: `.venv/bin/python bench/safety_misses.py`; {time.perf_counter() - t0:.0f} s.", ""]
     text = "\n".join(lines)
     print(text)
     out = ROOT / "bench/results/safety_misses.md"
     out.write_text(text)
-    out.with_suffix(".json").write_text(json.dumps({"windows": windows, "unsafe": unsafe, "missed": dict(counts)},
-                                                   indent=1) + "\n")
+    out.with_suffix(".json").write_text(json.dumps(
+        {"windows": windows, "unsafe": unsafe, "missed": {n: dict(c) for n, c in counts.items()}}, indent=1) + "\n")
     return 0
 
 

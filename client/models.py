@@ -191,6 +191,12 @@ class Observation(_Strict):
         description="Vehicles within the radar range, at most one per slot.")
     lanes: LaneGeometry
     time_s: Num = Field(default=0.0, ge=0.0, le=1e6, description="Simulation time [s] (informative).")
+    visible_behind_m: Num | None = Field(
+        default=None, ge=0.0, le=1e5,
+        description="How far behind the ego's centre its sensors see [m]; null: the whole radar range. A "
+                    "simulator replaying a recorded section sends the distance to the section's start (vehicles "
+                    "behind it are not in the recording yet); the safety layer then assumes a vehicle may be "
+                    "just out of view in the target lane.")
 
     @model_validator(mode="after")
     def _unique_slots(self) -> Observation:

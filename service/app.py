@@ -87,6 +87,7 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
     from service.llm import create_backend, resolve_prompt
     from service.planner import PlannerConfig, plan_trajectory
     from service.policy import DEFAULT_CHECKPOINT, load_policy
+    from service.prediction import PredictionConfig
     from service.retrieval.kb import KnowledgeBase
     from service.safety import safety_check
 
@@ -101,6 +102,7 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
     llm_config = settings.llm_config()
     planner_config = PlannerConfig(plan_step_s=kb.plan_step_s, safety_gap_rule=settings.safety_gap_rule,
                                    safety_abort=settings.safety_abort, safety_prediction=settings.safety_prediction,
+                                   prediction=PredictionConfig(phantom_follower=settings.safety_phantom),
                                    prompt=resolve_prompt(llm_config))
     backend = create_backend(llm_config)
     cache = RetrievalCache(settings.cache_config())

@@ -16,6 +16,13 @@ new leader.  This predicts the next ``prediction_horizon_s`` from the observatio
   ego: its IDM acceleration there is what it would have to brake; the TTC of the new follower to
   the ego and of the ego to the new leader is watched too.
 
+* when the sensors see less far back than the radar's range (``Observation.visible_behind_m``: a
+  simulator at the start of a recorded section, where vehicles enter behind the ego unseen) and no
+  new follower is in view, a *phantom* new follower is assumed at the edge of the view, at the
+  ego's speed (occlusion-aware planning's usual stand-in for unknown space; the slowest such
+  assumption: on the held-out labels one at 130 km/h catches 5 more unsafe lane changes for 88
+  more vetoes of safe ones, ``bench/safety.py``).
+
 The lane change fails when the new follower would have to brake harder than ``b_safe_mps2``
 (MOBIL's safety criterion, Kesting 2007, evaluated along the prediction as the labels evaluate it
 along the rollout) or a TTC falls below ``critical_ttc_s``.  Timing: the simulator's PID lane
@@ -25,7 +32,7 @@ labels' horizon is 5 s, b_safe 4 m/s² (the paper's value), the critical TTC 1.5
 (traffic-conflict studies).  None of these was fitted;
 ``bench/safety.py`` scores other entry / crossing times beside them.
 What it cannot see: a vehicle that is not in the target lane's slots now (one cutting in from two
-lanes over, or entering the radar range), a change of the others' acceleration.
+lanes over), a change of the others' acceleration.
 """
 
 from __future__ import annotations
@@ -51,13 +58,21 @@ class PredictionConfig:
     b_safe_mps2: float = 4.0  # the hardest braking a lane change may impose on the new follower [m/s2]
     critical_ttc_s: float = 1.5  # [s]
     constant_accel: bool = True  # the others at their measured acceleration; False: at constant speed
+    phantom_follower: bool = True  # assume a new follower just out of view when the sensors see less far back
+    phantom_length_m: float = 4.5  # its length [m] (a car; the wire model's range)
+    phantom_speed_mps: float | None = None  # its speed [m/s]; None: the ego's
     idm: IDMParams = IDMParams()
 
     def __post_init__(self) -> None:
-        for name in ("horizon_s", "step_s", "b_safe_mps2", "critical_ttc_s"):
+        for name in ("horizon_s", "step_s", "b_safe_mps2", "critical_ttc_s", "phantom_length_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"PredictionConfig.{name} must be a positive finite number, got {v!r}")
+        if not 0.5 < self.phantom_length_m <= 30.0:
+            raise ValueError(f"PredictionConfig.phantom_length_m must be in (0.5, 30] m, got {self.phantom_length_m!r}")
+        if self.phantom_speed_mps is not None and not 0.0 <= self.phantom_speed_mps <= 80.0:
+            raise ValueError(f"PredictionConfig.phantom_speed_mps must be None or 0-80 m/s, "
+                             f"got {self.phantom_speed_mps!r}")
         for name in ("lane_entry_s", "lane_cross_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -73,14 +88,17 @@ class ChangePrediction:
     min_ttc_s: float  # the lowest TTC of the new follower to the ego or of the ego to the new leader [s]; inf: none
     ttc_at_s: float | None
     ttc_with: str | None  # "new leader" or "new follower"
+    phantom: bool = False  # the new follower was assumed (out of view), not observed
 
     def failure(self, cfg: PredictionConfig) -> str | None:
         """Why the lane change fails the prediction, in words; None when it passes."""
+        who = "new follower" if not self.phantom else "new follower (assumed just out of view behind)"
         if self.follower_accel_mps2 < -cfg.b_safe_mps2:
-            return (f"the new follower would have to brake at {-self.follower_accel_mps2:.1f} m/s² "
+            return (f"the {who} would have to brake at {-self.follower_accel_mps2:.1f} m/s² "
                     f"{self.follower_accel_at_s:.1f} s from now (> b_safe {cfg.b_safe_mps2:g} m/s²)")
         if self.min_ttc_s < cfg.critical_ttc_s:
-            return (f"TTC with the {self.ttc_with} would fall to {self.min_ttc_s:.1f} s "
+            with_ = who if self.ttc_with == "new follower" else self.ttc_with
+            return (f"TTC with the {with_} would fall to {self.min_ttc_s:.1f} s "
                     f"{self.ttc_at_s:.1f} s from now (< {cfg.critical_ttc_s:g} s)")
         return None
 
@@ -106,6 +124,14 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
     lead_slot, _, follow_slot = TARGET_LANE_SLOTS[action]
     ego = obs.ego
     lead, follow, front = obs.neighbour(lead_slot), obs.neighbour(follow_slot), obs.neighbour(Slot.PRECEDING)
+    phantom = follow is None and obs.visible_behind_m is not None and cfg.phantom_follower
+    if phantom:
+        assert obs.visible_behind_m is not None  # noqa: S101 (for mypy: phantom implies it)
+        # Its front bumper at the edge of the view, at the ego's speed.
+        edge_m = ego.x_m - obs.visible_behind_m
+        follow = SurroundingVehicle(slot=follow_slot, x_m=edge_m - cfg.phantom_length_m / 2.0, y_m=ego.y_m,
+                                    vx_mps=ego.vx_mps if cfg.phantom_speed_mps is None else cfg.phantom_speed_mps,
+                                    length_m=cfg.phantom_length_m)
     entry_s = 0.0 if under_way else cfg.lane_entry_s
     cross_s = 0.0 if under_way else cfg.lane_cross_s
     x, v = ego.x_m, ego.vx_mps
@@ -130,4 +156,4 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
                 ttc, ttc_at, ttc_with = gap / (f_v - v), t, "new follower"
         v = max(0.0, v + accel * cfg.step_s)
         x += v * cfg.step_s
-    return ChangePrediction(a_f, a_f_at, ttc, ttc_at, ttc_with)
+    return ChangePrediction(a_f, a_f_at, ttc, ttc_at, ttc_with, phantom)

@@ -206,7 +206,10 @@ class Episode:
         """The paper's radar: 8 neighbour slots within the radar range, lanes (with the target lane
         of a change under way), ego state."""
         changing_to = self._lc.target_lane if self._lc.in_progress else None
-        return observe(self.ego, self._traffic, self.road, self.time_s, self.config.radar_range_m, changing_to)
+        # The recorded section starts at x = 0 (road frame): nothing behind it is in the replay yet.
+        behind = self.ego.x_m if self.ego.x_m < self.config.radar_range_m else None
+        return observe(self.ego, self._traffic, self.road, self.time_s, self.config.radar_range_m, changing_to,
+                       behind)
 
     def neighbour_ids(self) -> dict[str, int]:
         """Vehicle id in each occupied neighbour slot (highD semantics), by slot name."""

@@ -78,9 +78,11 @@ def _measured(v: float, lo: float, hi: float) -> float | None:
 
 
 def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0,
-            radar_range_m: float = RADAR_RANGE_M, changing_to: int | None = None) -> Observation:
+            radar_range_m: float = RADAR_RANGE_M, changing_to: int | None = None,
+            visible_behind_m: float | None = None) -> Observation:
     """The Observation the service receives: ego state, up to 8 neighbours, lane geometry
-    (``changing_to``: the target lane of a lane change under way).
+    (``changing_to``: the target lane of a lane change under way; ``visible_behind_m``: how far
+    back the traffic is known when that is less than the radar range [m], else None).
 
     Values are clipped into the wire model's physical ranges (e.g. a replayed vehicle
     recorded at -0.01 m/s is reported at 0 m/s).
@@ -103,7 +105,8 @@ def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0
         width_m=_clip(ego.width_m, 0.51, 4.0))
     return Observation(ego=state, surrounding=surrounding,
                        lanes=LaneGeometry.of(road, ego_lane, changing_to),
-                       time_s=max(0.0, float(time_s)))
+                       time_s=max(0.0, float(time_s)),
+                       visible_behind_m=None if visible_behind_m is None else max(0.0, float(visible_behind_m)))
 
 
 def leader_index(ego: VehicleState, traffic: Traffic, lanes: tuple[int, ...]) -> tuple[int, float]:

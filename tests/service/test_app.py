@@ -117,6 +117,21 @@ def test_safety_check_fast_path_and_gap_acceptance(client: TestClient, example_b
     assert refused["proposed_action"] == "LLC"
 
 
+@pytest.mark.parametrize("phantom", [True, False])
+def test_a_short_view_behind_vetoes_a_lane_change_unless_the_phantom_is_off(make_settings: MakeSettings,
+                                                                            example_body: Body, phantom: bool) -> None:
+    # The free right lane of the test above, but the client sees only 5 m back (the start of a recorded section).
+    body = with_lane(example_body, 1)
+    body["observation"]["visible_behind_m"] = 5.0
+    with TestClient(create_app(make_settings(safety_phantom=phantom))) as c:
+        r = c.post("/safety-check", json={**body, "proposed_action": "RLC"})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["gap_acceptance_ok"] is not phantom and out["executed_action"] == ("LK" if phantom else "RLC")
+    if phantom:
+        assert "assumed just out of view behind" in out["reason"]
+
+
 def test_health_and_readiness(client: TestClient) -> None:
     assert client.get("/healthz").json() == {"status": "ok"}
     r = client.get("/readyz")

@@ -78,6 +78,22 @@ def test_a_braking_vehicle_stops_and_stays_stopped():
     assert _at(stopping, 2.0, False) == pytest.approx((stopping.x_m + 40.0, 20.0))
 
 
+def test_a_short_view_behind_assumes_a_follower_just_out_of_view():
+    # The ego 5 m into a recorded section: nobody can be seen behind it, but somebody may be there.
+    blind = obs().model_copy(update={"visible_behind_m": 5.0})
+    verdict = gap_acceptance(blind, Action.LLC, CFG)
+    assert not verdict.ok and "assumed just out of view behind" in verdict.reason
+    p = predict_change(blind, Action.LLC)
+    assert p.phantom and p.follower_accel_mps2 < -4.0
+    # Seeing far enough back (or the whole radar range: null) lets it run; so does turning the phantom off.
+    assert gap_acceptance(obs().model_copy(update={"visible_behind_m": 150.0}), Action.LLC, CFG).ok
+    assert gap_acceptance(obs(), Action.LLC, CFG).ok
+    assert gap_acceptance(blind, Action.LLC, replace(CFG, prediction=PredictionConfig(phantom_follower=False))).ok
+    # A follower in view is what counts, not the phantom behind it.
+    seen = blind.model_copy(update={"surrounding": [car(Slot.LEFT_FOLLOWING, -4.0 - 4.5, LEFT, 20.0)]})
+    assert not predict_change(seen, Action.LLC).phantom
+
+
 def test_a_far_follower_passes():
     o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -120.0, LEFT, 32.0)])
     assert gap_acceptance(o, Action.LLC, CFG).ok
@@ -109,7 +125,8 @@ def test_the_ttc_with_the_new_leader_is_watched():
 
 
 @pytest.mark.parametrize("field, value", [("horizon_s", 0.0), ("step_s", -0.1), ("b_safe_mps2", float("nan")),
-                                          ("lane_entry_s", -1.0)])
+                                          ("lane_entry_s", -1.0), ("phantom_length_m", 40.0),
+                                          ("phantom_speed_mps", -1.0)])
 def test_the_prediction_config_is_validated(field: str, value: float):
     with pytest.raises(ValueError, match=f"PredictionConfig.{field}"):
         PredictionConfig(**{field: value})

@@ -51,6 +51,10 @@ def test_replayed_vehicles_are_exactly_where_their_tracks_say(scene: SceneFactor
     # The radar reports the measured acceleration of the vehicle it sees.
     seen = ep.observe().neighbour(Slot.LEFT_PRECEDING)
     assert seen is not None and seen.ax_mps2 == pytest.approx(0.5)
+    # Behind the ego the replay knows the traffic only back to the section's start (x = 0): 20 m at
+    # the start; once that is beyond the radar's range (200 m) the radar's range is what limits.
+    assert Episode(rec, 1, FREE).observe().visible_behind_m == pytest.approx(20.0)
+    assert ep.ego.x_m > 200.0 and ep.observe().visible_behind_m is None
 
 
 def test_interpolated_replay_at_another_rate(scene: SceneFactory) -> None:

@@ -49,6 +49,8 @@ def test_a_follower_that_enters_the_recording_after_the_decision_is_an_unseen_ha
     lab = label_lane_change(ep, Action.LLC)
     assert lab.unsafe and "follower_brake" in lab.causes and lab.lane_change.follower_id == 2
     assert lab.unseen_hazard
+    # The observation says how far back the replay knows the traffic: to the section's start, 60 m.
+    assert ep.observe().visible_behind_m == pytest.approx(60.0)
     assert json.loads(json.dumps(next(iter(label_episode(ep, lambda e, o: Action.LK, "k"))).to_json()))["unseen_hazard"]
 
 

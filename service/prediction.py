@@ -15,7 +15,6 @@ new leader.  This predicts the next ``prediction_horizon_s`` from the observatio
 * from ``lane_entry_s`` on (the ego's box enters the target lane) the new follower is behind the
   ego: its IDM acceleration there is what it would have to brake; the TTC of the new follower to
   the ego and of the ego to the new leader is watched too.
-
 * when the sensors see less far back than the radar's range (``Observation.visible_behind_m``: a
   simulator at the start of a recorded section, where vehicles enter behind the ego unseen) and no
   new follower is in view, a *phantom* new follower is assumed at the edge of the view, at the
@@ -64,7 +63,7 @@ class PredictionConfig:
     idm: IDMParams = IDMParams()
 
     def __post_init__(self) -> None:
-        for name in ("horizon_s", "step_s", "b_safe_mps2", "critical_ttc_s", "phantom_length_m"):
+        for name in ("horizon_s", "step_s", "b_safe_mps2", "critical_ttc_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"PredictionConfig.{name} must be a positive finite number, got {v!r}")
@@ -124,11 +123,11 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
     lead_slot, _, follow_slot = TARGET_LANE_SLOTS[action]
     ego = obs.ego
     lead, follow, front = obs.neighbour(lead_slot), obs.neighbour(follow_slot), obs.neighbour(Slot.PRECEDING)
-    phantom = follow is None and obs.visible_behind_m is not None and cfg.phantom_follower
-    if phantom:
-        assert obs.visible_behind_m is not None  # noqa: S101 (for mypy: phantom implies it)
+    behind_m = obs.visible_behind_m
+    phantom = follow is None and behind_m is not None and cfg.phantom_follower
+    if phantom and behind_m is not None:
         # Its front bumper at the edge of the view, at the ego's speed.
-        edge_m = ego.x_m - obs.visible_behind_m
+        edge_m = ego.x_m - behind_m
         follow = SurroundingVehicle(slot=follow_slot, x_m=edge_m - cfg.phantom_length_m / 2.0, y_m=ego.y_m,
                                     vx_mps=ego.vx_mps if cfg.phantom_speed_mps is None else cfg.phantom_speed_mps,
                                     length_m=cfg.phantom_length_m)

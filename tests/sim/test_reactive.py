@@ -33,6 +33,12 @@ def test_a_fast_follower_brakes_for_the_ego_instead_of_hitting_it(scene: SceneFa
     follower = reactive.traffic()
     i = list(follower.ids).index(2)
     assert follower.vx_mps[i] < 45.0 - 5.0  # it slowed down towards the ego's speed
+    # Right after the takeover it brakes, and the traffic (so the ego's radar) reports that braking.
+    ep = Episode(rec, 1, REACTIVE)
+    while not ep.takeovers:
+        ep.apply(Action.LK)
+    tr = ep.traffic()
+    assert tr.ax_mps2[list(tr.ids).index(2)] < -1.0
 
 
 def test_a_recorded_merge_into_the_gap_behind_the_ego_is_called_off(scene: SceneFactory) -> None:

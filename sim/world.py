@@ -147,7 +147,9 @@ class Replay:
         j = np.minimum(j, max(len(b.ids) - 1, 0))
         matched = (b.ids[j] == a.ids) if len(b.ids) else np.zeros(len(a.ids), dtype=bool)
         w = np.where(matched, frac, 0.0)
-        fields = ("x_m", "y_m", "vx_mps", "vy_mps", "length_m", "width_m", "ax_mps2")
-        x_m, y_m, vx_mps, vy_mps, length_m, width_m, ax_mps2 = (
-            ca + w * (getattr(b, f)[j] - ca) if len(b.ids) else ca for f in fields for ca in (getattr(a, f),))
-        return Traffic(a.ids, x_m, y_m, vx_mps, vy_mps, length_m, width_m, a.lane, ax_mps2)
+
+        def mix(name: str) -> np.ndarray:
+            ca = getattr(a, name)
+            return ca + w * (getattr(b, name)[j] - ca) if len(b.ids) else ca
+
+        return Traffic(ids=a.ids, lane=a.lane, **{name: mix(name) for name in _COLUMNS})

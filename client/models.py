@@ -388,8 +388,10 @@ class SafetyCheckResponse(_Strict):
     executed_action: Action = Field(description="proposed_action when all agree, otherwise LK.")
     agreed: bool
     gap_acceptance_ok: bool = Field(description="Deterministic gap rule of the target lane: minimum gaps and a 5 s "
-                                                "prediction (the new follower's braking, TTC); headway / TTC "
-                                                "thresholds instead with HIGHWAYLLM_SAFETY_PREDICTION=false.")
+                                                "prediction (the new follower's braking, TTC; the others at their "
+                                                "measured acceleration; a follower assumed just out of view when "
+                                                "visible_behind_m is short); headway / TTC thresholds instead with "
+                                                "HIGHWAYLLM_SAFETY_PREDICTION=false.")
     fast_path: bool = Field(description="True when the LLM was not consulted (LK proposed).")
     reason: str
     source: PlanSource

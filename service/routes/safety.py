@@ -31,7 +31,9 @@ router = APIRouter(tags=["planning"], route_class=JSONRoute)
                 "closed) and `source` says fallback. With backend none, gap acceptance alone decides. A lane "
                 "change under way (the observation's `lanes.changing_to`, not yet across the marking) is "
                 "checked again without the LLM: when its target lane fails gap acceptance the answer is the "
-                "opposite action, which aborts it (unless HIGHWAYLLM_SAFETY_ABORT=false).")
+                "opposite action, which aborts it (unless HIGHWAYLLM_SAFETY_ABORT=false). An observation whose "
+                "`visible_behind_m` is shorter than the radar's range makes gap acceptance assume a new follower "
+                "just out of view when none is in sight (unless HIGHWAYLLM_SAFETY_PHANTOM=false).")
 async def safety_check(
         request: Annotated[SafetyCheckRequest, Body(openapi_examples=openapi_examples(SafetyCheckRequest))],
         services: ServicesDep) -> SafetyCheckResponse:

@@ -91,4 +91,6 @@ def test_lane_change_plan_and_safety_check_through_the_local_llm(service_url: st
     assert plan.source is PlanSource.LLM or plan.validation.failed_checks, "a fallback names its failed checks"
     assert not safe.fast_path and safe.llm is not None
     assert safe.executed_action in (action, Action.LK)
-    assert safe.agreed == (safe.executed_action is action)
+    # The proposal runs when the judge agrees and the gap rule passes (here at the recorded section's
+    # start the rule may assume a follower just out of view behind and veto it).
+    assert (safe.executed_action is action) == (safe.agreed and safe.gap_acceptance_ok)

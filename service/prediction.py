@@ -123,11 +123,10 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
     lead_slot, _, follow_slot = TARGET_LANE_SLOTS[action]
     ego = obs.ego
     lead, follow, front = obs.neighbour(lead_slot), obs.neighbour(follow_slot), obs.neighbour(Slot.PRECEDING)
-    behind_m = obs.visible_behind_m
-    phantom = follow is None and behind_m is not None and cfg.phantom_follower
-    if phantom and behind_m is not None:
-        # Its front bumper at the edge of the view, at the ego's speed.
-        edge_m = ego.x_m - behind_m
+    phantom = False
+    if follow is None and obs.visible_behind_m is not None and cfg.phantom_follower:
+        # Its front bumper at the edge of the view; at the ego's speed unless phantom_speed_mps says otherwise.
+        phantom, edge_m = True, ego.x_m - obs.visible_behind_m
         follow = SurroundingVehicle(slot=follow_slot, x_m=edge_m - cfg.phantom_length_m / 2.0, y_m=ego.y_m,
                                     vx_mps=ego.vx_mps if cfg.phantom_speed_mps is None else cfg.phantom_speed_mps,
                                     length_m=cfg.phantom_length_m)

@@ -52,7 +52,7 @@ def dqn_proposer() -> Proposer:
     return lambda ep, obs: policy.decide(obs).action
 
 
-def changers(recording: Recording) -> set[int]:
+def _changers(recording: Recording) -> set[int]:
     """Ids of the recording's vehicles that changed lanes (their own track)."""
     t = recording.tracks
     lanes = t.groupby("id")["lane"].nunique()
@@ -92,7 +92,7 @@ def label_tasks(recordings: Sequence[Recording], n_episodes: int, seed: int,
     tasks: list[LabelTask] = [("dqn", r, e) for r, e in sample_episodes(recordings, n_episodes, seed, config)]
     pool = []
     for rec in recordings:
-        changed = changers(rec)
+        changed = _changers(rec)
         pool += [(int(rec.recording_id), int(e)) for e in candidate_egos(rec, config) if int(e) in changed]
     rng = np.random.default_rng(seed)
     return tasks + [("driver", *pool[i]) for i in rng.permutation(len(pool))[:n_episodes]]

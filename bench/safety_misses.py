@@ -73,7 +73,7 @@ def main() -> int:
             for name, cfg in rules.items():
                 if gap_acceptance(w.observation, w.label.action, cfg).ok:
                     counts[name][where(ep, w.label.action, w.label.lane_change.follower_id)] += 1
-    places = sorted({k for c in counts.values() for k in c}, key=lambda k: -counts["no phantom follower"][k])
+    places = sorted({k for c in counts.values() for k in c}, key=lambda k: (-counts["no phantom follower"][k], k))
     lines = [f"# The gap rule's misses on the held-out rollout labels ({time.strftime('%Y-%m-%d')})", "",
              f"{windows} windows, {unsafe} unsafe; the unsafe ones the rule lets run, by where the rollout's new "
              "follower was at the decision:", "",

@@ -1,5 +1,6 @@
 """The safety layer's abort, measured: the DQN behind the deterministic safety layer with and
-without ``PlannerConfig.safety_abort``, on each traffic family's evaluation recordings.
+without ``PlannerConfig.safety_abort``, and with the RL's own abort unchecked
+(``PlannerConfig.safety_check_return`` off), on each traffic family's evaluation recordings.
 
 Same episodes as ``scripts/families.sh`` (100 per family, seed 1234, replayed traffic, episodes
 go on after a collision, 200 m of road ahead at the start); writes
@@ -52,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         recs = {r.recording_id: r for r in read_folder(args.data / name)}
         pairs = sample_episodes(list(recs.values()), 100, 1234, cfg)
         out[name] = {}
-        for label, rule in (("abort on", PlannerConfig()), ("abort off", PlannerConfig(safety_abort=False))):
+        for label, rule in (("abort on", PlannerConfig()), ("abort off", PlannerConfig(safety_abort=False)),
+                            ("RL's abort unchecked", PlannerConfig(safety_check_return=False))):
             agg = run_policy(label, with_gap_rule(dqn, rule), recs, pairs, cfg, progress=False).aggregate
             rate = agg.per_100km["at_fault_collisions"]
             events = rate.events
@@ -60,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                                 "km": round(agg.distance_km, 2), "at_fault_per_100km": round(rate.value, 3),
                                 "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
                                 "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
-            print(f"{name:10s} {label:9s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
+            print(f"{name:10s} {label:20s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
                   f"/ 100 km)  {out[name][label]['mean_speed_kmh']:6.1f} km/h  "
                   f"{out[name][label]['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
     args.out.write_text(json.dumps({"policy": policy.version, "seed": 1234, "families": out}, indent=1) + "\n")

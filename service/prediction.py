@@ -86,17 +86,18 @@ class ChangePrediction:
     follower_accel_at_s: float | None  # when [s after the decision]
     min_ttc_s: float  # the lowest TTC of the new follower to the ego or of the ego to the new leader [s]; inf: none
     ttc_at_s: float | None
-    ttc_with: str | None  # "new leader" or "new follower"
+    ttc_with: str | None  # "new leader" or "new follower" ("leader" / "follower" for a return)
     phantom: bool = False  # the new follower was assumed (out of view), not observed
+    follower: str = "new follower"  # what the reasons call it ("follower": the ego's own, for a return)
 
     def failure(self, cfg: PredictionConfig) -> str | None:
         """Why the lane change fails the prediction, in words; None when it passes."""
-        who = "new follower" if not self.phantom else "new follower (assumed just out of view behind)"
+        who = self.follower if not self.phantom else f"{self.follower} (assumed just out of view behind)"
         if self.follower_accel_mps2 < -cfg.b_safe_mps2:
             return (f"the {who} would have to brake at {-self.follower_accel_mps2:.1f} m/s² "
                     f"{self.follower_accel_at_s:.1f} s from now (> b_safe {cfg.b_safe_mps2:g} m/s²)")
         if self.min_ttc_s < cfg.critical_ttc_s:
-            with_ = who if self.ttc_with == "new follower" else self.ttc_with
+            with_ = who if self.ttc_with == self.follower else self.ttc_with
             return (f"TTC with the {with_} would fall to {self.min_ttc_s:.1f} s "
                     f"{self.ttc_at_s:.1f} s from now (< {cfg.critical_ttc_s:g} s)")
         return None
@@ -121,8 +122,26 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
     """Predict ``action`` (LLC or RLC) from ``obs`` (module docstring).  ``under_way``: the change
     has started already, so the ego counts as entering the target lane now."""
     lead_slot, _, follow_slot = TARGET_LANE_SLOTS[action]
+    return _predict(obs, obs.neighbour(lead_slot), obs.neighbour(follow_slot), follow_slot,
+                    obs.neighbour(Slot.PRECEDING), 0.0 if under_way else cfg.lane_entry_s,
+                    0.0 if under_way else cfg.lane_cross_s, cfg, "new")
+
+
+def predict_return(obs: Observation, cfg: PredictionConfig = PredictionConfig()) -> ChangePrediction:
+    """Predict an abort of the lane change under way: the ego heads back to the middle of its own lane
+    (it has not crossed the marking yet), so its own leader and follower are the "new" ones, from now."""
+    return _predict(obs, obs.neighbour(Slot.PRECEDING), obs.neighbour(Slot.FOLLOWING), Slot.FOLLOWING, None,
+                    0.0, 0.0, cfg, "")
+
+
+def _predict(obs: Observation, lead: SurroundingVehicle | None, follow: SurroundingVehicle | None,
+             follow_slot: Slot, front: SurroundingVehicle | None, entry_s: float, cross_s: float,
+             cfg: PredictionConfig, which: str) -> ChangePrediction:
+    """The prediction of the ego entering the lane of ``lead`` / ``follow`` ``entry_s`` after now, behind
+    the slower of ``lead`` and its own leader ``front`` until ``cross_s`` (module docstring); ``which``
+    ("new" or "") prefixes the names of the leader and follower in the reasons."""
     ego = obs.ego
-    lead, follow, front = obs.neighbour(lead_slot), obs.neighbour(follow_slot), obs.neighbour(Slot.PRECEDING)
+    leader_name, follower_name = f"{which} leader".strip(), f"{which} follower".strip()
     phantom = False
     if follow is None and obs.visible_behind_m is not None and cfg.phantom_follower:
         # Its front bumper at the edge of the view; at the ego's speed unless phantom_speed_mps says otherwise.
@@ -130,8 +149,6 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
         follow = SurroundingVehicle(slot=follow_slot, x_m=edge_m - cfg.phantom_length_m / 2.0, y_m=ego.y_m,
                                     vx_mps=ego.vx_mps if cfg.phantom_speed_mps is None else cfg.phantom_speed_mps,
                                     length_m=cfg.phantom_length_m)
-    entry_s = 0.0 if under_way else cfg.lane_entry_s
-    cross_s = 0.0 if under_way else cfg.lane_cross_s
     x, v = ego.x_m, ego.vx_mps
     a_f, a_f_at, ttc, ttc_at, ttc_with = INF, None, INF, None, None
     for k in range(int(round(cfg.horizon_s / cfg.step_s))):
@@ -143,7 +160,7 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
             gap = _gap_m(x, ego.length_m, o_x, o.length_m)
             accel = min(accel, idm_acceleration(v, gap, o_v, cfg.idm))
             if o is lead and gap > 0 and v > o_v and gap / (v - o_v) < ttc:
-                ttc, ttc_at, ttc_with = gap / (v - o_v), t, "new leader"
+                ttc, ttc_at, ttc_with = gap / (v - o_v), t, leader_name
         if follow is not None and t >= entry_s - 1e-9:
             f_x, f_v = _at(follow, t, cfg.constant_accel)
             gap = _gap_m(f_x, follow.length_m, x, ego.length_m)
@@ -151,7 +168,7 @@ def predict_change(obs: Observation, action: Action, cfg: PredictionConfig = Pre
             if a < a_f:
                 a_f, a_f_at = a, t
             if gap > 0 and f_v > v and gap / (f_v - v) < ttc:
-                ttc, ttc_at, ttc_with = gap / (f_v - v), t, "new follower"
+                ttc, ttc_at, ttc_with = gap / (f_v - v), t, follower_name
         v = max(0.0, v + accel * cfg.step_s)
         x += v * cfg.step_s
-    return ChangePrediction(a_f, a_f_at, ttc, ttc_at, ttc_with, phantom)
+    return ChangePrediction(a_f, a_f_at, ttc, ttc_at, ttc_with, phantom, follower_name)

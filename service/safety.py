@@ -24,9 +24,12 @@ A lane change under way whose centre has not crossed into its target lane yet
 again at every decision with the same gap rule, without the LLM: when its target lane has
 become unsafe (a car alongside, a closing follower) the answer is the opposite action, which
 aborts the change (back to the lane it started from, ``sim.lane_change``), else the change goes
-on.  The opposite proposal (the RL aborting the change itself) runs unchecked: it heads back
-into the ego's own lane.  A decision-time check alone misses the hazards that appear during the
-4-5 s of a change; a setting (``PlannerConfig.safety_abort``) turns it off.
+on.  A decision-time check alone misses the hazards that appear during the 4-5 s of a change; a
+setting (``PlannerConfig.safety_abort``) turns it off.  The opposite proposal (the RL aborting the
+change itself) heads back into the ego's own lane, which may have filled in behind it meanwhile:
+it runs when the way back passes the same rule (``return_acceptance``: the gaps to the ego's own
+leader and follower and their prediction, ``service.prediction.predict_return``) or the target lane
+fails it too, else the change goes on (``PlannerConfig.safety_check_return``).
 
 Fast path: when the RL proposes LK (and no change under way is aborted) the answer is LK
 whatever the LLM would say, so the LLM is not asked (``fast_path=True``, ``llm_action=None``).
@@ -43,11 +46,11 @@ import time
 from dataclasses import dataclass, field
 from typing import NotRequired, TypedDict, Unpack
 
-from client.models import Action, LLMUsage, Observation, PlanSource, SurroundingVehicle
+from client.models import Action, LLMUsage, Observation, PlanSource, Slot, SurroundingVehicle
 from service.llm.base import LLMBackend, LLMError, LLMTask
 from service.planner import usage_of
 from service.planner.config import PlannerConfig
-from service.prediction import predict_change
+from service.prediction import predict_change, predict_return
 from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, target_lane
 
 log = logging.getLogger(__name__)
@@ -138,6 +141,21 @@ def _instant_thresholds(obs: Observation, lead: SurroundingVehicle | None, follo
     return GapAcceptance(True, "the gaps to the new leader and follower are acceptable")
 
 
+def return_acceptance(obs: Observation, cfg: PlannerConfig) -> GapAcceptance:
+    """Deterministic check of the way back of a change under way (not across the marking yet): the
+    bumper gaps to the ego's own leader and follower and, with the prediction, the next 5 s."""
+    ego = obs.ego
+    for who, slot in (("to the leader", Slot.PRECEDING), ("to the follower", Slot.FOLLOWING)):
+        other = obs.neighbour(slot)
+        if other is not None and (gap := bumper_gap_m(ego, other)) < cfg.min_gap_m:
+            return GapAcceptance(False, f"gap {who} {gap:.1f} m < {cfg.min_gap_m:g} m")
+    if cfg.safety_prediction:
+        failure = predict_return(obs, cfg.prediction).failure(cfg.prediction)
+        if failure is not None:
+            return GapAcceptance(False, failure)
+    return GapAcceptance(True, "the gaps to the leader and follower in the ego's lane are acceptable")
+
+
 def lane_change_under_way(obs: Observation) -> Action | None:
     """The lane change the ego is making and has not crossed into yet (LLC / RLC), else None
     (none under way, already across the marking, or the client does not say)."""
@@ -163,10 +181,11 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
 
     changing = lane_change_under_way(obs) if cfg.safety_abort else None
     if changing is not None and proposed is changing.opposite:
-        return done(llm_action=None, executed_action=proposed, agreed=True, gap_acceptance_ok=True, fast_path=False,
-                    source=PlanSource.RETRIEVAL, llm=None,
-                    reason=f"the RL aborts the {changing.value} under way (back into the ego's lane); "
-                           "LLM not consulted.")
+        t0 = time.perf_counter()
+        executed, back_ok, why = _rl_abort(obs, changing, cfg)
+        timings["gap"] = _ms(t0)
+        return done(llm_action=None, executed_action=executed, agreed=True, gap_acceptance_ok=back_ok,
+                    fast_path=False, source=PlanSource.RETRIEVAL, llm=None, reason=f"{why}; LLM not consulted.")
     if changing is not None:
         t0 = time.perf_counter()
         gap = gap_acceptance(obs, changing, cfg, under_way=True)
@@ -229,3 +248,21 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
     return done(llm_action=llm_action, executed_action=executed, agreed=agreed, gap_acceptance_ok=gap.ok,
                 fast_path=False, source=PlanSource.LLM, llm=usage_of(backend, reply, spec.style),
                 reason=f"{verdict} LLM reason: {llm_reason or '(none given)'}")
+
+
+def _rl_abort(obs: Observation, changing: Action, cfg: PlannerConfig) -> tuple[Action, bool, str]:
+    """What runs when the RL proposes the opposite of the change under way (module docstring): the
+    abort, unless the way back fails the gap rule while the target lane still passes it; with
+    whether the way back passed and the reason."""
+    abort = changing.opposite
+    if not cfg.safety_check_return:
+        return abort, True, f"the RL aborts the {changing.value} under way (back into the ego's lane)"
+    back = return_acceptance(obs, cfg)
+    if back.ok:
+        return abort, True, f"the RL aborts the {changing.value} under way, back into the ego's lane ({back.reason})"
+    ahead = gap_acceptance(obs, changing, cfg, under_way=True)
+    if not ahead.ok:
+        return abort, False, (f"the RL aborts the {changing.value} under way: the way back is not safe ({back.reason}) "
+                              f"but its target lane is not either ({ahead.reason}), so back into the ego's lane")
+    return changing, False, (f"the RL aborts the {changing.value} under way, but the way back is not safe "
+                             f"({back.reason}) and its target lane is ({ahead.reason}): the {changing.value} goes on")

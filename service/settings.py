@@ -100,6 +100,11 @@ class Settings(BaseSettings):
         default=True, description="/safety-check: a lane change under way whose target lane fails gap acceptance "
                                   "again is aborted (the answer is the opposite action), without the LLM; false = "
                                   "a started change always goes on.")
+    safety_check_return: bool = Field(
+        default=True, description="/safety-check: the RL's own abort of a lane change under way (the opposite "
+                                  "action) runs only when the way back into the ego's lane passes gap acceptance "
+                                  "or the target lane fails it too, else the change goes on; false = the RL's "
+                                  "abort always runs.")
     safety_prediction: bool = Field(
         default=True, description="/safety-check: gap acceptance predicts the next 5 s of the lane change "
                                   "(service.prediction): the new follower must not have to brake harder than "

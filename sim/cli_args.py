@@ -101,6 +101,10 @@ def add_episode_options(parser: argparse.ArgumentParser, max_time_s: float | Non
     parser.add_argument("--min-road-ahead-m", type=non_negative_float, default=None,
                         help=f"road an ego candidate needs ahead at its start [m] "
                              f"(default: {default.min_road_ahead_m:g}; lower it for short recorded sections)")
+    parser.add_argument("--min-road-behind-m", type=non_negative_float, default=None,
+                        help=f"start each episode where the ego has this much recorded road behind it [m] "
+                             f"(default: {default.min_road_behind_m:g}, its first frame at the section's entry, "
+                             f"blind behind; {default.radar_range_m:g} = a full rear view from the start)")
     parser.add_argument("--continue-after-collision", action="store_true",
                         help="go on after a collision instead of ending the episode (rates per distance)")
     parser.add_argument("--reactive", action="store_true",
@@ -152,6 +156,8 @@ def episode_config(args: argparse.Namespace, base: EpisodeConfig | None = None) 
         changes["decision_period_s"] = args.decision_period_s
     if getattr(args, "min_road_ahead_m", None) is not None:
         changes["min_road_ahead_m"] = args.min_road_ahead_m
+    if getattr(args, "min_road_behind_m", None) is not None:
+        changes["min_road_behind_m"] = args.min_road_behind_m
     if getattr(args, "continue_after_collision", False):
         changes["stop_on_collision"] = False
     if getattr(args, "reactive", False):
@@ -191,6 +197,8 @@ def check_candidates(recordings: list[Recording], config: EpisodeConfig) -> None
     from sim.sampling import candidate_egos
 
     if not any(len(candidate_egos(r, config)) for r in recordings):
+        behind = f" and {config.min_road_behind_m:g} m behind" if config.min_road_behind_m else ""
+        lower = "--min-road-ahead-m or --min-road-behind-m" if config.min_road_behind_m else "--min-road-ahead-m"
         raise ValueError(f"no ego candidates in recordings {[r.recording_id for r in recordings]} with "
-                         f"{config.min_road_ahead_m:g} m of road ahead: the sections are too short; lower "
-                         "--min-road-ahead-m")
+                         f"{config.min_road_ahead_m:g} m of road ahead{behind}: the sections are too short; "
+                         f"lower {lower}")

@@ -28,6 +28,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from client.idm import IDMParams, idm_acceleration
 from client.models import RADAR_RANGE_M, Action, Observation, Waypoint
@@ -56,6 +57,10 @@ class EpisodeConfig:
     max_time_s: float = 60.0  # time limit [s]
     stop_on_collision: bool = True  # end the episode at the first collision
     min_road_ahead_m: float = 300.0  # ego candidates need this much road ahead of their front at start [m]
+    # The episode starts at the ego's first recorded frame with this much recorded road behind its
+    # rear [m]. 0 = its first frame, at the section's entry, where nothing behind it is in the
+    # recording yet; >= radar_range_m = a full rear view from the first decision (``start_rows``).
+    min_road_behind_m: float = 0.0
     idm: IDMParams = IDMParams()  # longitudinal control (paper's values, client/idm.py)
     pid: PIDGains = PIDGains()  # lateral control (sim/control/pid.py)
     # Lateral control while aborting a lane change: a safety manoeuvre, so the comfort
@@ -75,10 +80,26 @@ class EpisodeConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"EpisodeConfig.{name} must be a positive finite number, got {v!r}")
-        if not (math.isfinite(self.min_road_ahead_m) and self.min_road_ahead_m >= 0):
-            raise ValueError(f"EpisodeConfig.min_road_ahead_m must be >= 0, got {self.min_road_ahead_m!r}")
+        for name in ("min_road_ahead_m", "min_road_behind_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"EpisodeConfig.{name} must be >= 0, got {v!r}")
         if self.sim_rate_hz is not None and not (math.isfinite(self.sim_rate_hz) and self.sim_rate_hz > 0):
             raise ValueError(f"EpisodeConfig.sim_rate_hz must be positive or None, got {self.sim_rate_hz!r}")
+
+
+def start_rows(tracks: pd.DataFrame, min_road_behind_m: float) -> np.ndarray:
+    """Row of each vehicle's start in ``tracks`` (sorted by id, then frame), in id order: its first
+    row, or with ``min_road_behind_m`` > 0 its first row whose rear is that far into the recorded
+    section (x = 0 at the section's entry); vehicles that never get that far have no row."""
+    ids = tracks["id"].to_numpy()
+    if min_road_behind_m > 0:
+        rear = tracks["x_m"].to_numpy() - tracks["length_m"].to_numpy() / 2.0
+        rows = np.flatnonzero(rear >= min_road_behind_m)
+    else:
+        rows = np.arange(len(ids))
+    _, first = np.unique(ids[rows], return_index=True)
+    return rows[first]
 
 
 @dataclass(frozen=True)
@@ -138,7 +159,11 @@ class Episode:
         self.road_end_m = float(cw.x_extent_m)
 
         track = recording.track(ego_id)
-        first = track.iloc[0]
+        start = start_rows(track, config.min_road_behind_m)
+        if len(start) == 0:
+            raise ValueError(f"vehicle {ego_id} of recording {recording.recording_id} never has "
+                             f"{config.min_road_behind_m:g} m of recorded road behind it (min_road_behind_m)")
+        first = track.iloc[int(start[0])]
         self.first_frame = int(first["frame"])
         self.ego = VehicleState(
             x_m=float(first["x_m"]), y_m=float(first["y_m"]), vx_mps=max(0.0, float(first["vx_mps"])),

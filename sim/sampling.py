@@ -8,18 +8,19 @@ from collections.abc import Sequence
 import numpy as np
 
 from sim.data.highd import Recording
-from sim.episode import EpisodeConfig
+from sim.episode import EpisodeConfig, start_rows
 
 log = logging.getLogger(__name__)
 
 
 def candidate_egos(recording: Recording, config: EpisodeConfig = EpisodeConfig()) -> np.ndarray:
-    """Ids of vehicles usable as ego: on a lane at their first frame, moving, with
+    """Ids of vehicles usable as ego: at their episode's start (``start_rows``: their first frame,
+    or the first with ``min_road_behind_m`` of road behind) on a lane, moving, with
     ``min_road_ahead_m`` of road ahead of their front and at least one decision
     period of recording left after it."""
     t = recording.tracks
     ids = t["id"].to_numpy()
-    first = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])  # rows sorted by (id, frame)
+    first = start_rows(t, config.min_road_behind_m)  # rows sorted by (id, frame)
     fid = ids[first]
     direction = t["direction"].to_numpy()[first]
     x_front = t["x_m"].to_numpy()[first] + t["length_m"].to_numpy()[first] / 2.0
@@ -41,7 +42,8 @@ def sample_episodes(recordings: Sequence[Recording], n: int, seed: int,
     pool = [(int(r.recording_id), int(e)) for r in recordings for e in candidate_egos(r, config)]
     if not pool:
         raise ValueError(f"no ego candidates in recordings {[r.recording_id for r in recordings]} "
-                         f"(need {config.min_road_ahead_m} m of road ahead; lower min_road_ahead_m)")
+                         f"(need {config.min_road_ahead_m:g} m of road ahead and {config.min_road_behind_m:g} m "
+                         "behind; lower min_road_ahead_m or min_road_behind_m)")
     rng = np.random.default_rng(seed)
     replace = n > len(pool)
     if replace:

@@ -16,7 +16,8 @@ LEGACY = {"--recording", "--data", "--train-ids", "--max-time", "--min-road-ahea
           "--split", "--horizon"}
 #: Commands that drive episodes: each has every episode option.
 EPISODE_COMMANDS = {"sim run", "experiment", "train evaluate", "train dqn", "finetune labels"}
-EPISODE_OPTIONS = {"--max-time-s", "--min-road-ahead-m", "--continue-after-collision", "--reactive"}
+EPISODE_OPTIONS = {"--max-time-s", "--min-road-ahead-m", "--min-road-behind-m", "--continue-after-collision",
+                   "--reactive"}
 
 
 def _commands(parser: argparse.ArgumentParser, prefix: str = "") -> dict[str, argparse.ArgumentParser]:

@@ -241,7 +241,8 @@ def write_json(report: EvaluationReport, path: Path) -> Path:
                                 "episodes": len(report.pairs), "model_version": report.model_version,
                                 "episode": {"max_time_s": cfg.max_time_s, "reactive": cfg.reactive,
                                             "stop_on_collision": cfg.stop_on_collision,
-                                            "min_road_ahead_m": cfg.min_road_ahead_m},
+                                            "min_road_ahead_m": cfg.min_road_ahead_m,
+                                            "min_road_behind_m": cfg.min_road_behind_m},
                                 "policies": summary(report)}, indent=2))
     return path
 

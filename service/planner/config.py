@@ -54,6 +54,10 @@ class PlannerConfig:
     # Whether a lane change under way (the client's LaneGeometry.changing_to) is aborted when its
     # target lane fails the gap rule again (service.safety).
     safety_abort: bool = True
+    # Whether the RL's own abort of a change under way (the opposite action) is checked too: it runs
+    # when the way back into the ego's lane passes the gap rule (service.prediction.predict_return) or
+    # the target lane fails it as well, else the change goes on.  False: the abort always runs.
+    safety_check_return: bool = True
     # Whether the gap rule predicts the change (service.prediction: the new follower must not have to
     # brake harder than b_safe, no TTC under the critical one, over the next 5 s) instead of the
     # instantaneous headway / TTC thresholds above.
@@ -72,7 +76,7 @@ class PlannerConfig:
             v = getattr(self, f.name)
             if f.name in ("prompt", "prediction"):
                 continue
-            if f.name in ("safety_gap_rule", "safety_abort", "safety_prediction"):
+            if f.name in ("safety_gap_rule", "safety_abort", "safety_check_return", "safety_prediction"):
                 if not isinstance(v, bool):
                     raise ValueError(f"PlannerConfig.{f.name} must be a bool, got {v!r}")
                 continue

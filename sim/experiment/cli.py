@@ -151,6 +151,8 @@ def _run(args: argparse.Namespace) -> int:
     report = write_report(results, summaries, recordings, args.out, figures=not args.no_figures,
                           meta={"service_url": args.service_url, "llm": llm, "seed": args.seed,
                                 "traffic": "reactive (sim.reactive)" if episode.reactive else "replayed",
+                                "episode start": (f"{episode.min_road_behind_m:g} m into the section"
+                                                  if episode.min_road_behind_m else "the section's entry"),
                                 "modes": [m.value for m in modes if isinstance(m, Mode)]})
     console.print(f"report: {report}")
     return 0

@@ -238,6 +238,33 @@ def test_candidates_and_seeded_sampling(scene: SceneFactory) -> None:
         Episode(rec, 99)
 
 
+def test_episodes_can_start_with_recorded_road_behind_the_ego(scene: SceneFactory) -> None:
+    """min_road_behind_m: the episode starts at the ego's first frame with that much road behind its
+    rear, so its radar sees the full range behind from the first decision."""
+    specs = [TrackSpec(1, 20.0, LANE_Y[1], 25.0),  # rear (x - 2.25 m) passes 200 m at frame 1 + 183
+             TrackSpec(2, 10.0, LANE_Y[0], 25.0, n_frames=100),  # leaves the recording at x = 110 m
+             TrackSpec(3, 0.0, LANE_Y[2], 25.0),  # 20 m behind the ego, in the next lane
+             TrackSpec(5, 900.0, LANE_Y[2], 0.0, n_frames=2)]  # marks the road's end
+    rec = scene(specs, n_frames=1000)
+    cfg = EpisodeConfig(min_road_ahead_m=300.0, min_road_behind_m=200.0)
+    np.testing.assert_array_equal(candidate_egos(rec, EpisodeConfig(min_road_ahead_m=300.0)), [1, 2, 3])
+    np.testing.assert_array_equal(candidate_egos(rec, cfg), [1, 3])  # 2 never gets 200 m in
+    ep = Episode(rec, 1, cfg)
+    assert ep.first_frame == 184 and ep.ego.x_m == pytest.approx(203.0)
+    assert Episode(rec, 1, FREE).observe().visible_behind_m == pytest.approx(20.0)  # blind start
+    assert ep.observe().visible_behind_m is None  # the radar's whole range behind is recorded
+    assert 3 in ep.neighbour_ids().values()
+    while not ep.done:  # a regular episode from there on: time and distance count from its start
+        ep.apply(Action.LK)
+    assert ep.termination == "end_of_road"
+    assert ep.metrics().distance_m == pytest.approx(ep.road_end_m - 2.25 - 203.0, abs=2.0)
+    with pytest.raises(ValueError, match="min_road_behind_m"):
+        Episode(rec, 2, cfg)
+    with pytest.raises(ValueError, match="lower min_road_ahead_m or min_road_behind_m"):
+        sample_episodes([rec], 1, seed=0, config=EpisodeConfig(min_road_behind_m=1e4))
+    with pytest.raises(ValueError, match="min_road_behind_m must be >= 0"):
+        EpisodeConfig(min_road_behind_m=-1.0)
+
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="decision_period_s"):
         EpisodeConfig(decision_period_s=0.0)

@@ -150,7 +150,7 @@ def test_a_change_under_way_into_a_lane_gone_unsafe_is_aborted_without_the_llm()
         out = safety_check(changing_left(closing), proposed, backend, CFG)
         assert out.executed_action is Action.RLC and backend.calls == [] and not out.gap_acceptance_ok
         assert "aborting with RLC" in out.reason and out.source is PlanSource.RETRIEVAL
-    # The RL's own abort runs unchecked (back into its lane, whatever the right lane holds); a clear
+    # The RL's own abort heads back into its lane, whatever the right lane holds; a clear
     # target lane lets the change go on, without the LLM either.
     right_taken = closing + [car(Slot.RIGHT_ALONGSIDE, 0.0, 28.95, 30.0)]
     assert safety_check(changing_left(right_taken), Action.RLC, None, CFG).executed_action is Action.RLC
@@ -160,6 +160,30 @@ def test_a_change_under_way_into_a_lane_gone_unsafe_is_aborted_without_the_llm()
     # Off: a started change always goes on (LK keeps its target lane).
     assert safety_check(changing_left(closing), Action.LK, None,
                         PlannerConfig(safety_abort=False)).executed_action is Action.LK
+
+
+def test_the_rls_abort_runs_unless_the_way_back_is_unsafe_and_the_target_lane_is_not():
+    from service.safety import return_acceptance
+
+    filled_in = [car(Slot.FOLLOWING, -9.0, 25.1, 37.0)]  # own follower closed up at +7 m/s behind
+    assert not return_acceptance(changing_left(filled_in), CFG).ok
+    assert return_acceptance(changing_left(), CFG).ok
+    # Way back unsafe, target lane clear: the change goes on, without the LLM.
+    backend = says(Action.RLC)
+    out = safety_check(changing_left(filled_in), Action.RLC, backend, CFG)
+    assert out.executed_action is Action.LLC and backend.calls == [] and not out.gap_acceptance_ok
+    assert "the way back is not safe" in out.reason and "the LLC goes on" in out.reason
+    assert "follower would have to brake" in out.reason or "TTC with the follower" in out.reason
+    # Way back clear: the abort runs.
+    out = safety_check(changing_left(), Action.RLC, None, CFG)
+    assert out.executed_action is Action.RLC and out.gap_acceptance_ok and "back into the ego's lane" in out.reason
+    # Both unsafe: back into the ego's lane (the layer does not push on into a lane that fails the rule).
+    both = filled_in + [car(Slot.LEFT_FOLLOWING, -8.0, 21.2, 36.0)]
+    out = safety_check(changing_left(both), Action.RLC, None, CFG)
+    assert out.executed_action is Action.RLC and "not either" in out.reason
+    # Off: the RL's abort always runs.
+    off = PlannerConfig(safety_check_return=False)
+    assert safety_check(changing_left(filled_in), Action.RLC, None, off).executed_action is Action.RLC
 
 
 def test_only_a_change_the_client_reports_and_not_yet_across_is_under_way():

@@ -175,10 +175,14 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="--max-windows 120")
     ap.add_argument("--llms", nargs="*", default=["base", "previous", "judge"],
                     choices=("base", "previous", "judge"), help="LLM classifiers to run (default: all)")
+    ap.add_argument("--judge-lora", type=Path, default=None, metavar="GGUF",
+                    help="score this judge adapter in place of the shipped one (e.g. a new training run's)")
     ap.add_argument("--threads", type=int, default=2, help="llama.cpp threads (default: 2)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=ROOT / "bench/results/safety.md")
     args = ap.parse_args()
+    if args.judge_lora is not None and not args.judge_lora.is_file():
+        ap.error(f"--judge-lora: no file {args.judge_lora}")
     n_llm = 120 if args.quick else args.max_windows
 
     t_start = time.perf_counter()
@@ -231,8 +235,9 @@ def main() -> int:
         # The planner adapter answering both tasks, with its own (fast) style: the safety layer before the judge.
         "previous": ("planner adapter, fast (blind choice)",
                      LLMConfig(n_threads=args.threads, timeout_s=30.0, use_judge_adapter=False)),
-        "judge": ("judge (shipped judge adapter, fast-judge)",
-                  LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0)),
+        "judge": (f"judge ({'shipped judge adapter' if args.judge_lora is None else args.judge_lora.name}, "
+                  "fast-judge)",
+                  LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0, judge_lora_path=args.judge_lora)),
     }
     for key in args.llms:
         label, llm_cfg = llm_configs[key]

@@ -31,7 +31,10 @@ router = APIRouter(tags=["planning"], route_class=JSONRoute)
                 "closed) and `source` says fallback. With backend none, gap acceptance alone decides. A lane "
                 "change under way (the observation's `lanes.changing_to`, not yet across the marking) is "
                 "checked again without the LLM: when its target lane fails gap acceptance the answer is the "
-                "opposite action, which aborts it (unless HIGHWAYLLM_SAFETY_ABORT=false). An observation whose "
+                "opposite action, which aborts it (unless HIGHWAYLLM_SAFETY_ABORT=false); the RL's own abort (it "
+                "proposes the opposite action) runs unless the way back into the ego's lane fails gap acceptance "
+                "while the target lane passes it, and then the change goes on (unless "
+                "HIGHWAYLLM_SAFETY_CHECK_RETURN=false). An observation whose "
                 "`visible_behind_m` is shorter than the radar's range makes gap acceptance assume a new follower "
                 "just out of view when none is in sight (unless HIGHWAYLLM_SAFETY_PHANTOM=false).")
 async def safety_check(

@@ -8,7 +8,7 @@ import pytest
 
 from client.models import Action, Slot
 from service.planner.config import PlannerConfig
-from service.prediction import PredictionConfig, predict_change
+from service.prediction import PredictionConfig, predict_change, predict_return
 from service.safety import gap_acceptance
 from tests.service.llm.helpers import car, obs
 
@@ -137,3 +137,17 @@ def test_the_prediction_belongs_to_the_planner_config():
         PlannerConfig(prediction="5 s")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="PlannerConfig.safety_prediction"):
         PlannerConfig(safety_prediction=1)  # type: ignore[arg-type]
+
+
+def test_the_way_back_is_predicted_against_the_egos_own_leader_and_follower():
+    """predict_return: an abort heads back into the ego's lane from now on; its own follower (not a
+    target lane's) is the one that may have to brake, and the reasons name it so."""
+    closing = obs(surrounding=[car(Slot.FOLLOWING, -9.0, 25.1, 37.0), car(Slot.LEFT_FOLLOWING, -60.0, LEFT, 30.0)])
+    p = predict_return(closing)
+    assert p.follower_accel_mps2 < -4.0 and p.follower_accel_at_s == pytest.approx(0.0)
+    reason = p.failure(PredictionConfig())
+    assert reason is not None and reason.startswith("the follower would have to brake")
+    assert predict_return(obs(surrounding=[car(Slot.LEFT_FOLLOWING, -9.0, LEFT, 37.0)])).failure(PredictionConfig()) \
+        is None  # the target lane's follower is not on the way back
+    far = obs(surrounding=[car(Slot.FOLLOWING, -80.0, 25.1, 31.0), car(Slot.PRECEDING, 60.0, 25.1, 30.0)])
+    assert predict_return(far).failure(PredictionConfig()) is None

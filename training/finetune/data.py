@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -104,6 +105,10 @@ class DataConfig:
     """fast-judge style: DQN episodes (and as many driver episodes) whose lane changes are labelled by rollout."""
     judge_per_class: int = 150
     """fast-judge style: judge examples per class (unsafe, safe), in place of the safety examples."""
+    judge_rear_view_m: float = 0.0
+    """fast-judge style: > 0 labels as many episodes again that start this far into the section
+    (EpisodeConfig.min_road_behind_m; 200 = the radar's full range behind in view), so the judge
+    also sees followers that are far back; 0 = only episodes from the section's entry [m]."""
 
     def __post_init__(self) -> None:
         for name in ("plan_per_maneuver", "safety_per_maneuver", "judge_episodes", "judge_per_class"):
@@ -113,6 +118,10 @@ class DataConfig:
         if self.prompt_style not in PROMPT_STYLE_NAMES:
             raise ValueError(f"DataConfig.prompt_style {self.prompt_style!r}: choose one of "
                              f"{', '.join(PROMPT_STYLE_NAMES)}")
+        if not (isinstance(self.judge_rear_view_m, int | float) and math.isfinite(self.judge_rear_view_m)
+                and self.judge_rear_view_m >= 0):
+            raise ValueError(f"DataConfig.judge_rear_view_m must be a finite number >= 0, "
+                             f"got {self.judge_rear_view_m!r}")
         if isinstance(self.neighbours, bool) or not isinstance(self.neighbours, int) or self.neighbours < 0:
             raise ValueError(f"DataConfig.neighbours must be an integer >= 0, got {self.neighbours!r}")
 
@@ -331,10 +340,14 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
         report.rejected_by_validation[action.value] = rejected
         examples += plan + safety
     if judge:
+        from sim.episode import EpisodeConfig
         from training.finetune.judge_data import build_windows, judge_examples
 
-        rows = build_windows({r.recording_id: r for r in recordings}, cfg.judge_episodes, cfg.data_seed,
-                             progress=progress)
+        by_id = {r.recording_id: r for r in recordings}
+        rows = build_windows(by_id, cfg.judge_episodes, cfg.data_seed, progress=progress)
+        if cfg.judge_rear_view_m > 0:  # other episodes (seed + 1), each starting with the rear in view
+            rows += build_windows(by_id, cfg.judge_episodes, cfg.data_seed + 1,
+                                  EpisodeConfig(min_road_behind_m=cfg.judge_rear_view_m), progress=progress)
         verdicts = judge_examples(rows, cfg.judge_per_class, cfg.data_seed, cfg.prompt_style)
         report.counts["judge"] = {"windows": len(rows), "unsafe": sum(bool(r["unsafe"]) for r in rows),
                                   "examples": len(verdicts)}

@@ -147,6 +147,8 @@ def test_config_validation() -> None:
         DataConfig(prompt_style="verbose")
     with pytest.raises(ValueError, match="plan_per_maneuver"):
         DataConfig(plan_per_maneuver=-1)
+    with pytest.raises(ValueError, match="judge_rear_view_m must be a finite number >= 0"):
+        DataConfig(judge_rear_view_m=-200.0)
     assert Action.LK in ACTION_ORDER
 
 

@@ -21,7 +21,7 @@ a_max = 3 m/s2, b_max = 5 m/s2, b_safe = 4 m/s2.  How they map onto IDM:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 
 @dataclass(frozen=True)
@@ -64,3 +64,14 @@ def idm_acceleration(v_mps: float, gap_m: float | None, v_lead_mps: float | None
     else:
         a = p.a_max_mps2 * (free - (desired_gap_m(v_mps, v_lead_mps, p) / gap_m) ** 2)
     return min(p.a_max_mps2, max(-p.b_max_mps2, a))
+
+
+def imposed_acceleration(v_mps: float, gap_m: float, v_lead_mps: float, p: IDMParams) -> float:
+    """IDM acceleration [m/s2] of a follower behind a vehicle that moves in ahead of it (the ego's lane
+    change, the quantity MOBIL's safety criterion bounds by b_safe), with the follower's desired speed
+    at least the speed it drives: a vehicle seen faster than ``v0_mps`` wants at least that speed, so its
+    free-road term is not braking that the lane change imposes.  (With the paper's v0 = 130 km/h, a car
+    at 160 km/h "brakes" at 3.6 m/s2 on an empty road, and a lane change anywhere in its radar range
+    would count as forcing it to brake beyond b_safe.)  A gap <= 0 gives full braking."""
+    q = p if v_mps <= p.v0_mps else replace(p, v0_mps=v_mps)
+    return idm_acceleration(v_mps, gap_m, v_lead_mps, q)

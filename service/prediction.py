@@ -13,7 +13,8 @@ new leader.  This predicts the next ``prediction_horizon_s`` from the observatio
   behind the slower of its own leader and the target lane's leader until its centre crosses the
   marking (``lane_cross_s`` after the decision), behind the target lane's leader after;
 * from ``lane_entry_s`` on (the ego's box enters the target lane) the new follower is behind the
-  ego: its IDM acceleration there is what it would have to brake; the TTC of the new follower to
+  ego: its IDM acceleration there (``client.idm.imposed_acceleration``: its desired speed at least
+  its own, as the labels have it) is what it would have to brake; the TTC of the new follower to
   the ego and of the ego to the new leader is watched too.
 * when the sensors see less far back than the radar's range (``Observation.visible_behind_m``: a
   simulator at the start of a recorded section, where vehicles enter behind the ego unseen) and no
@@ -39,7 +40,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from client.idm import IDMParams, idm_acceleration
+from client.idm import IDMParams, idm_acceleration, imposed_acceleration
 from client.models import Action, Observation, Slot, SurroundingVehicle
 from service.scene import TARGET_LANE_SLOTS
 
@@ -164,7 +165,7 @@ def _predict(obs: Observation, lead: SurroundingVehicle | None, follow: Surround
         if follow is not None and t >= entry_s - 1e-9:
             f_x, f_v = _at(follow, t, cfg.constant_accel)
             gap = _gap_m(f_x, follow.length_m, x, ego.length_m)
-            a = idm_acceleration(f_v, gap, v, cfg.idm)  # full braking when the boxes overlap
+            a = imposed_acceleration(f_v, gap, v, cfg.idm)  # full braking when the boxes overlap
             if a < a_f:
                 a_f, a_f_at = a, t
             if gap > 0 and f_v > v and gap / (f_v - v) < ttc:

@@ -12,8 +12,9 @@ brings one of these hazards that keeping the lane does not:
   to the ego, falls below ``min_ttc_s`` and below the keep-lane fork's minimum;
 * ``follower_brake``: the new follower in the target lane would have to brake harder
   than ``b_safe_mps2`` to follow the ego: its IDM acceleration behind the ego
-  (``follower_idm``) is below ``-b_safe_mps2`` at some tick after the ego's box
-  enters the target lane.  This is MOBIL's safety criterion (``sim.control.mobil``)
+  (``follower_idm``, with its desired speed at least its own: ``client.idm.imposed_acceleration``,
+  so a follower faster than 130 km/h does not count its free-road deceleration) is below
+  ``-b_safe_mps2`` at some tick after the ego's box enters the target lane.  This is MOBIL's safety criterion (``sim.control.mobil``)
   evaluated along the rollout instead of at one instant.
 
 Thresholds (``LabelRule``), and why:
@@ -50,7 +51,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from client.idm import IDMParams, idm_acceleration
+from client.idm import IDMParams, imposed_acceleration
 from client.models import Action, Observation
 from sim.episode import Episode
 
@@ -130,7 +131,7 @@ class _Follower:
         gap = ego.x_m - float(tr.x_m[i]) - (ego.length_m + float(tr.length_m[i])) / 2.0
         v_f = float(tr.vx_mps[i])
         # A box already overlapping is a collision (counted there); the IDM of a gap <= 0 means nothing.
-        a = idm_acceleration(v_f, gap, ego.vx_mps, self.idm) if gap > 0 else -self.idm.b_max_mps2
+        a = imposed_acceleration(v_f, gap, ego.vx_mps, self.idm) if gap > 0 else -self.idm.b_max_mps2
         if a < self.accel_mps2:
             self.accel_mps2, self.follower_id = a, int(tr.ids[i])
         closing = v_f - ego.vx_mps

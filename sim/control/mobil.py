@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from client.idm import IDMParams, idm_acceleration
+from client.idm import IDMParams, idm_acceleration, imposed_acceleration
 
 
 @dataclass(frozen=True)
@@ -67,9 +67,12 @@ def evaluate_change(ego: Car, leader: Car | None, follower: Car | None, new_lead
     if (new_leader is not None and gap_m(ego, new_leader) <= 0.0) or \
             (new_follower is not None and gap_m(new_follower, ego) <= 0.0):
         return False, float("-inf")
-    a_n_new = acc(new_follower, ego, idm)
-    if a_n_new < -p.b_safe_mps2:
+    # The safety criterion bounds the braking the change imposes (client.idm.imposed_acceleration);
+    # the incentive below compares IDM accelerations, where the free-road term cancels out.
+    if new_follower is not None and \
+            imposed_acceleration(new_follower.vx_mps, gap_m(new_follower, ego), ego.vx_mps, idm) < -p.b_safe_mps2:
         return False, float("-inf")
+    a_n_new = acc(new_follower, ego, idm)
     a_c, a_c_new = acc(ego, leader, idm), acc(ego, new_leader, idm)
     a_n = acc(new_follower, new_leader, idm)
     a_o, a_o_new = acc(follower, ego, idm), acc(follower, leader, idm)

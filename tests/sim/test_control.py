@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from client.idm import IDMParams, desired_gap_m, idm_acceleration
+from client.idm import IDMParams, desired_gap_m, idm_acceleration, imposed_acceleration
 from client.models import Waypoint
 from sim.control.pid import PID, PIDGains
 from sim.control.waypoints import WaypointTracker, validate_waypoints
@@ -33,6 +33,17 @@ def test_idm_free_road_equilibrium_and_limits() -> None:
     # Closing fast on a short gap saturates at b_max, never beyond.
     assert idm_acceleration(30.0, 5.0, 0.0, p) == -5.0
     assert idm_acceleration(30.0, -1.0, 0.0, p) == -5.0
+
+
+def test_the_braking_a_lane_change_imposes_does_not_count_a_fast_followers_free_road_term() -> None:
+    """A follower at 160 km/h, 180 m behind a car at 120 km/h that moves in: the paper's IDM (v0 = 130 km/h)
+    brakes it at its limit whatever the gap; the braking the lane change imposes is mild."""
+    p = IDMParams()
+    assert idm_acceleration(44.0, 180.0, 33.3, p) == -5.0
+    assert -2.5 < imposed_acceleration(44.0, 180.0, 33.3, p) < -1.5
+    assert imposed_acceleration(44.0, 10.0, 33.3, p) == -5.0  # close behind: it must brake hard
+    # Below v0 it is IDM itself.
+    assert imposed_acceleration(30.0, 40.0, 28.0, p) == idm_acceleration(30.0, 40.0, 28.0, p)
 
 
 def test_idm_rejects_bad_parameters() -> None:

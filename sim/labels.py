@@ -14,8 +14,8 @@ brings one of these hazards that keeping the lane does not:
   than ``b_safe_mps2`` to follow the ego: its IDM acceleration behind the ego
   (``follower_idm``, with its desired speed at least its own: ``client.idm.imposed_acceleration``,
   so a follower faster than 130 km/h does not count its free-road deceleration) is below
-  ``-b_safe_mps2`` at some tick after the ego's box enters the target lane.  This is MOBIL's safety criterion (``sim.control.mobil``)
-  evaluated along the rollout instead of at one instant.
+  ``-b_safe_mps2`` at some tick after the ego's box enters the target lane.  This is MOBIL's
+  safety criterion (``sim.control.mobil``) evaluated along the rollout instead of at one instant.
 
 Thresholds (``LabelRule``), and why:
 

@@ -126,7 +126,11 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
                "asked about (`llm_consulted`), `llm_agreed_share`: those the LLM agreed with, "
                "`lane_changes_allowed_share`: those that ran (the LLM agreed and, where it is on, the gap "
                "rule passed); `aborts`: lane changes under way that the safety layer aborted because their "
-               "target lane failed the gap rule again (without the LLM).\n",
+               "target lane failed the gap rule again (without the LLM). Every mode: `proposals_labelled`: the "
+               "new lane changes its policy proposed at a decision (the DQN's, or the baseline's own), each labelled "
+               "safe or unsafe by counterfactual rollout from that state (sim.labels, 5 s; the same ground truth "
+               "as bench/safety.py); `proposals_unsafe` of them unsafe, `unsafe_ran`: unsafe ones that ran, "
+               "`safe_vetoed`: safe ones the safety layer did not let run (a re-proposal counts again).\n",
                _markdown_table(["mode", "rates"], rate_rows) + "\n"]
     endpoint_rows = [[s.mode.paper_label, e, f"{v.median:.2f}", f"{v.p95:.2f}", str(v.n)]
                      for s in summaries for e, v in s.endpoint_latency_ms.items()]

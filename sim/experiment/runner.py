@@ -22,6 +22,7 @@ from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
 from sim.experiment.modes import CallRecord, Decision, Driver, Mode, baseline_driver, service_driver
 from sim.journal import Journal
+from sim.labels import LabelRule, label_lane_change
 from sim.metrics import EpisodeMetrics
 from sim.parallel import Parallelism, Spread, run_resumable
 from sim.replay import EpisodeReplay, ReplayDecision, ReplayRecorder
@@ -48,6 +49,10 @@ class ExperimentConfig:
     figures: bool = True  # keep frames and episodes for the report's figures
     gif_every_ticks: int = 5  # one GIF frame every this many ticks (5 at 25 Hz = 5 fps real time)
     replay_episodes: int = 10  # per mode, the first this many episodes get a replay in report.html
+    # Label every lane change a mode's policy proposes by counterfactual rollout (sim.labels, 5 s), so
+    # that the report can say how many of the lane changes that ran were unsafe and how many of the
+    # vetoed ones were safe: the safety layer's confusion matrix in closed loop.
+    label_proposals: bool = True
 
 
 @dataclass
@@ -58,6 +63,17 @@ class PlanFrame:
     image: np.ndarray
     reason: str
     source: str
+
+
+@dataclass(frozen=True)
+class ProposalLabel:
+    """A lane change the policy proposed (the DQN's /decide, or a baseline's own choice), its
+    rollout label (``sim.labels.label_lane_change``) and whether it ran."""
+
+    time_s: float
+    action: Action
+    unsafe: bool
+    ran: bool
 
 
 @dataclass
@@ -74,6 +90,7 @@ class EpisodeResult:
     gif_frames: list[np.ndarray] = field(default_factory=list)
     episode: Episode | None = None  # kept only for figure episodes
     replay: EpisodeReplay | None = None  # the browser replay (sim.replay), for the first episodes
+    proposals: list[ProposalLabel] = field(default_factory=list)  # with ExperimentConfig.label_proposals
 
 
 def changing_direction(episode: Episode) -> Action | None:
@@ -97,13 +114,24 @@ def _replay_decision(obs_time_s: float, decision: Decision) -> ReplayDecision:
     return d
 
 
+def _label_proposal(episode: Episode, obs_time_s: float, decision: Decision) -> ProposalLabel | None:
+    """The rollout label of the lane change the policy proposed now (a new one, not a change under
+    way, towards a lane that exists); None when it proposed none."""
+    proposed = next((c.action for c in decision.calls if c.endpoint == "decide"), decision.action)
+    if proposed is Action.LK or episode.lane_change_in_progress or proposed not in episode.valid_actions():
+        return None
+    label = label_lane_change(episode, proposed, LabelRule())
+    return ProposalLabel(obs_time_s, proposed, label.unsafe, decision.action is proposed)
+
+
 def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: Renderer | None = None,
-                gif_every_ticks: int = 0, replay: bool = False) -> EpisodeResult:
+                gif_every_ticks: int = 0, replay: bool = False, label_proposals: bool = False) -> EpisodeResult:
     """Drive one episode to its end, one decision period at a time.
 
     With a ``renderer`` (``sim.render.Renderer``) a frame is kept at every decision that
     called /plan, and, when ``gif_every_ticks`` > 0, every that many ticks for a GIF;
-    with ``replay``, the scene and the decisions for the browser viewer (``sim.replay``).
+    with ``replay``, the scene and the decisions for the browser viewer (``sim.replay``);
+    with ``label_proposals``, the rollout label of every lane change the policy proposes.
     """
     result = EpisodeResult(mode, episode.recording_id, episode.ego_id, episode.metrics())
     hooks: list[Callable[[Episode], None]] = []
@@ -135,6 +163,8 @@ def run_episode(episode: Episode, driver: Driver, mode: Mode, renderer: Renderer
                                                         c.source.value if c.source else ""))
         if replayer is not None:
             replayer.replay.decisions.append(_replay_decision(obs.time_s, decision))
+        if label_proposals and (lab := _label_proposal(episode, obs.time_s, decision)) is not None:
+            result.proposals.append(lab)
         episode.apply(decision.action, decision.waypoints, on_tick=on_tick)
     if recorder is not None:
         result.gif_frames = recorder.frames
@@ -200,7 +230,8 @@ class _EpisodeRunner:
     def __call__(self, task: EpisodeTask) -> EpisodeResult:
         episode = Episode(self.by_id[task.recording_id], task.ego_id, self.config.episode)
         res = run_episode(episode, self.driver(task.mode), task.mode, self.renderer,
-                          self.config.gif_every_ticks if task.gif else 0, replay=task.replay)
+                          self.config.gif_every_ticks if task.gif else 0, replay=task.replay,
+                          label_proposals=self.config.label_proposals)
         if self.config.figures and res.plan_frames:
             res.episode = episode  # a candidate for the report's figures (run_experiment keeps a few)
         return res

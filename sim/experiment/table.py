@@ -70,6 +70,17 @@ def _shares(calls: list) -> dict[str, float]:
     return shares
 
 
+def _proposal_shares(results: list[EpisodeResult]) -> dict[str, float]:
+    """The policy's proposed lane changes against their rollout labels (``ProposalLabel``): how many
+    were unsafe, how many of those ran, and how many of the safe ones did not."""
+    props = [p for r in results for p in r.proposals]
+    if not props:
+        return {}
+    unsafe = [p for p in props if p.unsafe]
+    return {"proposals_labelled": len(props), "proposals_unsafe": len(unsafe),
+            "unsafe_ran": sum(p.ran for p in unsafe), "safe_vetoed": sum(not p.ran for p in props if not p.unsafe)}
+
+
 def summarise(results: list[EpisodeResult]) -> list[ModeSummary]:
     """One summary per mode, in the order the modes were run."""
     out = []
@@ -81,7 +92,7 @@ def summarise(results: list[EpisodeResult]) -> list[ModeSummary]:
         out.append(ModeSummary(
             mode=mode, metrics=aggregate([r.metrics for r in rs]),
             decision_latency_s=Stat.of([ms / 1e3 for r in rs for ms in r.decision_latency_ms]),
-            endpoint_latency_ms=endpoints, shares=_shares(calls)))
+            endpoint_latency_ms=endpoints, shares=_shares(calls) | _proposal_shares(rs)))
     return out
 
 
@@ -95,6 +106,13 @@ def _ci(s: Stat) -> str:
 
 def _pm(s: Stat, fmt: str = ".2f") -> str:
     return f"{s.mean:{fmt}} ± {s.std:{fmt}}" if s.n else "n/a"
+
+
+def _confusion(shares: dict[str, float]) -> str:
+    if "proposals_labelled" not in shares:
+        return "-"
+    unsafe, safe = int(shares["proposals_unsafe"]), int(shares["proposals_labelled"] - shares["proposals_unsafe"])
+    return f"{int(shares['unsafe_ran'])} / {unsafe}; {int(shares['safe_vetoed'])} / {safe}"
 
 
 def table_rows(summaries: list[ModeSummary]) -> tuple[list[str], list[list[str]]]:
@@ -132,6 +150,8 @@ def table_rows(summaries: list[ModeSummary]) -> tuple[list[str], list[list[str]]
         ["proposed lane changes allowed (safety layer)",
          *(f"{s.shares['lane_changes_allowed_share']:.0%} of {s.shares['llm_consulted']:.0f}"
            if "lane_changes_allowed_share" in s.shares else "-" for s in summaries)],
+        ["proposed lane changes (rollout-labelled): unsafe that ran / unsafe; safe vetoed / safe",
+         *(_confusion(s.shares) for s in summaries)],
         ["inference time / decision [s], p50",
          *((f"{s.decision_latency_s.median:.4f}" if s.mode.uses_service else "in-process")
            + paper(s, "inference_s", ".3f") for s in summaries)],

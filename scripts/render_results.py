@@ -125,6 +125,64 @@ def table_i() -> str:
     return "\n".join(lines)
 
 
+#: The closed-loop runs of the safety layer (scripts/safety_loops.sh): file stem under docs/results,
+#: the recordings and episode start they share with other runs, and what the run changes.
+SAFETY_LOOPS = (
+    ("safety_loop_heldout", "held-out, blind start", "default"),
+    ("safety_loop_heldout_no_phantom", "held-out, blind start", "no phantom follower"),
+    ("safety_loop_heldout_no_gap_rule", "held-out, blind start", "judge alone (no gap rule)"),
+    ("safety_loop_heldout_no_llm", "held-out, blind start", "gap rule alone (no LLM)"),
+    ("safety_loop_heldout_rear", "held-out, rear in view", "default"),
+    ("safety_loop_heldout_rear_no_llm", "held-out, rear in view", "gap rule alone (no LLM)"),
+    ("safety_loop_congested", "congested, blind start", "default"),
+    ("safety_loop_congested_no_phantom", "congested, blind start", "no phantom follower"),
+    ("safety_loop_congested_no_abort", "congested, blind start", "no abort"),
+    ("safety_loop_congested_no_llm", "congested, blind start", "gap rule alone (no LLM)"),
+    ("safety_loop_congested_rear", "congested, rear in view", "default"),
+    ("safety_loop_congested_rear_no_llm", "congested, rear in view", "gap rule alone (no LLM)"),
+)
+
+
+def safety_loop() -> str:
+    """RL+IDM against RL+IDM+LLM_safety in closed loop, per run of ``SAFETY_LOOPS`` (their summary.json);
+    RL+IDM once per group (the same episodes in every run of a group)."""
+    lines = ["| episodes | safety layer | mode | at-fault / episode (events) | at-fault / 100 km [95% CI] | "
+             "rear-ended by a replayed car / episode | mean speed [km/h] | lane changes / episode (kept) | "
+             "proposed lane changes, rollout-labelled: unsafe that ran / unsafe | safe vetoed / safe | "
+             "aborts | judge agreed |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    shown: dict[str, float] = {}  # group -> RL+IDM's lane changes / episode
+    for stem, group, setting in SAFETY_LOOPS:
+        path = RESULTS / f"{stem}_summary.json"
+        if not path.exists():
+            continue
+        base, layer = json.loads(path.read_text())["modes"]
+        for m in (base, layer):
+            if m is base and group in shown:
+                continue
+            sh = m.get("shares", {})
+            lc = m["lane_changes"]["mean"]
+            kept = "" if m is base else f" ({lc / shown[group]:.0%})" if shown.get(group) else ""
+            unsafe = int(sh.get("proposals_unsafe", 0))
+            safe = int(sh.get("proposals_labelled", 0)) - unsafe
+            agreed = f"{sh['llm_agreed_share']:.0%} of {sh['llm_consulted']:.0f}" if "llm_consulted" in sh else "-"
+            mode = "RL+IDM" if m is base else "RL+IDM+LLM_safety"
+            events = m["per_100km"]["at_fault_collisions"]["events"]
+            lines.append(f"| {group} | {'-' if m is base else setting} | {mode} | "
+                         f"{_pm(m['collisions']['ego_at_fault'])} ({events}) | "
+                         f"{_rate(m['per_100km']['at_fault_collisions'])} | {_pm(m['collisions']['rear_ended'])} | "
+                         f"{_pm(m['velocity_kmh'], '.1f')} | {_pm(m['lane_changes'])}{kept} | "
+                         f"{int(sh.get('unsafe_ran', 0))} / {unsafe} | {int(sh.get('safe_vetoed', 0))} / {safe} | "
+                         f"{sh.get('aborts', '-') if m is layer else '-'} | {agreed} |")
+            if m is base:
+                shown[group] = lc
+    lines += ["", "100 episodes per mode and run, seed 0, the same episodes for both modes; blind start: the ego "
+                  "enters at the recorded section's start; rear in view: it starts 200 m into the section "
+                  "(`--min-road-behind-m 200`). Source: `docs/results/safety_loop_*_summary.json` "
+                  "(each run's report beside it, `safety_loop_*.md`)."]
+    return "\n".join(lines)
+
+
 def dqn_mix() -> str:
     """The DQN trained on a mix of families (scripts/train_mix.sh) against the shipped one, per family
     (docs/results/dqn_mix/family_*.json beside docs/results/family_*.json)."""
@@ -181,7 +239,7 @@ def family_stats() -> str:
 
 
 TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families,
-                                        "family_stats": family_stats, "dqn_mix": dqn_mix}
+                                        "family_stats": family_stats, "dqn_mix": dqn_mix, "safety_loop": safety_loop}
 
 
 def render(text: str) -> str:

@@ -7,12 +7,16 @@
 #
 #   bash scripts/families.sh                               # the shipped checkpoint, into docs/results
 #   CHECKPOINT=runs/mix/dqn.pt RESULTS=out/mix-eval bash scripts/families.sh   # a candidate, elsewhere
+#   MIN_ROAD_BEHIND=200 TRAFFIC=replayed RESULTS=docs/results/families_rear bash scripts/families.sh
+#                                                          # episodes that start with the rear in view
 set -euo pipefail
 cd "$(dirname "$0")/.."
 HL=.venv/bin/highwayllm
 RESULTS=${RESULTS:-docs/results}
 EPISODES=${EPISODES:-100}
 WORKERS=${WORKERS:-1}  # evaluation worker processes (the figures do not depend on it)
+TRAFFIC=${TRAFFIC:-"replayed reactive"}
+MIN_ROAD_BEHIND=${MIN_ROAD_BEHIND:-0}  # [m] 0: episodes start at the section's entry
 FAMILIES=${FAMILIES:-$(.venv/bin/python -c "from sim.data.families import FAMILIES; print(' '.join(FAMILIES))")}
 CKPT_ARGS=()
 [ -n "${CHECKPOINT:-}" ] && CKPT_ARGS=(--checkpoint "$CHECKPOINT")
@@ -23,12 +27,12 @@ for f in $FAMILIES; do
     echo "[families] generating $f (2 recordings of 120 s, seed 100) into $data"
     $HL data generate --out "$data" --family "$f" --recordings 2 --seed 100 --duration-s 120 >/dev/null
   fi
-  for mode in replayed reactive; do
+  for mode in $TRAFFIC; do
     suffix=""; flags=()
     [ "$mode" = reactive ] && { suffix=_reactive; flags=(--reactive); }
     echo "[families] $f, $mode traffic -> $RESULTS/family_$f$suffix.json"
     OMP_NUM_THREADS=1 $HL train evaluate --recordings "$data" --episodes "$EPISODES" --continue-after-collision \
-      --min-road-ahead-m 200 --workers "$WORKERS" "${flags[@]}" "${CKPT_ARGS[@]}" --json "$RESULTS/family_$f$suffix.json"
+      --min-road-ahead-m 200 --min-road-behind-m "$MIN_ROAD_BEHIND" --workers "$WORKERS" "${flags[@]}" "${CKPT_ARGS[@]}" --json "$RESULTS/family_$f$suffix.json"
   done
 done
 if [ "$RESULTS" = docs/results ]; then

@@ -61,6 +61,15 @@ def traffic_modes() -> str:
 def families() -> str:
     """``train evaluate`` on each generated traffic family, replayed and reactive traffic
     (family_<name>.json, family_<name>_reactive.json)."""
+    return _families(RESULTS)
+
+
+def families_rear() -> str:
+    """The same with every episode starting 200 m into the section (docs/results/families_rear/)."""
+    return _families(RESULTS / "families_rear")
+
+
+def _families(folder: Path) -> str:
     sys.path.insert(0, str(ROOT))
     from sim.data.families import FAMILIES
 
@@ -68,25 +77,29 @@ def families() -> str:
              "/ 100 km, replayed | reactive | mean speed [km/h] | km |", "|---|---|---|---|---|---|---|---|"]
     first = None
     for name in FAMILIES:
-        path = RESULTS / f"family_{name}.json"
+        path = folder / f"family_{name}.json"
         if not path.exists():
             continue
         run = json.loads(path.read_text())
-        reactive = json.loads((RESULTS / f"family_{name}_reactive.json").read_text())
+        reactive_path = folder / f"family_{name}_reactive.json"
+        reactive = json.loads(reactive_path.read_text()) if reactive_path.exists() else None
         first = first or run
         for policy, p in run["policies"].items():
-            r = reactive["policies"][policy]
+            r = reactive["policies"][policy] if reactive is not None else None
             lines.append(f"| {name} | {policy} | {_rate(p['per_100km']['at_fault_collisions'])} | "
-                         f"{_rate(r['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(r['per_100km']['at_fault_collisions']) if r else '-'} | "
                          f"{_rate(p['per_100km']['rear_ended_by_replay'])} | "
-                         f"{_rate(r['per_100km']['rear_ended_by_replay'])} | "
+                         f"{_rate(r['per_100km']['rear_ended_by_replay']) if r else '-'} | "
                          f"{_pm(p['mean_speed_kmh'], '.1f')} | {p['distance_km']:.0f} |")
     if first is not None:
         ep = first["episode"]
         lines += ["", f"{first['episodes']} episodes per policy and family (2 generated recordings each, seed 100), "
                       f"episodes of at most {ep['max_time_s']:g} s that go on after a collision, "
-                      f"{ep['min_road_ahead_m']:g} m of road ahead at the start; mean speed in replayed traffic; "
-                      f"DQN checkpoint `{first['model_version']}`. Source: `docs/results/family_*.json`."]
+                      f"{ep['min_road_ahead_m']:g} m of road ahead at the start"
+                      + (f", starting {ep['min_road_behind_m']:g} m into the section" if ep.get("min_road_behind_m")
+                         else "") + "; mean speed in replayed traffic; "
+                      f"DQN checkpoint `{first['model_version']}`. Source: "
+                      f"`{folder.relative_to(ROOT).as_posix()}/family_*.json`."]
     return "\n".join(lines)
 
 
@@ -239,7 +252,8 @@ def family_stats() -> str:
 
 
 TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families,
-                                        "family_stats": family_stats, "dqn_mix": dqn_mix, "safety_loop": safety_loop}
+                                        "family_stats": family_stats, "dqn_mix": dqn_mix, "safety_loop": safety_loop,
+                                        "families_rear": families_rear}
 
 
 def render(text: str) -> str:

@@ -113,6 +113,14 @@ def table_i() -> str:
     def paper(m: dict, key: str, fmt: str) -> str:
         return f" (paper {m['paper'][key]:{fmt}})" if m.get("paper") else ""
 
+    def proposals(m: dict) -> str:
+        sh = m.get("shares", {})
+        if "proposals_labelled" not in sh:
+            return "-"
+        unsafe = int(sh["proposals_unsafe"])
+        return (f"{int(sh['unsafe_ran'])} / {unsafe}; {int(sh['safe_vetoed'])} / "
+                f"{int(sh['proposals_labelled']) - unsafe}")
+
     def latency(m: dict) -> str:
         lat = m["decision_latency_s"]
         if not Mode(m["mode"]).uses_service:
@@ -127,6 +135,7 @@ def table_i() -> str:
         ("rear-ended by a replayed car / episode", lambda m: _pm(m["collisions"]["rear_ended"])),
         ("mean velocity [km/h]", lambda m: _pm(m["velocity_kmh"], ".1f") + paper(m, "velocity_kmh", ".1f")),
         ("lane changes / episode", lambda m: _pm(m["lane_changes"])),
+        ("proposed lane changes, rollout-labelled: unsafe that ran / unsafe; safe vetoed / safe", proposals),
         ("inference time / decision, p50 [s]", latency),
     ]
     lines = ["| metric | " + " | ".join(Mode(m["mode"]).paper_label for m in modes) + " |",

@@ -120,3 +120,18 @@ def test_the_service_rule_with_its_prediction_agrees_with_the_rollout_label(tmp_
     assert gap_acceptance(obs, Action.LLC, PlannerConfig()).ok is not expected_unsafe
     if expected_unsafe and len(others) == 1:  # the rule before its prediction let this one run
         assert gap_acceptance(obs, Action.LLC, replace(PlannerConfig(), safety_prediction=False)).ok
+
+
+def test_a_fast_follower_far_behind_is_no_hazard_though_it_drives_above_idms_desired_speed(tmp_path: Path) -> None:
+    """A follower at 158 km/h, 180 m behind an ego at 130 km/h: with the paper's v0 = 130 km/h its IDM
+    brakes it at 5 m/s² on an empty road; the braking the lane change imposes is what counts
+    (client.idm.imposed_acceleration), and it is mild: safe, for the labels and the gap rule alike."""
+    from service.planner.config import PlannerConfig
+    from service.safety import gap_acceptance
+
+    rec = build_scene(tmp_path, [TrackSpec(EGO, 200.0, MIDDLE, 36.0), TrackSpec(2, 20.0, LEFT, 44.0)], n_frames=300)
+    ep = Episode(rec, EGO, EpisodeConfig(max_time_s=12.0, min_road_ahead_m=0.0))
+    lab = label_lane_change(ep, Action.LLC)
+    assert lab.lane_change.follower_id == 2 and -4.0 < lab.lane_change.follower_accel_mps2 < -1.0
+    assert not lab.unsafe
+    assert gap_acceptance(ep.observe(), Action.LLC, PlannerConfig()).ok

@@ -59,6 +59,19 @@ def test_shared_options_have_one_spelling(name: str) -> None:
         assert "comma-separated recording ids" in help_text
 
 
+@pytest.mark.parametrize("name", sorted(EPISODE_COMMANDS))
+def test_every_episode_command_passes_its_episode_options_on(name: str) -> None:
+    """What each episode option sets in the EpisodeConfig the command drives (sim.cli_args.episode_config)."""
+    from sim.cli_args import episode_config
+
+    argv = ["--max-time-s", "12", "--min-road-ahead-m", "150", "--min-road-behind-m", "200",
+            "--continue-after-collision", "--reactive"]
+    cfg = episode_config(COMMANDS[name].parse_args(argv))
+    assert (cfg.max_time_s, cfg.min_road_ahead_m, cfg.min_road_behind_m, cfg.stop_on_collision, cfg.reactive) == \
+        (12.0, 150.0, 200.0, False, True)
+    assert episode_config(COMMANDS[name].parse_args([])).min_road_behind_m == 0.0
+
+
 @pytest.mark.parametrize("argv", [
     ["experiment", "--modes", "idm", "--episodes", "1"],
     ["train", "evaluate", "--episodes", "1"],

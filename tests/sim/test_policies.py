@@ -40,6 +40,10 @@ def test_mobil_respects_the_safety_criterion() -> None:
     assert MobilPolicy()(obs) is Action.LK
     safe, _ = evaluate_change(Car(100, 30, 4.5), Car(140, 20, 4.5), None, None, Car(75, 38, 4.5), True)
     assert not safe
+    # A car at 158 km/h 150 m behind: the paper's IDM (v0 = 130 km/h) brakes it at 5 m/s² on an empty
+    # road; the braking the change imposes on it (client.idm.imposed_acceleration) is what counts.
+    safe, _ = evaluate_change(Car(200, 36, 4.5), Car(300, 30, 4.5), None, None, Car(50, 44, 4.5), True)
+    assert safe
     # Nobody alongside may be cut off either.
     assert MobilPolicy()(_obs(1, (Slot.PRECEDING, 140.0, 20.0), (Slot.LEFT_ALONGSIDE, 101.0, 30.0),
                               (Slot.RIGHT_ALONGSIDE, 99.0, 30.0))) is Action.LK

@@ -68,18 +68,22 @@ class CallRecord:
     llm_action: Action | None = None
     executed: Action | None = None
     fast_path: bool | None = None
+    changing: Action | None = None  # safety-check: the lane change under way when it was asked
 
     @property
     def verdict(self) -> str:
-        """What a safety check did with the proposal: "fast path", "agree" (it ran), "veto" (LK ran)
-        or "abort" (the opposite action ran: a lane change under way aborted); "" for other calls."""
+        """What a safety check did with the proposal: "fast path", "agree" (it ran), "veto" (LK ran),
+        "abort refused" (the RL's abort of the change under way did not run: the change went on) or
+        "abort" (the opposite action ran: a lane change under way aborted); "" for other calls."""
         if self.endpoint != "safety-check":
             return ""
         if self.fast_path:
             return "fast path"
         if self.executed is self.action:
             return "agree"
-        return "veto" if self.executed is Action.LK else "abort"
+        if self.executed is Action.LK:
+            return "veto"
+        return "abort refused" if self.changing is not None and self.executed is self.changing else "abort"
 
 
 @dataclass
@@ -141,7 +145,7 @@ def service_driver(mode: Mode, client: HighwayClient) -> Driver:
                 "safety-check", obs.time_s, ms, proposed, source=safe.source,
                 valid=None if safe.fast_path else safe.llm_action is not None,
                 reason=safe.reason, llm_action=safe.llm_action,
-                executed=safe.executed_action, fast_path=safe.fast_path,
+                executed=safe.executed_action, fast_path=safe.fast_path, changing=changing,
                 ego_xy_m=(obs.ego.x_m, obs.ego.y_m)))
         return d
 

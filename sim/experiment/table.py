@@ -60,6 +60,8 @@ def _shares(calls: list) -> dict[str, float]:
         shares["fast_path_share"] = float(np.mean([bool(c.fast_path) for c in checks]))
         # Lane changes under way that the safety layer aborted (it answered the opposite action).
         shares["aborts"] = sum(c.verdict == "abort" for c in checks)
+        # The RL's own aborts the layer refused (the way back failed the gap rule): the change went on.
+        shares["aborts_refused"] = sum(c.verdict == "abort refused" for c in checks)
         if asked:
             shares["llm_consulted"] = len(asked)
             shares["llm_answered_share"] = float(np.mean([c.llm_action is not None for c in asked]))

@@ -26,6 +26,12 @@ def test_a_vetoed_lane_change_shows_what_was_proposed_and_what_ran() -> None:
     assert _replay_decision(1.0, _safety(Action.RLC, Action.RLC, fast=False)).verdict == "agree"
     assert _replay_decision(1.0, _safety(Action.LK, Action.LK, fast=True)).verdict == "fast path"
     assert _replay_decision(1.0, _safety(Action.LK, Action.RLC, fast=False)).verdict == "abort"
+    # The RL aborts an LLC under way (proposes RLC) and the layer refuses: the LLC goes on.
+    refused = CallRecord("safety-check", 1.0, 2.0, Action.RLC, executed=Action.LLC, fast_path=False,
+                         changing=Action.LLC)
+    assert refused.verdict == "abort refused"
+    assert CallRecord("safety-check", 1.0, 2.0, Action.LK, executed=Action.RLC, fast_path=False,
+                      changing=Action.LLC).verdict == "abort"
 
 
 def test_the_safety_shares_count_llm_consultations_apart_from_deterministic_answers() -> None:

@@ -201,9 +201,10 @@ def safety_loop() -> str:
     lines += ["", "100 episodes per mode and run, seed 0, the same episodes for both modes; blind start: the ego "
                   "enters at the recorded section's start; rear in view: it starts 200 m into the section "
                   "(`--min-road-behind-m 200`). aborts: the checks that answered the opposite of the proposal; in "
-                  "these runs that includes the DQN's own aborts the layer refused (its `calls.csv`: 3 held-out "
-                  "with the blind start, 2 congested with the rear in view; the experiment now counts them apart, "
-                  "`aborts_refused`). Source: `docs/results/safety_loop_*_summary.json` "
+                  "these runs that includes the DQN's own aborts the layer refused (the runs' `calls.csv`: 3 and 1 "
+                  "held-out with the blind start, default and gap rule alone; 2 and 2 congested with the rear in "
+                  "view; none elsewhere; the experiment now counts them apart, `aborts_refused`). "
+                  "Source: `docs/results/safety_loop_*_summary.json` "
                   "(each run's report beside it, `safety_loop_*.md`)."]
     return "\n".join(lines)
 

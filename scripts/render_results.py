@@ -107,19 +107,12 @@ def table_i() -> str:
     """The main job's Table I (main_job_summary.json, the experiment's summary.json)."""
     sys.path.insert(0, str(ROOT))
     from sim.experiment.modes import Mode
+    from sim.experiment.table import proposal_confusion
 
     modes = json.loads((RESULTS / "main_job_summary.json").read_text())["modes"]
 
     def paper(m: dict, key: str, fmt: str) -> str:
         return f" (paper {m['paper'][key]:{fmt}})" if m.get("paper") else ""
-
-    def proposals(m: dict) -> str:
-        sh = m.get("shares", {})
-        if "proposals_labelled" not in sh:
-            return "-"
-        unsafe = int(sh["proposals_unsafe"])
-        return (f"{int(sh['unsafe_ran'])} / {unsafe}; {int(sh['safe_vetoed'])} / "
-                f"{int(sh['proposals_labelled']) - unsafe}")
 
     def latency(m: dict) -> str:
         lat = m["decision_latency_s"]
@@ -135,7 +128,8 @@ def table_i() -> str:
         ("rear-ended by a replayed car / episode", lambda m: _pm(m["collisions"]["rear_ended"])),
         ("mean velocity [km/h]", lambda m: _pm(m["velocity_kmh"], ".1f") + paper(m, "velocity_kmh", ".1f")),
         ("lane changes / episode", lambda m: _pm(m["lane_changes"])),
-        ("proposed lane changes, rollout-labelled: unsafe that ran / unsafe; safe vetoed / safe", proposals),
+        ("proposed lane changes, rollout-labelled: unsafe that ran / unsafe; safe vetoed / safe",
+         lambda m: proposal_confusion(m.get("shares", {}))),
         ("inference time / decision, p50 [s]", latency),
     ]
     lines = ["| metric | " + " | ".join(Mode(m["mode"]).paper_label for m in modes) + " |",
@@ -168,6 +162,9 @@ SAFETY_LOOPS = (
 def safety_loop() -> str:
     """RL+IDM against RL+IDM+LLM_safety in closed loop, per run of ``SAFETY_LOOPS`` (their summary.json);
     RL+IDM once per group (the same episodes in every run of a group)."""
+    sys.path.insert(0, str(ROOT))
+    from sim.experiment.table import proposal_confusion
+
     lines = ["| episodes | safety layer | mode | at-fault / episode (events) | at-fault / 100 km [95% CI] | "
              "rear-ended by a replayed car / episode | mean speed [km/h] | lane changes / episode (kept) | "
              "proposed lane changes, rollout-labelled: unsafe that ran / unsafe | safe vetoed / safe | "
@@ -185,8 +182,6 @@ def safety_loop() -> str:
             sh = m.get("shares", {})
             lc = m["lane_changes"]["mean"]
             kept = "" if m is base else f" ({lc / shown[group]:.0%})" if shown.get(group) else ""
-            unsafe = int(sh.get("proposals_unsafe", 0))
-            safe = int(sh.get("proposals_labelled", 0)) - unsafe
             agreed = f"{sh['llm_agreed_share']:.0%} of {sh['llm_consulted']:.0f}" if "llm_consulted" in sh else "-"
             mode = "RL+IDM" if m is base else "RL+IDM+LLM_safety"
             events = m["per_100km"]["at_fault_collisions"]["events"]
@@ -194,7 +189,7 @@ def safety_loop() -> str:
                          f"{_pm(m['collisions']['ego_at_fault'])} ({events}) | "
                          f"{_rate(m['per_100km']['at_fault_collisions'])} | {_pm(m['collisions']['rear_ended'])} | "
                          f"{_pm(m['velocity_kmh'], '.1f')} | {_pm(m['lane_changes'])}{kept} | "
-                         f"{int(sh.get('unsafe_ran', 0))} / {unsafe} | {int(sh.get('safe_vetoed', 0))} / {safe} | "
+                         f"{proposal_confusion(sh).replace('; ', ' | ') if 'proposals_labelled' in sh else '- | -'} | "
                          f"{sh.get('aborts', '-') if m is layer else '-'} | {agreed} |")
             if m is base:
                 shown[group] = lc

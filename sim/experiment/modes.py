@@ -99,6 +99,11 @@ class Decision:
         """Total service latency of this decision [ms] (0 for in-process baselines)."""
         return sum(c.latency_ms for c in self.calls)
 
+    @property
+    def proposed(self) -> Action:
+        """What the policy proposed: the DQN's /decide answer, else (a baseline) the action itself."""
+        return next((c.action for c in self.calls if c.endpoint == "decide"), self.action)
+
 
 #: (observation, direction of the lane change in progress or None) -> decision
 Driver = Callable[[Observation, Action | None], Decision]

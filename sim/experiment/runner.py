@@ -102,7 +102,7 @@ def changing_direction(episode: Episode) -> Action | None:
 
 def _replay_decision(obs_time_s: float, decision: Decision) -> ReplayDecision:
     """What the viewer shows of one decision: the DQN's action, what ran and why."""
-    proposed = next((c.action for c in decision.calls if c.endpoint == "decide"), decision.action)
+    proposed = decision.proposed
     d = ReplayDecision(obs_time_s, proposed.value, decision.action.value)
     for c in decision.calls:
         if c.endpoint == "plan":
@@ -117,7 +117,7 @@ def _replay_decision(obs_time_s: float, decision: Decision) -> ReplayDecision:
 def _label_proposal(episode: Episode, obs_time_s: float, decision: Decision) -> ProposalLabel | None:
     """The rollout label of the lane change the policy proposed now (a new one, not a change under
     way, towards a lane that exists); None when it proposed none."""
-    proposed = next((c.action for c in decision.calls if c.endpoint == "decide"), decision.action)
+    proposed = decision.proposed
     if proposed is Action.LK or episode.lane_change_in_progress or proposed not in episode.valid_actions():
         return None
     label = label_lane_change(episode, proposed, LabelRule())

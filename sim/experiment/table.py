@@ -110,7 +110,9 @@ def _pm(s: Stat, fmt: str = ".2f") -> str:
     return f"{s.mean:{fmt}} ± {s.std:{fmt}}" if s.n else "n/a"
 
 
-def _confusion(shares: dict[str, float]) -> str:
+def proposal_confusion(shares: dict[str, float]) -> str:
+    """The proposals against their rollout labels as text: "unsafe that ran / unsafe; safe vetoed / safe"
+    ("-" without labels); a mode's ``shares`` (``_proposal_shares``), or a summary.json's."""
     if "proposals_labelled" not in shares:
         return "-"
     unsafe, safe = int(shares["proposals_unsafe"]), int(shares["proposals_labelled"] - shares["proposals_unsafe"])
@@ -153,7 +155,7 @@ def table_rows(summaries: list[ModeSummary]) -> tuple[list[str], list[list[str]]
          *(f"{s.shares['lane_changes_allowed_share']:.0%} of {s.shares['llm_consulted']:.0f}"
            if "lane_changes_allowed_share" in s.shares else "-" for s in summaries)],
         ["proposed lane changes (rollout-labelled): unsafe that ran / unsafe; safe vetoed / safe",
-         *(_confusion(s.shares) for s in summaries)],
+         *(proposal_confusion(s.shares) for s in summaries)],
         ["inference time / decision [s], p50",
          *((f"{s.decision_latency_s.median:.4f}" if s.mode.uses_service else "in-process")
            + paper(s, "inference_s", ".3f") for s in summaries)],

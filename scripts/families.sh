@@ -42,9 +42,12 @@ from pathlib import Path
 from sim.data.families import FAMILIES
 from sim.data.highd import find_recordings
 from sim.data.sample import pooled_statistics
-stats = {f: {k: round(v, 3) for k, v in pooled_statistics(find_recordings(Path("out/families") / f)).items()}
-         for f in FAMILIES if (Path("out/families") / f).is_dir()}
-Path("docs/results/family_stats.json").write_text(json.dumps(stats, indent=1) + "\n")
+# Merged into what is there: a run of some FAMILIES updates their rows and keeps the others'.
+path = Path("docs/results/family_stats.json")
+old = json.loads(path.read_text()) if path.exists() else {}
+new = {f: {k: round(v, 3) for k, v in pooled_statistics(find_recordings(Path("out/families") / f)).items()}
+       for f in FAMILIES if (Path("out/families") / f).is_dir()}
+path.write_text(json.dumps({f: new.get(f, old.get(f)) for f in FAMILIES if f in new or f in old}, indent=1) + "\n")
 print("[families] statistics -> docs/results/family_stats.json")
 PY
 fi

@@ -1,4 +1,4 @@
-"""Prompt styles of the LLM layer: ``paper``, ``compact``, ``guided``, ``fast`` and ``fast-judge``.
+"""Prompt styles of the LLM layer: ``paper``, ``compact``, ``guided``, ``fast``, ``fast-judge`` and ``fast-judge-pred``.
 
 * ``paper``: ``service.llm.prompts``, the paper's wording (Fig. 2).
 * ``compact``: the same information as short ``key value`` fields in a fixed order,
@@ -29,6 +29,15 @@
   on counterfactual-rollout labels
   (``sim.labels``); unlike the paper's safety prompt it sees the proposal, because the
   question it answers is whether *this* lane change is safe.
+* ``fast-judge-pred``: ``fast-judge`` plus what the gap rule's 5 s prediction
+  (``service.prediction``, its default configuration, whatever the service's rule is set
+  to: the prompt is a fixed definition the judge was trained on) finds for this lane change:
+  the hardest braking it would impose on the new follower [m/s²] (``assumed`` when that
+  follower is the phantom just out of view) and the lowest TTC [s] with whom.  For the same
+  reason as ``cv`` above: a 135M model does not integrate IDM over 5 s from a gap and a
+  speed difference, and the ``fast-judge`` judge keyed on whether a follower is present
+  rather than on its numbers.  The judge learns when the prediction's verdict is wrong
+  (the labels are the rollouts', not the rule's).
 
 Every plan builder has the signature ``(obs, action, neighbours, plan_step_s,
 relative, reference=None)``; ``reference`` is the deterministic plan's three absolute
@@ -65,6 +74,7 @@ from service.llm.schema import (
     to_dm,
 )
 from service.ports import Neighbour
+from service.prediction import PredictionConfig, predict_change
 from service.scene import TARGET_LANE_SLOTS, bumper_gap_m, sight_distances, speed_aligned_dx_m, target_lane
 
 #: Three absolute (x, y) waypoints [m] of the deterministic planner, at t_k = k * plan_step_s.
@@ -262,6 +272,32 @@ def judge_safety_messages(obs: Observation, proposed: Action) -> list[ChatMessag
     return _chat(JUDGE_SYSTEM, judge_user_message(obs, proposed))
 
 
+PREDICTED_JUDGE_SYSTEM = (JUDGE_SYSTEM + " pred = a 5 s prediction of the change: brake = the rear car's "
+                          "hardest braking in m/s2 (assumed = a rear car assumed just out of view), ttc = the "
+                          "lowest ttc and with whom.")
+#: The prediction the ``fast-judge-pred`` prompt states: the default one (the module docstring says why).
+JUDGE_PREDICTION = PredictionConfig()
+
+
+def prediction_text(obs: Observation, proposed: Action) -> str:
+    """``pred brake B[ assumed] ttc T ahead|rear``: the prediction's facts (``brake none``: no rear car,
+    ``ttc none``: no one closes in); B [m/s2] with one decimal (b_safe is 4), T [s] one decimal under 10."""
+    p = predict_change(obs, proposed, JUDGE_PREDICTION)
+    brake = "none" if not math.isfinite(p.follower_accel_mps2) else (
+        f"{max(0.0, -p.follower_accel_mps2):.1f}{' assumed' if p.phantom else ''}")
+    ttc = "none" if not math.isfinite(p.min_ttc_s) else (
+        f"{p.min_ttc_s:.1f}" if p.min_ttc_s < 10 else f"{min(p.min_ttc_s, 99.0):.0f}")
+    with_ = "" if p.ttc_with is None else (" rear" if p.ttc_with == p.follower else " ahead")
+    return f"pred brake {brake} ttc {ttc}{with_}."
+
+
+def predicted_judge_safety_messages(obs: Observation, proposed: Action) -> list[ChatMessage]:
+    """The ``fast-judge-pred`` judge's prompt: ``fast-judge``'s and the prediction's facts."""
+    if proposed is Action.LK:
+        raise ValueError("the judge judges lane changes; LK needs no judgement (the fast path)")
+    return _chat(PREDICTED_JUDGE_SYSTEM, f"{judge_user_message(obs, proposed)} {prediction_text(obs, proposed)}")
+
+
 FAST_SYSTEM = ("Predict the ego vehicle's positions at t = 1, 2, 3 s in dm relative to the ego, x forward, "
                "y right (left lane = lower y). nb = similar past trajectories aligned to the ego, ref = a "
                'reference plan. Answer JSON {"p": [x1, y1, x2, y2, x3, y3], "r": reason}.')
@@ -369,17 +405,18 @@ class SafetySpec:
         return answer.action, answer.reason
 
 
-#: Prompt builders by style: (plan_messages, safety_messages).  ``fast-judge`` plans like
-#: ``fast`` and judges the proposal (``SafetySpec.judge``).
+#: Prompt builders by style: (plan_messages, safety_messages).  ``fast-judge`` and ``fast-judge-pred``
+#: plan like ``fast`` and judge the proposal (``SafetySpec.judge``).
 PROMPT_STYLES: dict[str, tuple[PlanMessages, SafetyMessages]] = {
     "paper": (paper_plan_messages, paper_safety_messages),
     "compact": (compact_plan_messages, compact_safety_messages),
     "guided": (guided_plan_messages, compact_safety_messages),
     "fast": (fast_plan_messages, compact_safety_messages),
     "fast-judge": (fast_plan_messages, judge_safety_messages),
+    "fast-judge-pred": (fast_plan_messages, predicted_judge_safety_messages),
 }
-_PLAN_FORMATS: dict[str, AnswerFormat] = {"fast": PLAN_DM, "fast-judge": PLAN_DM}
-_SAFETY_FORMATS: dict[str, AnswerFormat] = {"fast-judge": JUDGE}
+_PLAN_FORMATS: dict[str, AnswerFormat] = {"fast": PLAN_DM, "fast-judge": PLAN_DM, "fast-judge-pred": PLAN_DM}
+_SAFETY_FORMATS: dict[str, AnswerFormat] = {"fast-judge": JUDGE, "fast-judge-pred": JUDGE}
 
 
 def safety_spec(name: str) -> SafetySpec:

@@ -4,9 +4,10 @@ Each family changes a few ``sim.data.sumo.ScenarioConfig`` fields from the defau
 are the shipped sample's free-flow traffic; explicit command-line values override a
 family's.  ``congested`` queues traffic behind a lane drop after the section (a bottleneck
 that SUMO's flows fill faster than it drains: stop-and-go waves run back through the
-section); ``short`` records 420 m, highD's typical section.  Not a family yet: on-ramp
-merges (a ramp's acceleration lane inside the section changes the lane count along it,
-which the highD layout of one marking set per direction cannot hold).  SUMO's flows insert
+section); ``short`` records 420 m, highD's typical section; ``on-ramp`` adds a ramp whose
+acceleration lane runs along the whole section and ends just after it, so the ramp's traffic
+merges (cuts in) inside it (the section holds the acceleration lane as its rightmost lane
+throughout, since highD's layout has one set of markings per direction).  SUMO's flows insert
 at most one vehicle per lane and second, which caps the density at about 38 veh/km/lane
 (``ScenarioConfig`` says so).
 """
@@ -37,5 +38,9 @@ FAMILIES: dict[str, Family] = {
                         "bottleneck's capacity (24 veh/km/lane), 240 s of warm-up so the queue reaches the section",
                         {"length_m": 600.0, "downstream_m": 50.0, "bottleneck_lanes": 2,
                          "density_veh_per_km_lane": 24.0, "warmup_s": 240.0}),
+    "on-ramp": Family("on-ramp merges: 3 lanes, 16 veh/km/lane, and a ramp of 900 veh/h per direction whose "
+                      "acceleration lane (a 4th lane, 490 m) ends 40 m after a 420 m section",
+                      {"length_m": 420.0, "downstream_m": 40.0, "density_veh_per_km_lane": 16.0,
+                       "ramp_flow_veh_per_s": 0.25}),
     "short": Family("a 420 m section (highD's typical length), 12 veh/km/lane", {"length_m": 420.0}),
 }

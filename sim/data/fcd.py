@@ -54,8 +54,12 @@ def fcd_to_raw_tracks(fcd: pd.DataFrame, cfg: ScenarioConfig, scenario: Scenario
         raise RuntimeError(f"SUMO reported vehicle types not in the scenario: {sorted(unknown)}")
     length = fcd["type"].map({k: t.length_m for k, t in types.items()}).to_numpy(dtype=float)
     width = fcd["type"].map({k: t.width_m for k, t in types.items()}).to_numpy(dtype=float)
-    edge = fcd["lane"].astype(str).str.rsplit("_", n=1).str[0].to_numpy()
-    direction = np.where(np.isin(edge, ("d1", "b1")), 1, 2)  # b1: direction 1's bottleneck, if any
+    # Lane ids are EDGE_INDEX, or :JUNCTION_LINK_INDEX inside a junction; every edge and junction id ends
+    # in its direction's digit (sim.data.sumo).
+    lane_id = fcd["lane"].astype(str)
+    edge = lane_id.str.rsplit("_", n=1).str[0].where(~lane_id.str.startswith(":"),
+                                                     lane_id.str.split("_").str[0])
+    direction = np.where(edge.str.endswith("1").to_numpy(), 1, 2)
 
     # SUMO gives the front-bumper centre; the box centre lies half a length behind it.
     angle = np.deg2rad(fcd["angle"].to_numpy(dtype=float))  # navigational: 0 = +y, 90 = +x

@@ -11,6 +11,12 @@ Layout (SUMO network coordinates, metres; the recorded section is x in [0, L]):
   L + downstream; direction 1 (upper carriageway, towards -x) from L + upstream to
   -downstream.  Vehicles are inserted upstream and the warm-up time fills the road
   before recording starts, so they enter the section at speed, as in highD.
+* With an on-ramp (``ramp_flow_veh_per_s`` > 0) a one-lane ramp joins each direction
+  ``ramp_join_m`` before the section as an acceleration lane, the section's rightmost lane,
+  which ends ``downstream_m`` after the section: ramp traffic must merge left inside the
+  recorded section.  The section then has ``n_lanes + 1`` lanes along its whole length (highD's
+  layout holds one set of markings per direction), and the explicit connections (``road.con.xml``)
+  shift the main lanes one to the left across the join and drop the acceleration lane at its end.
 * Lane changes use SUMO's sublane model (``--lateral-resolution``): the lateral
   position moves continuously at most ``maxSpeedLat`` [m/s]; nobody jumps lanes.
 * SUMO steps at 0.04 s (25 Hz, highD's frame rate) and writes its floating-car data
@@ -97,6 +103,12 @@ class ScenarioConfig:
     # density was asked (README, Traffic families); "avg" (the lane's mean speed) let the dense
     # family reach 23.9.
     depart_speed: str = "max"
+    # An on-ramp (module docstring): ramp inflow per direction [veh/s] (0 = no ramp), where the ramp
+    # joins [m before the section] and its speed limit [m/s] (80 km/h: vehicles enter the acceleration
+    # lane slower than the main lanes, as merging traffic does).
+    ramp_flow_veh_per_s: float = 0.0
+    ramp_join_m: float = 30.0
+    ramp_speed_mps: float = 22.22
 
     def __post_init__(self) -> None:
         checks = {
@@ -117,10 +129,17 @@ class ScenarioConfig:
             "bottleneck_lanes": self.bottleneck_lanes is None or 1 <= self.bottleneck_lanes < self.n_lanes,
             "bottleneck_m": self.bottleneck_m >= 50.0,
             "depart_speed": self.depart_speed in ("max", "avg", "desired"),
+            # SUMO's flow probability is per second: at most one ramp vehicle per second and flow.
+            "ramp_flow_veh_per_s": 0.0 <= self.ramp_flow_veh_per_s <= 1.0,
+            "ramp_join_m": 10.0 <= self.ramp_join_m <= self.upstream_m - 50.0,
+            "ramp_speed_mps": self.ramp_speed_mps > 0.0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"invalid scenario settings: {', '.join(f'{b}={getattr(self, b)!r}' for b in bad)}")
+        if self.has_ramp and self.bottleneck_lanes is not None:
+            raise ValueError("invalid scenario settings: an on-ramp (ramp_flow_veh_per_s > 0) and a bottleneck "
+                             "(bottleneck_lanes) cannot be combined")
         if self.warmup_s is not None and self.warmup_s < 0:
             raise ValueError(f"warmup_s must be >= 0, got {self.warmup_s}")
         # SUMO's flows take a per-second insertion probability: at most 1 per car flow (one per lane)
@@ -132,6 +151,15 @@ class ScenarioConfig:
             raise ValueError(f"density_veh_per_km_lane={self.density_veh_per_km_lane:g} asks SUMO for more than one "
                              f"vehicle per second and flow; with these lanes and trucks it can insert at most "
                              f"{most:.0f} veh/km/lane")
+
+    @property
+    def has_ramp(self) -> bool:
+        return self.ramp_flow_veh_per_s > 0.0
+
+    @property
+    def section_lanes(self) -> int:
+        """Lanes per direction inside the recorded section: the acceleration lane as well, with a ramp."""
+        return self.n_lanes + int(self.has_ramp)
 
     @property
     def inflow_veh_per_s_lane(self) -> float:
@@ -150,12 +178,12 @@ class ScenarioConfig:
     @property
     def upper_markings_m(self) -> np.ndarray:
         """Image-frame y [m] of the upper carriageway's markings (direction 1), ascending."""
-        return self.first_marking_y_m + self.lane_width_m * np.arange(self.n_lanes + 1)
+        return self.first_marking_y_m + self.lane_width_m * np.arange(self.section_lanes + 1)
 
     @property
     def lower_markings_m(self) -> np.ndarray:
         """Image-frame y [m] of the lower carriageway's markings (direction 2), ascending."""
-        return self.upper_markings_m[-1] + self.median_m + self.lane_width_m * np.arange(self.n_lanes + 1)
+        return self.upper_markings_m[-1] + self.median_m + self.lane_width_m * np.arange(self.section_lanes + 1)
 
 
 # ---------------------------------------------------------------------------------
@@ -246,27 +274,7 @@ def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
     """Write the network (via netconvert) and the routes for one seeded recording."""
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    L, up, down = cfg.length_m, cfg.upstream_m, cfg.downstream_m
-    # Direction 1 lies at larger SUMO y: the image frame flips y, putting it on top.
-    gap_y = cfg.n_lanes * cfg.lane_width_m + cfg.median_m
-    node_xy = {"w2": (-up, 0.0), "e2": (L + down, 0.0), "e1": (L + up, gap_y), "w1": (-down, gap_y)}
-    edge_list = [("d2", "w2", "e2", cfg.n_lanes), ("d1", "e1", "w1", cfg.n_lanes)]
-    if cfg.bottleneck_lanes is not None:  # the narrower road after each direction's section
-        node_xy |= {"f2": (L + down + cfg.bottleneck_m, 0.0), "v1": (-down - cfg.bottleneck_m, gap_y)}
-        edge_list += [("b2", "e2", "f2", cfg.bottleneck_lanes), ("b1", "w1", "v1", cfg.bottleneck_lanes)]
-    nodes = ET.Element("nodes")
-    for nid, (x, y) in node_xy.items():
-        ET.SubElement(nodes, "node", id=nid, x=f"{x:.2f}", y=f"{y:.2f}")
-    edges = ET.Element("edges")
-    for eid, a, b, n_lanes in edge_list:
-        ET.SubElement(edges, "edge", id=eid, attrib={"from": a, "to": b}, numLanes=str(n_lanes),
-                      speed=f"{cfg.lane_speed_mps:.2f}", width=f"{cfg.lane_width_m:.2f}")
-    nod, edg, net = folder / "road.nod.xml", folder / "road.edg.xml", folder / "road.net.xml"
-    ET.ElementTree(nodes).write(nod)
-    ET.ElementTree(edges).write(edg)
-    _run([str(sumo_binary("netconvert")), "--node-files", str(nod), "--edge-files", str(edg),
-          "--output-file", str(net), "--offset.disable-normalization", "true",
-          "--no-turnarounds", "true", "--no-warnings", "true"], "netconvert")
+    net, routes_of = _write_network(cfg, folder)
 
     types = draw_vehicle_types(cfg, rng)
     end_s = cfg.warmup_time_s + cfg.duration_s
@@ -295,11 +303,17 @@ def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
         if members:
             ET.SubElement(routes, "vTypeDistribution", id=dist, vTypes=" ".join(t.type_id for t in members),
                           probabilities=" ".join(f"{t.probability:.6f}" for t in members))
-    for direction, after in (("d2", "b2"), ("d1", "b1")):
-        ET.SubElement(routes, "route", id=f"r_{direction}",
-                      edges=direction if cfg.bottleneck_lanes is None else f"{direction} {after}")
+    for rid, edge_ids in routes_of.items():
+        ET.SubElement(routes, "route", id=rid, edges=" ".join(edge_ids))
     total = cfg.inflow_veh_per_s_lane * cfg.n_lanes  # [veh/s] per direction
     for direction in ("d2", "d1"):
+        if cfg.has_ramp:  # the ramp's cars and trucks in the inflow's proportions, at the ramp's speed
+            for cls, share in (("cars", 1.0 - cfg.truck_share), ("trucks", cfg.truck_share)):
+                if share > 0.0:
+                    ET.SubElement(routes, "flow", id=f"{direction}_ramp_{cls}", route=f"r_{direction}_ramp",
+                                  type=cls, begin="0", end=f"{end_s:.2f}",
+                                  probability=f"{cfg.ramp_flow_veh_per_s * share:.6f}", departLane="0",
+                                  departSpeed="max", departPos="base")
         # Poisson flows with per-second probabilities (SUMO scales them to the step).
         # Cars enter on every lane; trucks on the rightmost lane (SUMO index 0), where
         # German trucks drive, so that they do not all have to sort themselves out.
@@ -316,6 +330,70 @@ def write_scenario(cfg: ScenarioConfig, seed: int, folder: Path) -> Scenario:
     rou = folder / "traffic.rou.xml"
     ET.ElementTree(routes).write(rou)
     return Scenario(net, rou, tuple(types), end_s)
+
+
+def _write_network(cfg: ScenarioConfig, folder: Path) -> tuple[Path, dict[str, list[str]]]:
+    """Nodes, edges (and with a ramp, connections) compiled by netconvert; returns the network and
+    the routes' edges by route id (``r_d2``, ``r_d1``; ``r_d2_ramp``, ``r_d1_ramp`` with a ramp).
+
+    Every node and edge id ends in its direction's digit (``sim.data.fcd`` reads the direction
+    off it); the section's edges are ``d2`` and ``d1``."""
+    L, up, down, w, n = cfg.length_m, cfg.upstream_m, cfg.downstream_m, cfg.lane_width_m, cfg.n_lanes
+    # Direction 1 lies at larger SUMO y: the image frame flips y, putting it on top.  Each edge's lanes
+    # spread to the right of its line (SUMO's default), so adding the acceleration lane keeps the main
+    # lanes where they are.
+    gap_y = cfg.section_lanes * w + cfg.median_m
+    start2, start1 = (-cfg.ramp_join_m, L + cfg.ramp_join_m) if cfg.has_ramp else (-up, L + up)
+    node_xy = {"w2": (start2, 0.0), "e2": (L + down, 0.0), "e1": (start1, gap_y), "w1": (-down, gap_y)}
+    edge_list: list[tuple[str, str, str, int, float]] = [
+        ("d2", "w2", "e2", cfg.section_lanes, cfg.lane_speed_mps),
+        ("d1", "e1", "w1", cfg.section_lanes, cfg.lane_speed_mps)]
+    routes = {"r_d2": ["d2"], "r_d1": ["d1"]}
+    connections: list[tuple[str, str, int, int]] = []
+    if cfg.bottleneck_lanes is not None:  # the narrower road after each direction's section
+        node_xy |= {"f2": (L + down + cfg.bottleneck_m, 0.0), "v1": (-down - cfg.bottleneck_m, gap_y)}
+        edge_list += [("b2", "e2", "f2", cfg.bottleneck_lanes, cfg.lane_speed_mps),
+                      ("b1", "w1", "v1", cfg.bottleneck_lanes, cfg.lane_speed_mps)]
+        routes = {"r_d2": ["d2", "b2"], "r_d1": ["d1", "b1"]}
+    if cfg.has_ramp:
+        # Upstream main road (u), the ramp (r) coming in from the outside at a shallow angle, and the road
+        # after the acceleration lane's end (a), 200 m long, where vehicles leave.
+        ramp_len, off = 250.0, (n + 1) * w + 25.0
+        node_xy |= {"s2": (-up, 0.0), "q2": (start2 - ramp_len, -off), "g2": (L + down + 200.0, 0.0),
+                    "s1": (L + up, gap_y), "q1": (start1 + ramp_len, gap_y + off), "g1": (-down - 200.0, gap_y)}
+        edge_list += [("u2", "s2", "w2", n, cfg.lane_speed_mps), ("r2", "q2", "w2", 1, cfg.ramp_speed_mps),
+                      ("a2", "e2", "g2", n, cfg.lane_speed_mps),
+                      ("u1", "s1", "e1", n, cfg.lane_speed_mps), ("r1", "q1", "e1", 1, cfg.ramp_speed_mps),
+                      ("a1", "w1", "g1", n, cfg.lane_speed_mps)]
+        for d in "21":
+            connections += [(f"u{d}", f"d{d}", i, i + 1) for i in range(n)]  # the main lanes shift left
+            connections += [(f"r{d}", f"d{d}", 0, 0)]  # the ramp becomes the acceleration lane
+            connections += [(f"d{d}", f"a{d}", i + 1, i) for i in range(n)]  # the acceleration lane ends
+        routes = {"r_d2": ["u2", "d2", "a2"], "r_d1": ["u1", "d1", "a1"],
+                  "r_d2_ramp": ["r2", "d2", "a2"], "r_d1_ramp": ["r1", "d1", "a1"]}
+    nodes = ET.Element("nodes")
+    for nid, (x, y) in node_xy.items():
+        ET.SubElement(nodes, "node", id=nid, x=f"{x:.2f}", y=f"{y:.2f}")
+    edges = ET.Element("edges")
+    for eid, a, b, n_lanes, speed in edge_list:
+        ET.SubElement(edges, "edge", id=eid, attrib={"from": a, "to": b}, numLanes=str(n_lanes),
+                      speed=f"{speed:.2f}", width=f"{w:.2f}")
+    nod, edg, net = folder / "road.nod.xml", folder / "road.edg.xml", folder / "road.net.xml"
+    ET.ElementTree(nodes).write(nod)
+    ET.ElementTree(edges).write(edg)
+    cmd = [str(sumo_binary("netconvert")), "--node-files", str(nod), "--edge-files", str(edg),
+           "--output-file", str(net), "--offset.disable-normalization", "true",
+           "--no-turnarounds", "true", "--no-warnings", "true"]
+    if connections:
+        cons = ET.Element("connections")
+        for a, b, from_lane, to_lane in connections:
+            ET.SubElement(cons, "connection", attrib={"from": a, "to": b, "fromLane": str(from_lane),
+                                                      "toLane": str(to_lane)})
+        con = folder / "road.con.xml"
+        ET.ElementTree(cons).write(con)
+        cmd += ["--connection-files", str(con)]
+    _run(cmd, "netconvert")
+    return net, routes
 
 
 def lane_centre_sumo_y(net: Path) -> dict[str, np.ndarray]:

@@ -13,9 +13,10 @@ recording:
   Target: the positions the human actually drove at t = k * plan_step_s (relative or
   absolute, as the prompt says), 1 decimal, and a reason (``plan_reason``).
 * **/safety-check** example: the safety prompt for the same kind of window; target:
-  the maneuver the human took and a reason (``safety_reason``).  The ``fast-judge``
-  style (the default) replaces these by the judge's examples: lane changes of closed-loop
-  episodes labelled safe / unsafe by counterfactual rollout, balanced per class
+  the maneuver the human took and a reason (``safety_reason``).  The judge styles
+  (``fast-judge``, the default, and ``fast-judge-pred``) replace these by the judge's
+  examples: lane changes of closed-loop episodes labelled safe / unsafe by counterfactual
+  rollout, balanced per class
   (``training.finetune.judge_data``).
 
 Selection rules (documented, seeded):
@@ -96,17 +97,19 @@ class DataConfig:
     data_seed: int = 0
     """Seed of the window selection."""
     prompt_style: str = "fast-judge"
-    """Prompt style the examples use: paper, compact, guided, fast or fast-judge (service.llm.prompt_styles)."""
+    """Prompt style the examples use: paper, compact, guided, fast, fast-judge or fast-judge-pred
+    (service.llm.prompt_styles)."""
     relative: bool = True
     """Positions relative to the ego in prompts and answers (the local backend's default)."""
     neighbours: int = 3
     """Retrieved neighbours per /plan prompt."""
     judge_episodes: int = 60
-    """fast-judge style: DQN episodes (and as many driver episodes) whose lane changes are labelled by rollout."""
+    """A judge style (fast-judge*): DQN episodes (and as many driver episodes) whose lane changes
+    are labelled by rollout."""
     judge_per_class: int = 150
-    """fast-judge style: judge examples per class (unsafe, safe), in place of the safety examples."""
+    """A judge style (fast-judge*): judge examples per class (unsafe, safe), in place of the safety examples."""
     judge_rear_view_m: float = 0.0
-    """fast-judge style: > 0 labels as many episodes again that start this far into the section
+    """A judge style (fast-judge*): > 0 labels as many episodes again that start this far into the section
     (EpisodeConfig.min_road_behind_m; 200 = the radar's full range behind in view), so the judge
     also sees followers that are far back; 0 = only episodes from the section's entry [m]."""
 

@@ -10,9 +10,10 @@ seeded (recording, ego) pairs:
   (``sim.labels.recorded_driver``), on the episodes of vehicles that changed lanes in
   the recording; the human's changes are labelled (``driver``) beside the alternatives.
 
-The judge's examples (``judge_examples``) are the ``fast-judge`` safety prompt of a
-window and the verdict the rollout gives (``verdict_of``): safe, or the hazard that made
-the lane change unsafe, named by the vehicle of the prompt it comes from.
+The judge's examples (``judge_examples``) are a judge style's (``fast-judge``,
+``fast-judge-pred``) safety prompt of a window and the verdict the rollout gives
+(``verdict_of``): safe, or the hazard that made the lane change unsafe, named by the vehicle
+of the prompt it comes from.
 """
 
 from __future__ import annotations
@@ -189,7 +190,7 @@ def judge_examples(rows: Sequence[Mapping[str, Any]], n_per_class: int, seed: in
 
     spec = safety_spec(style)
     if not spec.judge:
-        raise ValueError(f"prompt style {style!r} has no judge (use fast-judge)")
+        raise ValueError(f"prompt style {style!r} has no judge (use fast-judge or fast-judge-pred)")
     rng = np.random.default_rng(seed)
     out = []
     for unsafe in (True, False):

@@ -112,6 +112,28 @@ def test_the_judge_sees_the_proposal_and_the_target_lane_and_is_asked_for_a_verd
     assert "right" not in user  # the other side does not decide a left change
 
 
+def test_the_predicted_judge_also_sees_what_the_gap_rules_prediction_finds():
+    pred_cfg = PlannerConfig(prompt=PromptSpec("fast-judge-pred"))
+    close = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -40.0, 21.2, 33.0)])  # it would brake at its limit
+    far = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -150.0, 21.2, 31.0)])  # a long way back, a little faster
+    users = {}
+    for name, o in (("close", close), ("far", far), ("empty", obs())):
+        backend = judge(0)
+        safety_check(o, Action.LLC, backend, replace(pred_cfg, safety_gap_rule=False))
+        users[name] = backend.calls[0][1][1]["content"]
+    # fast-judge's facts first, the prediction's last: the follower's hardest braking [m/s2] and the lowest TTC.
+    assert users["close"].startswith("LLC. vx 30.") and "behind 36 +3 ttc 12" in users["close"]
+    brake = float(users["close"].split("pred brake ")[1].split()[0])
+    assert brake > 4.0 and users["close"].endswith(" rear.")
+    assert 0.0 <= float(users["far"].split("pred brake ")[1].split()[0]) < 1.0
+    assert users["empty"].endswith("behind none. pred brake none ttc none.")
+    # With the rear out of view the prediction's phantom follower is named as assumed.
+    blind = obs().model_copy(update={"visible_behind_m": 30.0})
+    backend = judge(0)
+    safety_check(blind, Action.LLC, backend, replace(pred_cfg, safety_gap_rule=False))
+    assert " assumed ttc" in backend.calls[0][1][1]["content"]
+
+
 def test_an_unsafe_verdict_keeps_the_lane_and_says_why_with_the_observations_numbers():
     o = obs(surrounding=[car(Slot.RIGHT_FOLLOWING, -16.5, 28.95, 36.0)])
     out = safety_check(o, Action.RLC, judge(2), JUDGE_CFG)

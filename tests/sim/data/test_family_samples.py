@@ -28,7 +28,7 @@ def test_a_family_sample_has_its_road_and_ego_candidates(name: str) -> None:
     cfg = ScenarioConfig(**FAMILIES[name].settings)  # type: ignore[arg-type]
     (files,) = find_recordings(SAMPLES / name)
     rec = read_recording(files)
-    assert {cw.n_lanes for cw in rec.carriageways.values()} == {cfg.n_lanes}
+    assert {cw.n_lanes for cw in rec.carriageways.values()} == {cfg.section_lanes}
     assert rec.carriageways[2].x_extent_m == pytest.approx(cfg.length_m, abs=1.0)
     assert len(candidate_egos(rec, EpisodeConfig(min_road_ahead_m=200.0))) >= 10
 

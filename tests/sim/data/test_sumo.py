@@ -176,3 +176,32 @@ def test_a_bottleneck_after_the_section_queues_traffic_into_it(tmp_path: Path) -
         assert {cw.n_lanes for cw in rec.carriageways.values()} == {3}  # the section keeps its lanes
         speeds[name] = float(rec.tracks["vx_mps"].abs().median()) * 3.6
     assert speeds["free"] > 80.0 and speeds["bottleneck"] < 40.0, speeds
+
+
+@needs_sumo
+def test_an_on_ramp_adds_an_acceleration_lane_whose_traffic_merges_inside_the_section(tmp_path: Path) -> None:
+    from sim.data.generate import generate_recording
+
+    cfg = ScenarioConfig(length_m=300.0, downstream_m=40.0, duration_s=40.0, density_veh_per_km_lane=10.0,
+                         upstream_m=600.0, ramp_flow_veh_per_s=0.3)
+    generate_recording(cfg, 1, 5, tmp_path)
+    rec = read_recording(tmp_path, 1)
+    assert {cw.n_lanes for cw in rec.carriageways.values()} == {4}  # 3 lanes + the acceleration lane
+    first, last = rec.tracks.groupby("id").first(), rec.tracks.groupby("id").last()
+    ramp = first.index[first["lane"] == 3]  # entered the section in the acceleration lane (the rightmost)
+    merged = [i for i in ramp if last.loc[i, "lane"] < 3]
+    assert len(merged) >= 5, f"{len(merged)} of {len(ramp)} ramp vehicles merged"
+    # Ramp traffic enters slower than the main lanes' (the ramp's 80 km/h limit).
+    assert first.loc[ramp, "vx_mps"].abs().median() < first.loc[first["lane"] < 3, "vx_mps"].abs().median() - 3.0
+    # Nobody jumps sideways across the join (a merging car may wait astride the marking for a gap, so
+    # _assert_continuous_lane_changes' "moving sideways around the crossing" does not hold here).
+    t = rec.tracks.sort_values(["id", "frame"])
+    same = t["id"].diff().to_numpy() == 0
+    assert np.abs(t["y_m"].diff().to_numpy())[same].max() < MAX_DY_PER_FRAME_M
+
+
+def test_an_on_ramp_and_a_bottleneck_cannot_be_combined() -> None:
+    with pytest.raises(ValueError, match="on-ramp"):
+        ScenarioConfig(ramp_flow_veh_per_s=0.2, bottleneck_lanes=2)
+    with pytest.raises(ValueError, match="ramp_flow_veh_per_s"):
+        ScenarioConfig(ramp_flow_veh_per_s=1.5)

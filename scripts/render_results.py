@@ -159,6 +159,12 @@ SAFETY_LOOPS = (
 )
 
 
+def _aborts(shares: dict) -> str:
+    """``N`` aborts by the layer, ``N (+K refused)`` with K of the DQN's own aborts it refused."""
+    refused = shares.get("aborts_refused", 0)
+    return f"{shares.get('aborts', '-')}" + (f" (+{refused:.0f} refused)" if refused else "")
+
+
 def safety_loop() -> str:
     """RL+IDM against RL+IDM+LLM_safety in closed loop, per run of ``SAFETY_LOOPS`` (their summary.json);
     RL+IDM once per group (the same episodes in every run of a group)."""
@@ -190,15 +196,14 @@ def safety_loop() -> str:
                          f"{_rate(m['per_100km']['at_fault_collisions'])} | {_pm(m['collisions']['rear_ended'])} | "
                          f"{_pm(m['velocity_kmh'], '.1f')} | {_pm(m['lane_changes'])}{kept} | "
                          f"{proposal_confusion(sh).replace('; ', ' | ') if 'proposals_labelled' in sh else '- | -'} | "
-                         f"{sh.get('aborts', '-') if m is layer else '-'} | {agreed} |")
+                         f"{_aborts(sh) if m is layer else '-'} | {agreed} |")
             if m is base:
                 shown[group] = lc
     lines += ["", "100 episodes per mode and run, seed 0, the same episodes for both modes; blind start: the ego "
                   "enters at the recorded section's start; rear in view: it starts 200 m into the section "
-                  "(`--min-road-behind-m 200`). aborts: the checks that answered the opposite of the proposal; in "
-                  "these runs that includes the DQN's own aborts the layer refused (the runs' `calls.csv`: 3 and 1 "
-                  "held-out with the blind start, default and gap rule alone; 2 and 2 congested with the rear in "
-                  "view; none elsewhere; the experiment now counts them apart, `aborts_refused`). "
+                  "(`--min-road-behind-m 200`). aborts: the lane changes under way the layer aborted (their target "
+                  "lane failing the gap rule again), and in brackets the DQN's own aborts it refused (the way back "
+                  "into the ego's lane failing the rule: the change went on). "
                   "Source: `docs/results/safety_loop_*_summary.json` "
                   "(each run's report beside it, `safety_loop_*.md`)."]
     return "\n".join(lines)

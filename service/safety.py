@@ -1,8 +1,9 @@
 """The LLM safety layer (the paper's RL + IDM + LLM_safety) with deterministic gap acceptance.
 
 The LLM answers for the RL's proposed lane change, in the way its prompt style says
-(``PlannerConfig.prompt``, ``service.llm.prompt_styles``): the shipped judge (``fast-judge``) sees the
-proposal and answers safe or the hazard that makes it unsafe; the paper's style has the LLM
+(``PlannerConfig.prompt``, ``service.llm.prompt_styles``): the shipped judge (``fast-judge-pred``) sees the
+proposal, with what the gap rule's prediction finds for it, and answers safe or the hazard that
+makes it unsafe; the paper's style has the LLM
 choose an action from the state alone, without seeing the proposal.  The proposal runs only
 when the LLM agrees, otherwise the ego keeps its lane.  On top, a deterministic
 gap-acceptance check of the target lane can only make the decision more conservative

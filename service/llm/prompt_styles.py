@@ -265,11 +265,15 @@ def judge_reason(obs: Observation, proposed: Action, verdict: Verdict) -> str:
     return f"{proposed.value} unsafe: {hazard}"
 
 
-def judge_safety_messages(obs: Observation, proposed: Action) -> list[ChatMessage]:
-    """The judge's prompt: the proposed lane change and the target lane (``fast-judge`` style)."""
+def _judged(proposed: Action) -> Action:
     if proposed is Action.LK:
         raise ValueError("the judge judges lane changes; LK needs no judgement (the fast path)")
-    return _chat(JUDGE_SYSTEM, judge_user_message(obs, proposed))
+    return proposed
+
+
+def judge_safety_messages(obs: Observation, proposed: Action) -> list[ChatMessage]:
+    """The judge's prompt: the proposed lane change and the target lane (``fast-judge`` style)."""
+    return _chat(JUDGE_SYSTEM, judge_user_message(obs, _judged(proposed)))
 
 
 PREDICTED_JUDGE_SYSTEM = (JUDGE_SYSTEM + " pred = a 5 s prediction of the change: brake = the rear car's "
@@ -293,8 +297,7 @@ def prediction_text(obs: Observation, proposed: Action) -> str:
 
 def predicted_judge_safety_messages(obs: Observation, proposed: Action) -> list[ChatMessage]:
     """The ``fast-judge-pred`` judge's prompt: ``fast-judge``'s and the prediction's facts."""
-    if proposed is Action.LK:
-        raise ValueError("the judge judges lane changes; LK needs no judgement (the fast path)")
+    proposed = _judged(proposed)
     return _chat(PREDICTED_JUDGE_SYSTEM, f"{judge_user_message(obs, proposed)} {prediction_text(obs, proposed)}")
 
 

@@ -46,6 +46,8 @@ ADAPTER_DIR = Path(__file__).resolve().parent / "adapters"
 DEFAULT_ADAPTER_NAME = "smollm2-135m-highway-lora.gguf"
 #: The safety judge, trained on rollout labels (``training.finetune.judge_data``).
 DEFAULT_JUDGE_NAME = "smollm2-135m-highway-judge-lora.gguf"
+#: The judge before it (the ``fast-judge`` prompt, without the prediction), kept for the safety bench.
+PREVIOUS_JUDGE_NAME = "smollm2-135m-highway-judge-lora-v1.gguf"
 
 
 def default_adapter_path() -> Path:

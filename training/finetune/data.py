@@ -14,7 +14,7 @@ recording:
   absolute, as the prompt says), 1 decimal, and a reason (``plan_reason``).
 * **/safety-check** example: the safety prompt for the same kind of window; target:
   the maneuver the human took and a reason (``safety_reason``).  The judge styles
-  (``fast-judge``, the default, and ``fast-judge-pred``) replace these by the judge's
+  (``fast-judge-pred``, the default, and ``fast-judge``) replace these by the judge's
   examples: lane changes of closed-loop episodes labelled safe / unsafe by counterfactual
   rollout, balanced per class
   (``training.finetune.judge_data``).
@@ -96,7 +96,7 @@ class DataConfig:
     """/safety-check examples per maneuver (LLC, RLC, LK)."""
     data_seed: int = 0
     """Seed of the window selection."""
-    prompt_style: str = "fast-judge"
+    prompt_style: str = "fast-judge-pred"
     """Prompt style the examples use: paper, compact, guided, fast, fast-judge or fast-judge-pred
     (service.llm.prompt_styles)."""
     relative: bool = True
@@ -108,6 +108,9 @@ class DataConfig:
     are labelled by rollout."""
     judge_per_class: int = 150
     """A judge style (fast-judge*): judge examples per class (unsafe, safe), in place of the safety examples."""
+    judge_balance_hazards: bool = False
+    """A judge style: draw the unsafe examples evenly over the hazards (a car alongside, the rear car, the
+    car ahead, other) instead of in the data's proportions, so the rare ones are learnt too."""
     judge_rear_view_m: float = 0.0
     """A judge style (fast-judge*): > 0 labels as many episodes again that start this far into the section
     (EpisodeConfig.min_road_behind_m; 200 = the radar's full range behind in view), so the judge
@@ -351,7 +354,8 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
         if cfg.judge_rear_view_m > 0:  # other episodes (seed + 1), each starting with the rear in view
             rows += build_windows(by_id, cfg.judge_episodes, cfg.data_seed + 1,
                                   EpisodeConfig(min_road_behind_m=cfg.judge_rear_view_m), progress=progress)
-        verdicts = judge_examples(rows, cfg.judge_per_class, cfg.data_seed, cfg.prompt_style)
+        verdicts = judge_examples(rows, cfg.judge_per_class, cfg.data_seed, cfg.prompt_style,
+                                  cfg.judge_balance_hazards)
         report.counts["judge"] = {"windows": len(rows), "unsafe": sum(bool(r["unsafe"]) for r in rows),
                                   "examples": len(verdicts)}
         examples += verdicts

@@ -182,10 +182,26 @@ def judge_answer(row: Mapping[str, Any], obs: Observation) -> str:
     return render(JUDGE.template, [int(verdict_of(row, obs))])
 
 
+def _balanced(groups: Sequence[Sequence[int]], n: int, rng: np.random.Generator) -> list[int]:
+    """Up to ``n`` indices drawn from the groups in turn (each shuffled), so that a small group is
+    drawn whole before a large one fills the rest."""
+    queues = [list(rng.permutation(np.asarray(g, dtype=int))) for g in groups if len(g)]
+    out: list[int] = []
+    while len(out) < n and queues:
+        for q in list(queues):
+            if len(out) == n:
+                break
+            out.append(int(q.pop()))
+            if not q:
+                queues.remove(q)
+    return out
+
+
 def judge_examples(rows: Sequence[Mapping[str, Any]], n_per_class: int, seed: int,
-                   style: str = "fast-judge") -> list[Any]:
+                   style: str = "fast-judge", balance_hazards: bool = False) -> list[Any]:
     """Balanced judge examples (``n_per_class`` unsafe and safe windows, seeded) for
-    ``training.finetune.train``; every origin is drawn in proportion to its share."""
+    ``training.finetune.train``; every origin is drawn in proportion to its share, and the unsafe
+    windows' hazards too unless ``balance_hazards`` (then evenly over the verdicts, ``_balanced``)."""
     from training.finetune.data import Example
 
     spec = safety_spec(style)
@@ -195,7 +211,14 @@ def judge_examples(rows: Sequence[Mapping[str, Any]], n_per_class: int, seed: in
     out = []
     for unsafe in (True, False):
         idx = [i for i, r in enumerate(rows) if bool(r["unsafe"]) is unsafe]
-        for i in rng.permutation(idx)[:n_per_class]:
+        if unsafe and balance_hazards:
+            by_verdict: dict[Verdict, list[int]] = {}
+            for i in idx:
+                by_verdict.setdefault(verdict_of(rows[i], observation_of(rows[i])), []).append(i)
+            drawn = _balanced([by_verdict[v] for v in sorted(by_verdict)], n_per_class, rng)
+        else:
+            drawn = [int(i) for i in rng.permutation(idx)[:n_per_class]]
+        for i in drawn:
             row = rows[int(i)]
             obs = observation_of(row)
             action = Action(row["action"])

@@ -55,7 +55,7 @@ def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() 
     cfg = LLMConfig(n_threads=1, timeout_s=120.0)
     backend = TunedLocalBackend(cfg)
     try:
-        assert resolve_prompt(cfg) == PromptSpec("fast-judge") and backend.judge_path == judge
+        assert resolve_prompt(cfg) == PromptSpec("fast-judge-pred") and backend.judge_path == judge
         assert backend.adapter.endswith("+" + judge.name.removesuffix(".gguf"))
         no_rule = PlannerConfig(safety_gap_rule=False, prompt=resolve_prompt(cfg))  # the judge's own verdict
         closing = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -10.0, 21.2, 38.0)])  # 6 m behind, +8 m/s

@@ -10,6 +10,7 @@ from service.llm.schema import Verdict, parse_judge_answer
 from sim.episode import EpisodeConfig
 from sim.scenes import LOWER_MARKINGS_3, TrackSpec, build_scene
 from training.finetune.judge_data import (
+    _balanced,
     build_windows,
     judge_examples,
     observation_of,
@@ -64,3 +65,14 @@ def test_labels_from_two_worker_processes_equal_the_sequential_ones(tmp_path: Pa
     one = build_windows(recs, 2, seed=1, config=cfg, progress=False)
     two = build_windows(recs, 2, seed=1, config=cfg, progress=False, parallel=Parallelism(workers=2))
     assert one and two == one
+
+
+def test_balanced_hazards_draw_the_rare_ones_whole() -> None:
+    import numpy as np
+
+    rare, rarer, common = [10, 11], [12], list(range(10))
+    drawn = _balanced([common, rare, rarer], 6, np.random.default_rng(0))
+    assert len(drawn) == len(set(drawn)) == 6 and set(rare + rarer) <= set(drawn)
+    assert sum(i in common for i in drawn) == 3
+    # Fewer than asked when the groups run out; nothing from an empty group.
+    assert sorted(_balanced([[1], [], [2, 3]], 10, np.random.default_rng(0))) == [1, 2, 3]

@@ -100,7 +100,8 @@ class SharedProbe:
             inflight.add_done_callback(self._finished)
             self._inflight = inflight
         # shield: a caller that goes away does not cancel the probe the others wait for.
-        return await asyncio.shield(inflight)
+        result: T = await asyncio.shield(inflight)
+        return result
 
     def _finished(self, future: asyncio.Future[Any]) -> None:
         if self._inflight is future:

@@ -110,11 +110,13 @@ class FeatureInputs:
 
 
 def _gap_ahead(inp: FeatureInputs, s: SlotArrays) -> np.ndarray:
-    return (s.x_m - s.length_m / 2.0) - (inp.x_m + inp.length_m / 2.0)
+    gap: np.ndarray = (s.x_m - s.length_m / 2.0) - (inp.x_m + inp.length_m / 2.0)
+    return gap
 
 
 def _gap_behind(inp: FeatureInputs, s: SlotArrays) -> np.ndarray:
-    return (inp.x_m - inp.length_m / 2.0) - (s.x_m + s.length_m / 2.0)
+    gap: np.ndarray = (inp.x_m - inp.length_m / 2.0) - (s.x_m + s.length_m / 2.0)
+    return gap
 
 
 def _slot(inp: FeatureInputs, slot: Slot, ahead: bool,

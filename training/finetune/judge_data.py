@@ -91,12 +91,12 @@ def label_tasks(recordings: Sequence[Recording], n_episodes: int, seed: int,
     """The episodes ``build_windows`` labels: ``n_episodes`` seeded DQN episodes, then up to
     ``n_episodes`` of drivers who changed lanes (seeded, without replacement)."""
     tasks: list[LabelTask] = [("dqn", r, e) for r, e in sample_episodes(recordings, n_episodes, seed, config)]
-    pool = []
+    pool: list[tuple[int, int]] = []
     for rec in recordings:
         changed = _changers(rec)
         pool += [(int(rec.recording_id), int(e)) for e in candidate_egos(rec, config) if int(e) in changed]
     rng = np.random.default_rng(seed)
-    return tasks + [("driver", *pool[i]) for i in rng.permutation(len(pool))[:n_episodes]]
+    return tasks + [("driver", *pool[int(i)]) for i in rng.permutation(len(pool))[:n_episodes]]
 
 
 def build_windows(recordings: Mapping[int, Recording], n_episodes: int, seed: int,

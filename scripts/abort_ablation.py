@@ -65,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name:10s} {label:20s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
                   f"/ 100 km)  {out[name][label]['mean_speed_kmh']:6.1f} km/h  "
                   f"{out[name][label]['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
+    # A run of some families keeps the others' rows when they are of the same policy and seed.
+    old = json.loads(args.out.read_text()) if args.out.exists() else {}
+    if old.get("policy") == policy.version and old.get("seed") == 1234:
+        out = {f: out.get(f, old["families"].get(f)) for f in FAMILIES if f in out or f in old["families"]}
     args.out.write_text(json.dumps({"policy": policy.version, "seed": 1234, "families": out}, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0

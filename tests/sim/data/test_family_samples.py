@@ -46,3 +46,13 @@ def test_dense_is_denser_than_free() -> None:
 def test_a_departure_speed_sumo_does_not_know_is_refused() -> None:
     with pytest.raises(ValueError, match="depart_speed"):
         ScenarioConfig(depart_speed="fast")
+
+
+def test_the_on_ramp_sample_merges_from_its_acceleration_lane() -> None:
+    # Four lanes per direction in the section, the rightmost being the ramp's acceleration lane, which ends
+    # after the section: vehicles that enter in it leave it inside the section.
+    (files,) = find_recordings(SAMPLES / "on-ramp")
+    rec = read_recording(files)
+    first, last = rec.tracks.groupby("id").first(), rec.tracks.groupby("id").last()
+    ramp = first.index[first["lane"] == 3]
+    assert sum(last.loc[i, "lane"] < 3 for i in ramp) >= 5

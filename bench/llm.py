@@ -76,7 +76,7 @@ BACKENDS: dict[str, str] = {
     "none": "none (deterministic)",
     "base": "local base, paper prompt",
     "guided": "local, previous adapter, guided (Q4_1+LoRA)",
-    "tuned": "local tuned, fast-judge-pred: planner + judge (default)",
+    "tuned": "local tuned, fast-judge-rule: planner + judge (default)",
     "openai": "openai -> llama_cpp.server, tuned",
     "openai-base": "openai -> llama_cpp.server, base",
 }

@@ -17,10 +17,11 @@ Every classifier answers "may this lane change run?" for the same windows:
   action without seeing the proposal; agreeing = picking the proposal);
 * ``planner adapter``: the shipped planner adapter answering the safety task as it did
   before the judge (``fast`` style: the same blind choice, compact prompt);
-* ``judge-v1``: the previous judge adapter (``fast-judge`` prompt: the proposal and the target
-  lane's gaps, relative speeds and TTCs), kept beside the shipped one for this comparison;
-* ``judge``: the shipped judge adapter with the prompt its card names (``fast-judge-pred``: the
-  same and what the gap rule's prediction finds for the proposal) answering safe or the hazard;
+* ``judge-v1``, ``judge-v2``: the previous judge adapters (``fast-judge`` prompt: the proposal and
+  the target lane's gaps, relative speeds and TTCs; ``fast-judge-pred``: the same and what the gap
+  rule's prediction finds for the proposal), kept beside the shipped one for this comparison;
+* ``judge``: the shipped judge adapter with the prompt its card names (``fast-judge-rule``: v2's
+  and the gap rule's verdict, ok or the check that fails) answering safe or the hazard;
   ``judge + gap rule``: both must allow it (the service's default), with the prediction and, for
   comparison, with the thresholds only.
 
@@ -61,7 +62,7 @@ from tqdm import tqdm  # noqa: E402
 from client.models import Action  # noqa: E402
 from service.llm import LLMConfig, create_backend, resolve_prompt  # noqa: E402
 from service.llm.base import LLMBackend  # noqa: E402
-from service.llm.tuned import ADAPTER_DIR, PREVIOUS_JUDGE_NAME  # noqa: E402
+from service.llm.tuned import ADAPTER_DIR, PREVIOUS_JUDGE_NAMES  # noqa: E402
 from service.planner import PlannerConfig  # noqa: E402
 from service.safety import gap_acceptance, safety_check  # noqa: E402
 from sim.data.highd import read_folder  # noqa: E402
@@ -177,8 +178,9 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=100, help="episodes when building labels (default: 100)")
     ap.add_argument("--max-windows", type=int, default=400, help="windows the LLMs answer (default: 400)")
     ap.add_argument("--quick", action="store_true", help="--max-windows 120")
-    ap.add_argument("--llms", nargs="*", default=["base", "previous", "judge-v1", "judge"],
-                    choices=("base", "previous", "judge-v1", "judge"), help="LLM classifiers to run (default: all)")
+    ap.add_argument("--llms", nargs="*", default=["base", "previous", "judge-v1", "judge-v2", "judge"],
+                    choices=("base", "previous", "judge-v1", "judge-v2", "judge"),
+                    help="LLM classifiers to run (default: all)")
     ap.add_argument("--judge-lora", type=Path, default=None, metavar="GGUF",
                     help="score this judge adapter in place of the shipped one (e.g. a new training run's)")
     ap.add_argument("--threads", type=int, default=2, help="llama.cpp threads (default: 2)")
@@ -239,9 +241,9 @@ def main() -> int:
         # The planner adapter answering both tasks, with its own (fast) style: the safety layer before the judge.
         "previous": ("planner adapter, fast (blind choice)",
                      LLMConfig(n_threads=args.threads, timeout_s=30.0, use_judge_adapter=False)),
-        "judge-v1": ("judge v1 (the previous judge adapter, {style})",
-                     LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0,
-                               judge_lora_path=ADAPTER_DIR / PREVIOUS_JUDGE_NAME)),
+        **{key: (f"judge {key.removeprefix('judge-')} (a previous judge adapter, {{style}})",
+                 LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0,
+                           judge_lora_path=ADAPTER_DIR / name)) for key, name in PREVIOUS_JUDGE_NAMES.items()},
         "judge": (f"judge ({'shipped judge adapter' if args.judge_lora is None else args.judge_lora}, "
                   "{style})",
                   LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0, judge_lora_path=args.judge_lora)),

@@ -91,13 +91,22 @@ class ChangePrediction:
     phantom: bool = False  # the new follower was assumed (out of view), not observed
     follower: str = "new follower"  # what the reasons call it ("follower": the ego's own, for a return)
 
+    def failed_check(self, cfg: PredictionConfig) -> str | None:
+        """Which threshold the lane change fails: ``brake`` (the new follower's braking over b_safe)
+        or ``ttc`` (under the critical TTC), the braking first; None when it passes."""
+        if self.follower_accel_mps2 < -cfg.b_safe_mps2:
+            return "brake"
+        if self.min_ttc_s < cfg.critical_ttc_s:
+            return "ttc"
+        return None
+
     def failure(self, cfg: PredictionConfig) -> str | None:
         """Why the lane change fails the prediction, in words; None when it passes."""
         who = self.follower if not self.phantom else f"{self.follower} (assumed just out of view behind)"
-        if self.follower_accel_mps2 < -cfg.b_safe_mps2:
+        if self.failed_check(cfg) == "brake":
             return (f"the {who} would have to brake at {-self.follower_accel_mps2:.1f} m/s² "
                     f"{self.follower_accel_at_s:.1f} s from now (> b_safe {cfg.b_safe_mps2:g} m/s²)")
-        if self.min_ttc_s < cfg.critical_ttc_s:
+        if self.failed_check(cfg) == "ttc":
             with_ = who if self.ttc_with == self.follower else self.ttc_with
             return (f"TTC with the {with_} would fall to {self.min_ttc_s:.1f} s "
                     f"{self.ttc_at_s:.1f} s from now (< {cfg.critical_ttc_s:g} s)")

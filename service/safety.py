@@ -1,9 +1,9 @@
 """The LLM safety layer (the paper's RL + IDM + LLM_safety) with deterministic gap acceptance.
 
 The LLM answers for the RL's proposed lane change, in the way its prompt style says
-(``PlannerConfig.prompt``, ``service.llm.prompt_styles``): the shipped judge (``fast-judge-pred``) sees the
-proposal, with what the gap rule's prediction finds for it, and answers safe or the hazard that
-makes it unsafe; the paper's style has the LLM
+(``PlannerConfig.prompt``, ``service.llm.prompt_styles``): the shipped judge (``fast-judge-rule``) sees the
+proposal, with what the gap rule's prediction finds for it and the rule's own verdict, and answers
+safe or the hazard that makes it unsafe; the paper's style has the LLM
 choose an action from the state alone, without seeing the proposal.  The proposal runs only
 when the LLM agrees, otherwise the ego keeps its lane.  On top, a deterministic
 gap-acceptance check of the target lane can only make the decision more conservative
@@ -58,10 +58,15 @@ log = logging.getLogger(__name__)
 
 
 
+#: The checks of the gap rule, by the name ``GapAcceptance.check`` gives the one that failed.
+GAP_CHECKS = ("no lane", "alongside", "gap", "brake", "ttc", "headway")
+
+
 @dataclass(frozen=True)
 class GapAcceptance:
     ok: bool
     reason: str
+    check: str = ""  # the failed check (one of GAP_CHECKS); "" when it passes
 
 
 @dataclass(frozen=True)
@@ -101,19 +106,20 @@ def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig, under_w
     if action is Action.LK:
         return GapAcceptance(True, "lane keeping needs no gap")
     if target_lane(obs, action) is None:
-        return GapAcceptance(False, f"there is no lane for {action.value}")
+        return GapAcceptance(False, f"there is no lane for {action.value}", "no lane")
     ego = obs.ego
     lead_slot, along_slot, follow_slot = TARGET_LANE_SLOTS[action]
     if obs.neighbour(along_slot) is not None:
-        return GapAcceptance(False, "a vehicle is alongside in the target lane")
+        return GapAcceptance(False, "a vehicle is alongside in the target lane", "alongside")
     lead, follow = obs.neighbour(lead_slot), obs.neighbour(follow_slot)
     for who, other in (("to the new leader", lead), ("to the new follower", follow)):
         if other is not None and (gap := bumper_gap_m(ego, other)) < cfg.min_gap_m:
-            return GapAcceptance(False, f"gap {who} {gap:.1f} m < {cfg.min_gap_m:g} m")
+            return GapAcceptance(False, f"gap {who} {gap:.1f} m < {cfg.min_gap_m:g} m", "gap")
     if cfg.safety_prediction:
-        failure = predict_change(obs, action, cfg.prediction, under_way).failure(cfg.prediction)
+        p = predict_change(obs, action, cfg.prediction, under_way)
+        failure = p.failure(cfg.prediction)
         if failure is not None:
-            return GapAcceptance(False, failure)
+            return GapAcceptance(False, failure, p.failed_check(cfg.prediction) or "")
         return GapAcceptance(True, "the gaps to the new leader and follower are acceptable and stay so "
                                    f"for {cfg.prediction.horizon_s:g} s")
     return _instant_thresholds(obs, lead, follow, cfg)
@@ -127,18 +133,19 @@ def _instant_thresholds(obs: Observation, lead: SurroundingVehicle | None, follo
         gap = bumper_gap_m(ego, lead)
         if ego.vx_mps > 0 and gap / ego.vx_mps < cfg.min_lead_headway_s:
             return GapAcceptance(False, f"headway to the new leader {gap / ego.vx_mps:.2f} s "
-                                        f"< {cfg.min_lead_headway_s:g} s")
+                                        f"< {cfg.min_lead_headway_s:g} s", "headway")
         closing = ego.vx_mps - lead.vx_mps
         if closing > 0 and gap / closing < cfg.min_ttc_s:
-            return GapAcceptance(False, f"TTC to the new leader {gap / closing:.1f} s < {cfg.min_ttc_s:g} s")
+            return GapAcceptance(False, f"TTC to the new leader {gap / closing:.1f} s < {cfg.min_ttc_s:g} s", "ttc")
     if follow is not None:
         gap = bumper_gap_m(ego, follow)
         if follow.vx_mps > 0 and gap / follow.vx_mps < cfg.min_follow_headway_s:
             return GapAcceptance(False, f"headway of the new follower {gap / follow.vx_mps:.2f} s "
-                                        f"< {cfg.min_follow_headway_s:g} s")
+                                        f"< {cfg.min_follow_headway_s:g} s", "headway")
         closing = follow.vx_mps - ego.vx_mps
         if closing > 0 and gap / closing < cfg.min_ttc_s:
-            return GapAcceptance(False, f"TTC of the new follower {gap / closing:.1f} s < {cfg.min_ttc_s:g} s")
+            return GapAcceptance(False, f"TTC of the new follower {gap / closing:.1f} s < {cfg.min_ttc_s:g} s",
+                                 "ttc")
     return GapAcceptance(True, "the gaps to the new leader and follower are acceptable")
 
 
@@ -149,11 +156,12 @@ def return_acceptance(obs: Observation, cfg: PlannerConfig) -> GapAcceptance:
     for who, slot in (("to the leader", Slot.PRECEDING), ("to the follower", Slot.FOLLOWING)):
         other = obs.neighbour(slot)
         if other is not None and (gap := bumper_gap_m(ego, other)) < cfg.min_gap_m:
-            return GapAcceptance(False, f"gap {who} {gap:.1f} m < {cfg.min_gap_m:g} m")
+            return GapAcceptance(False, f"gap {who} {gap:.1f} m < {cfg.min_gap_m:g} m", "gap")
     if cfg.safety_prediction:
-        failure = predict_return(obs, cfg.prediction).failure(cfg.prediction)
+        p = predict_return(obs, cfg.prediction)
+        failure = p.failure(cfg.prediction)
         if failure is not None:
-            return GapAcceptance(False, failure)
+            return GapAcceptance(False, failure, p.failed_check(cfg.prediction) or "")
     return GapAcceptance(True, "the gaps to the leader and follower in the ego's lane are acceptable")
 
 

@@ -1,4 +1,5 @@
-"""Prompt styles of the LLM layer: ``paper``, ``compact``, ``guided``, ``fast``, ``fast-judge`` and ``fast-judge-pred``.
+"""Prompt styles of the LLM layer: ``paper``, ``compact``, ``guided``, ``fast`` and the judges'
+(``JUDGE_STYLES``): ``fast-judge``, ``fast-judge-pred`` and ``fast-judge-rule``.
 
 * ``paper``: ``service.llm.prompts``, the paper's wording (Fig. 2).
 * ``compact``: the same information as short ``key value`` fields in a fixed order,
@@ -38,6 +39,13 @@
   speed difference, and the ``fast-judge`` judge keyed on whether a follower is present
   rather than on its numbers.  The judge learns when the prediction's verdict is wrong
   (the labels are the rollouts', not the rule's).
+* ``fast-judge-rule``: ``fast-judge-pred`` plus the default gap rule's verdict on the proposal
+  (``rule ok`` or ``rule veto`` and the check that fails, ``service.safety.GAP_CHECKS``; fixed as
+  the prediction is).  The ``fast-judge-pred`` judge missed what the rule checks outside the
+  prediction (a car alongside, a gap under the minimum) and a short TTC to the new leader: the
+  prediction's braking dominated what it learnt.  Shown the verdict, the judge learns from the
+  rollout labels where the rule's veto is wrong (a phantom follower that never comes) and where
+  its pass is (``bench/safety.py`` scores it against the rule alone).
 
 Every plan builder has the signature ``(obs, action, neighbours, plan_step_s,
 relative, reference=None)``; ``reference`` is the deterministic plan's three absolute
@@ -301,6 +309,29 @@ def predicted_judge_safety_messages(obs: Observation, proposed: Action) -> list[
     return _chat(PREDICTED_JUDGE_SYSTEM, f"{judge_user_message(obs, proposed)} {prediction_text(obs, proposed)}")
 
 
+RULED_JUDGE_SYSTEM = (PREDICTED_JUDGE_SYSTEM + " rule = the gap rule's verdict: ok, or veto and the check that "
+                      "fails (alongside, gap, brake, ttc, no lane).")
+
+
+def rule_text(obs: Observation, proposed: Action) -> str:
+    """``rule ok`` or ``rule veto CHECK``: the default gap rule's verdict on the proposal
+    (``service.safety.gap_acceptance`` with ``PlannerConfig()``, whatever the service's rule is set to:
+    a fixed definition, as ``prediction_text``'s)."""
+    # Imported here: service.safety and service.planner import this module (PlannerConfig holds a PromptSpec).
+    from service.planner.config import PlannerConfig
+    from service.safety import gap_acceptance
+
+    gap = gap_acceptance(obs, proposed, PlannerConfig())
+    return "rule ok." if gap.ok else f"rule veto {gap.check}."
+
+
+def ruled_judge_safety_messages(obs: Observation, proposed: Action) -> list[ChatMessage]:
+    """The ``fast-judge-rule`` judge's prompt: ``fast-judge-pred``'s and the gap rule's verdict."""
+    proposed = _judged(proposed)
+    return _chat(RULED_JUDGE_SYSTEM, f"{judge_user_message(obs, proposed)} {prediction_text(obs, proposed)} "
+                                     f"{rule_text(obs, proposed)}")
+
+
 FAST_SYSTEM = ("Predict the ego vehicle's positions at t = 1, 2, 3 s in dm relative to the ego, x forward, "
                "y right (left lane = lower y). nb = similar past trajectories aligned to the ego, ref = a "
                'reference plan. Answer JSON {"p": [x1, y1, x2, y2, x3, y3], "r": reason}.')
@@ -408,8 +439,8 @@ class SafetySpec:
         return answer.action, answer.reason
 
 
-#: Prompt builders by style: (plan_messages, safety_messages).  ``fast-judge`` and ``fast-judge-pred``
-#: plan like ``fast`` and judge the proposal (``SafetySpec.judge``).
+#: Prompt builders by style: (plan_messages, safety_messages).  The ``JUDGE_STYLES`` plan like ``fast``
+#: and judge the proposal (``SafetySpec.judge``).
 PROMPT_STYLES: dict[str, tuple[PlanMessages, SafetyMessages]] = {
     "paper": (paper_plan_messages, paper_safety_messages),
     "compact": (compact_plan_messages, compact_safety_messages),
@@ -417,9 +448,11 @@ PROMPT_STYLES: dict[str, tuple[PlanMessages, SafetyMessages]] = {
     "fast": (fast_plan_messages, compact_safety_messages),
     "fast-judge": (fast_plan_messages, judge_safety_messages),
     "fast-judge-pred": (fast_plan_messages, predicted_judge_safety_messages),
+    "fast-judge-rule": (fast_plan_messages, ruled_judge_safety_messages),
 }
-_PLAN_FORMATS: dict[str, AnswerFormat] = {"fast": PLAN_DM, "fast-judge": PLAN_DM, "fast-judge-pred": PLAN_DM}
-_SAFETY_FORMATS: dict[str, AnswerFormat] = {"fast-judge": JUDGE, "fast-judge-pred": JUDGE}
+JUDGE_STYLES = ("fast-judge", "fast-judge-pred", "fast-judge-rule")
+_PLAN_FORMATS: dict[str, AnswerFormat] = {"fast": PLAN_DM} | {name: PLAN_DM for name in JUDGE_STYLES}
+_SAFETY_FORMATS: dict[str, AnswerFormat] = {name: JUDGE for name in JUDGE_STYLES}
 
 
 def safety_spec(name: str) -> SafetySpec:

@@ -46,8 +46,10 @@ ADAPTER_DIR = Path(__file__).resolve().parent / "adapters"
 DEFAULT_ADAPTER_NAME = "smollm2-135m-highway-lora.gguf"
 #: The safety judge, trained on rollout labels (``training.finetune.judge_data``).
 DEFAULT_JUDGE_NAME = "smollm2-135m-highway-judge-lora.gguf"
-#: The judge before it (the ``fast-judge`` prompt, without the prediction), kept for the safety bench.
-PREVIOUS_JUDGE_NAME = "smollm2-135m-highway-judge-lora-v1.gguf"
+#: The judges before it, kept for the safety bench: v1 (the ``fast-judge`` prompt, without the
+#: prediction) and v2 (``fast-judge-pred``: the prediction, without the rule's verdict).
+PREVIOUS_JUDGE_NAMES = {"judge-v1": "smollm2-135m-highway-judge-lora-v1.gguf",
+                        "judge-v2": "smollm2-135m-highway-judge-lora-v2.gguf"}
 
 
 def default_adapter_path() -> Path:

@@ -22,7 +22,8 @@ router = APIRouter(tags=["planning"], route_class=JSONRoute)
     "/safety-check", response_model=SafetyCheckResponse, responses=ERROR_RESPONSES,
     summary="Check the RL's proposed action with the LLM safety layer",
     description="The paper's RL+IDM+LLM_safety mode. The LLM answers for the proposal: the shipped judge "
-                "(prompt style fast-judge-pred) sees it, with the gap rule's 5 s prediction of it, and answers safe or "
+                "(prompt style fast-judge-rule) sees it, with the gap rule's 5 s prediction of it and the rule's "
+                "verdict, and answers safe or "
                 "the hazard that makes it unsafe; with the "
                 "paper's prompt the LLM picks an action without seeing it. The proposed action is executed only "
                 "when the LLM agrees and, unless HIGHWAYLLM_SAFETY_GAP_RULE=false, the deterministic "

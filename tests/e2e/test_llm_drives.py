@@ -1,7 +1,7 @@
 """End to end: the fine-tuned local LLM's own waypoints drive, through real uvicorn and real Redis.
 
 The service runs as ``highwayllm serve`` on its defaults (backend ``local`` = the
-shipped LoRA adapters merged into SmolLM2-135M, the ``fast-judge-pred`` prompts, jump-forward
+shipped LoRA adapters merged into SmolLM2-135M, the ``fast-judge-rule`` prompts, jump-forward
 decoding) with a knowledge base built from the shipped sample's training recordings
 and a Redis namespace of its own.  The deadline is raised from 2.5 s to 10 s so that a
 loaded CI machine does not turn answers into fallbacks; the test is about *whether*
@@ -67,7 +67,7 @@ def test_readyz_names_the_tuned_model(tuned_service: str) -> None:
         versions = c.readyz().body["versions"]
     assert versions["llm_backend"] == "local"
     assert versions["llm_adapter"] == ADAPTERS
-    assert versions["llm_prompt_style"] == "fast-judge-pred"
+    assert versions["llm_prompt_style"] == "fast-judge-rule"
     assert versions["llm_weights"] == "merged Q8_0"
 
 
@@ -80,7 +80,7 @@ def test_the_llm_plans_held_out_lane_changes_and_the_cache_serves_repeats(tuned_
     assert sources.count(PlanSource.LLM) >= 8, [(p.source, p.validation.failed_checks) for p in plans]
     for p in plans:
         assert p.llm is not None and p.llm.adapter == ADAPTERS
-        assert p.llm.prompt_style == "fast-judge-pred"
+        assert p.llm.prompt_style == "fast-judge-rule"
         if p.source is PlanSource.LLM:  # a late answer (a loaded machine) is a fallback with no tokens
             assert p.llm.completion_tokens > 0
             assert p.validation.passed and p.reason.startswith(p.action.value), p.reason

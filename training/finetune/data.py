@@ -14,7 +14,7 @@ recording:
   absolute, as the prompt says), 1 decimal, and a reason (``plan_reason``).
 * **/safety-check** example: the safety prompt for the same kind of window; target:
   the maneuver the human took and a reason (``safety_reason``).  The judge styles
-  (``fast-judge-pred``, the default, and ``fast-judge``) replace these by the judge's
+  (``fast-judge-rule``, the default, ``fast-judge-pred`` and ``fast-judge``) replace these by the judge's
   examples: lane changes of closed-loop episodes labelled safe / unsafe by counterfactual
   rollout, balanced per class
   (``training.finetune.judge_data``).
@@ -96,9 +96,9 @@ class DataConfig:
     """/safety-check examples per maneuver (LLC, RLC, LK)."""
     data_seed: int = 0
     """Seed of the window selection."""
-    prompt_style: str = "fast-judge-pred"
-    """Prompt style the examples use: paper, compact, guided, fast, fast-judge or fast-judge-pred
-    (service.llm.prompt_styles)."""
+    prompt_style: str = "fast-judge-rule"
+    """Prompt style the examples use: paper, compact, guided, fast, fast-judge, fast-judge-pred or
+    fast-judge-rule (service.llm.prompt_styles)."""
     relative: bool = True
     """Positions relative to the ego in prompts and answers (the local backend's default)."""
     neighbours: int = 3

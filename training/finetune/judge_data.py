@@ -30,7 +30,7 @@ import numpy as np
 
 from client.models import Action, Observation
 from service.llm.base import LLMTask
-from service.llm.prompt_styles import safety_spec
+from service.llm.prompt_styles import JUDGE_STYLES, safety_spec
 from service.llm.schema import JUDGE, Verdict
 from service.llm.template import render
 from service.scene import TARGET_LANE_SLOTS
@@ -206,7 +206,7 @@ def judge_examples(rows: Sequence[Mapping[str, Any]], n_per_class: int, seed: in
 
     spec = safety_spec(style)
     if not spec.judge:
-        raise ValueError(f"prompt style {style!r} has no judge (use fast-judge or fast-judge-pred)")
+        raise ValueError(f"prompt style {style!r} has no judge (use one of {', '.join(JUDGE_STYLES)})")
     rng = np.random.default_rng(seed)
     out = []
     for unsafe in (True, False):

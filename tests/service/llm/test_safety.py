@@ -134,6 +134,22 @@ def test_the_predicted_judge_also_sees_what_the_gap_rules_prediction_finds():
     assert " assumed ttc" in backend.calls[0][1][1]["content"]
 
 
+def test_the_ruled_judge_also_sees_the_gap_rules_verdict_and_the_check_that_fails():
+    rule_cfg = replace(PlannerConfig(prompt=PromptSpec("fast-judge-rule")), safety_gap_rule=False)
+    scenes = {"ok": (obs(), "ok"),
+              "alongside": (obs(surrounding=[car(Slot.LEFT_ALONGSIDE, 1.0, 21.2, 30.0)]), "veto alongside"),
+              "gap": (obs(surrounding=[car(Slot.LEFT_FOLLOWING, -6.0, 21.2, 30.0)]), "veto gap"),
+              "brake": (obs(surrounding=[car(Slot.LEFT_FOLLOWING, -40.0, 21.2, 33.0)]), "veto brake"),
+              "ttc": (obs(surrounding=[car(Slot.LEFT_PRECEDING, 12.0, 21.2, 22.0)]), "veto ttc")}
+    for name, (o, verdict) in scenes.items():
+        backend = judge(0)
+        safety_check(o, Action.LLC, backend, rule_cfg)
+        user = backend.calls[0][1][1]["content"]
+        # fast-judge-pred's prompt, then the default rule's verdict (whatever this service's rule is set to).
+        assert " pred brake " in user and user.endswith(f" rule {verdict}."), (name, user)
+        assert gap_acceptance(o, Action.LLC, CFG).check == ("" if name == "ok" else name)
+
+
 def test_an_unsafe_verdict_keeps_the_lane_and_says_why_with_the_observations_numbers():
     o = obs(surrounding=[car(Slot.RIGHT_FOLLOWING, -16.5, 28.95, 36.0)])
     out = safety_check(o, Action.RLC, judge(2), JUDGE_CFG)

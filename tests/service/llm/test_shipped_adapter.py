@@ -41,8 +41,8 @@ def test_shipped_adapter_loads_and_answers_a_heldout_state() -> None:
 
 def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() -> None:
     """The default backend answers /safety-check with the judge adapter in its own context; on two
-    scenes whose answer is known it tells the unsafe lane change from the safe one.  (Its blind
-    spots, a car alongside or a slow car just ahead, are the gap rule's: README, safety section.)"""
+    scenes whose answer is known it tells the unsafe lane change from the safe one, and a car
+    alongside, which the judge before it (v2) let run, is unsafe."""
     from service.llm.config import LLMConfig
     from service.llm.schema import Verdict
     from service.llm.tuned import TunedLocalBackend, default_judge_path
@@ -55,7 +55,7 @@ def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() 
     cfg = LLMConfig(n_threads=1, timeout_s=120.0)
     backend = TunedLocalBackend(cfg)
     try:
-        assert resolve_prompt(cfg) == PromptSpec("fast-judge-pred") and backend.judge_path == judge
+        assert resolve_prompt(cfg) == PromptSpec("fast-judge-rule") and backend.judge_path == judge
         assert backend.adapter.endswith("+" + judge.name.removesuffix(".gguf"))
         no_rule = PlannerConfig(safety_gap_rule=False, prompt=resolve_prompt(cfg))  # the judge's own verdict
         closing = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -10.0, 21.2, 38.0)])  # 6 m behind, +8 m/s
@@ -66,6 +66,9 @@ def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() 
         out = safety_check(empty, Action.LLC, backend, no_rule)
         assert out.llm_action is Action.LLC and out.executed_action is Action.LLC, out.reason
         assert Verdict.SAFE.name.lower() in out.reason.lower()
+        alongside = obs(surrounding=[car(Slot.LEFT_ALONGSIDE, 1.0, 21.2, 30.0)])
+        out = safety_check(alongside, Action.LLC, backend, no_rule)
+        assert out.executed_action is Action.LK and "alongside" in out.reason, out.reason
     finally:
         backend.close()
 

@@ -32,7 +32,7 @@ def test_the_tuned_model_is_the_default_and_the_base_one_setting_away(monkeypatc
             [tuned.path.name, merged_path(base.path, judge, "q8_0").name])
         # the shipped adapter's card selects the prompts it was trained on
         assert (resolve_prompt(LLMConfig(backend="local", use_adapter=False)).style,
-                resolve_prompt(LLMConfig(backend="local")).style) == ("paper", "fast-judge-pred")
+                resolve_prompt(LLMConfig(backend="local")).style) == ("paper", "fast-judge-rule")
     finally:
         base.close()
         tuned.close()

@@ -149,12 +149,15 @@ SAFETY_LOOPS = (
     ("safety_loop_heldout_no_gap_rule", "held-out, blind start", "judge alone (no gap rule)"),
     ("safety_loop_heldout_no_llm", "held-out, blind start", "gap rule alone (no LLM)"),
     ("safety_loop_heldout_rear", "held-out, rear in view", "default"),
+    ("safety_loop_heldout_rear_no_gap_rule", "held-out, rear in view", "judge alone (no gap rule)"),
     ("safety_loop_heldout_rear_no_llm", "held-out, rear in view", "gap rule alone (no LLM)"),
     ("safety_loop_congested", "congested, blind start", "default"),
     ("safety_loop_congested_no_phantom", "congested, blind start", "no phantom follower"),
     ("safety_loop_congested_no_abort", "congested, blind start", "no abort"),
+    ("safety_loop_congested_no_gap_rule", "congested, blind start", "judge alone (no gap rule)"),
     ("safety_loop_congested_no_llm", "congested, blind start", "gap rule alone (no LLM)"),
     ("safety_loop_congested_rear", "congested, rear in view", "default"),
+    ("safety_loop_congested_rear_no_gap_rule", "congested, rear in view", "judge alone (no gap rule)"),
     ("safety_loop_congested_rear_no_llm", "congested, rear in view", "gap rule alone (no LLM)"),
 )
 

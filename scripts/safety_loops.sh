@@ -15,8 +15,10 @@ set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 cd "$ROOT"
 CONGESTED=${CONGESTED:-out/families/congested}
-RUNS=${RUNS:-"heldout heldout_no_phantom heldout_no_gap_rule heldout_no_llm heldout_rear heldout_rear_no_llm congested
-congested_no_phantom congested_no_abort congested_no_llm congested_rear congested_rear_no_llm"}
+ALL="heldout heldout_no_phantom heldout_no_gap_rule heldout_no_llm heldout_rear heldout_rear_no_gap_rule heldout_rear_no_llm
+congested congested_no_phantom congested_no_abort congested_no_gap_rule congested_no_llm congested_rear
+congested_rear_no_gap_rule congested_rear_no_llm"
+RUNS=${RUNS:-$ALL}
 M=(--episodes 100 --modes rl-idm,rl-idm-llm-safety --no-figures)
 C=(--recordings "$CONGESTED" --min-road-ahead-m 200 --continue-after-collision)
 for run in $RUNS; do
@@ -25,17 +27,18 @@ for run in $RUNS; do
     heldout_rear) env=(); args=(--min-road-behind-m 200) ;;
     heldout_no_phantom) env=(HIGHWAYLLM_SAFETY_PHANTOM=false); args=() ;;
     heldout_no_gap_rule) env=(HIGHWAYLLM_SAFETY_GAP_RULE=false); args=() ;;
+    heldout_rear_no_gap_rule) env=(HIGHWAYLLM_SAFETY_GAP_RULE=false); args=(--min-road-behind-m 200) ;;
     heldout_no_llm) env=(HIGHWAYLLM_LLM_BACKEND=none); args=() ;;
     heldout_rear_no_llm) env=(HIGHWAYLLM_LLM_BACKEND=none); args=(--min-road-behind-m 200) ;;
     congested) env=(); args=("${C[@]}") ;;
     congested_rear) env=(); args=("${C[@]}" --min-road-behind-m 200) ;;
     congested_no_phantom) env=(HIGHWAYLLM_SAFETY_PHANTOM=false); args=("${C[@]}") ;;
     congested_no_abort) env=(HIGHWAYLLM_SAFETY_ABORT=false); args=("${C[@]}") ;;
+    congested_no_gap_rule) env=(HIGHWAYLLM_SAFETY_GAP_RULE=false); args=("${C[@]}") ;;
+    congested_rear_no_gap_rule) env=(HIGHWAYLLM_SAFETY_GAP_RULE=false); args=("${C[@]}" --min-road-behind-m 200) ;;
     congested_no_llm) env=(HIGHWAYLLM_LLM_BACKEND=none); args=("${C[@]}") ;;
     congested_rear_no_llm) env=(HIGHWAYLLM_LLM_BACKEND=none); args=("${C[@]}" --min-road-behind-m 200) ;;
-    *) echo "unknown run $run; known: heldout heldout_no_phantom heldout_no_gap_rule heldout_no_llm heldout_rear" \
-            "heldout_rear_no_llm congested congested_no_phantom congested_no_abort congested_no_llm congested_rear" \
-            "congested_rear_no_llm" >&2; exit 2 ;;
+    *) echo "unknown run $run; known:" $ALL >&2; exit 2 ;;
   esac
   if [[ $run == congested* && ! -d $CONGESTED ]]; then
     echo "no congested recordings in $CONGESTED: run scripts/families.sh (or the command in this script's header)" >&2

@@ -42,10 +42,10 @@
 * ``fast-judge-rule``: ``fast-judge-pred`` plus the default gap rule's verdict on the proposal
   (``rule ok`` or ``rule veto`` and the check that fails, ``service.safety.GAP_CHECKS``; fixed as
   the prediction is).  The ``fast-judge-pred`` judge missed what the rule checks outside the
-  prediction (a car alongside, a gap under the minimum) and a short TTC to the new leader: the
-  prediction's braking dominated what it learnt.  Shown the verdict, the judge learns from the
-  rollout labels where the rule's veto is wrong (a phantom follower that never comes) and where
-  its pass is (``bench/safety.py`` scores it against the rule alone).
+  prediction's braking (a car alongside, a short TTC to the new leader): the braking dominated
+  what it learnt.  Shown the verdict, the judge can learn from the rollout labels where the rule
+  is wrong; what it learnt is that a veto for a phantom follower alone usually is
+  (``bench/safety.py`` scores it against the rule).
 
 Every plan builder has the signature ``(obs, action, neighbours, plan_step_s,
 relative, reference=None)``; ``reference`` is the deterministic plan's three absolute

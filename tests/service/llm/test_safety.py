@@ -11,7 +11,7 @@ from client.models import Action, PlanSource, Slot
 from service.llm.base import LLMTask, LLMTimeoutError
 from service.llm.prompt_styles import PromptSpec
 from service.planner.config import PlannerConfig
-from service.safety import gap_acceptance, safety_check
+from service.safety import GAP_CHECKS, gap_acceptance, safety_check
 from tests.service.llm.helpers import ScriptedBackend, car, obs
 
 CFG = PlannerConfig()
@@ -148,6 +148,7 @@ def test_the_ruled_judge_also_sees_the_gap_rules_verdict_and_the_check_that_fail
         # fast-judge-pred's prompt, then the default rule's verdict (whatever this service's rule is set to).
         assert " pred brake " in user and user.endswith(f" rule {verdict}."), (name, user)
         assert gap_acceptance(o, Action.LLC, CFG).check == ("" if name == "ok" else name)
+        assert name == "ok" or name in GAP_CHECKS
 
 
 def test_an_unsafe_verdict_keeps_the_lane_and_says_why_with_the_observations_numbers():

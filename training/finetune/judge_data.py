@@ -10,10 +10,9 @@ seeded (recording, ego) pairs:
   (``sim.labels.recorded_driver``), on the episodes of vehicles that changed lanes in
   the recording; the human's changes are labelled (``driver``) beside the alternatives.
 
-The judge's examples (``judge_examples``) are a judge style's (``fast-judge``,
-``fast-judge-pred``) safety prompt of a window and the verdict the rollout gives
-(``verdict_of``): safe, or the hazard that made the lane change unsafe, named by the vehicle
-of the prompt it comes from.
+The judge's examples (``judge_examples``) are a judge style's (``JUDGE_STYLES``) safety prompt
+of a window and the verdict the rollout gives (``verdict_of``): safe, or the hazard that made
+the lane change unsafe, named by the vehicle of the prompt it comes from.
 """
 
 from __future__ import annotations

@@ -97,6 +97,9 @@ class RewardConfig:
     """Penalty at zero TTC, falling linearly to 0 at ttc_safe_s."""
     invalid_action_penalty: float = 1.0
     """Penalty for an action the simulator could not carry out (executed as LK)."""
+    rule_veto_penalty: float = 0.0
+    """Penalty when the policy starts a lane change that the service's gap rule (``service.safety.gap_acceptance``
+    with the default ``PlannerConfig``) rejects; the change still runs (0: off)."""
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():

@@ -17,6 +17,10 @@ Reward per decision (all weights in :class:`RewardConfig`):
 * ``- headway_penalty * (1 - THW / thw_safe)`` when the minimum time headway of the
   period is below ``thw_safe_s``, and ``- ttc_penalty * (1 - TTC / ttc_safe)`` when the
   minimum time-to-collision is below ``ttc_safe_s``;
+* ``- rule_veto_penalty`` when a lane change starts that the service's gap rule rejects
+  (``service.safety.gap_acceptance``, the default ``PlannerConfig``: gaps, a car alongside and the
+  5 s prediction): the change still runs, so the policy alone learns the safety layer's veto
+  from a signal at every such request instead of only from the rare collision that follows;
 * ``- invalid_action_penalty`` for an invalid action (a lane change towards a lane that
   does not exist, or one the simulator refuses), which the simulator executes as LK.
   The DQN never picks one (invalid actions are masked at decision time, in exploration
@@ -38,7 +42,9 @@ from typing import Any
 import numpy as np
 
 from client.models import ACTION_ORDER, Action, Observation
+from service.planner.config import PlannerConfig
 from service.policy.encoding import OBS_DIM, action_mask, encode
+from service.safety import gap_acceptance, lane_change_under_way
 from sim.collisions import CollisionKind
 from sim.data.highd import Recording
 from sim.episode import DecisionOutcome, Episode, EpisodeConfig
@@ -47,8 +53,9 @@ from training.config import RewardConfig
 
 log = logging.getLogger(__name__)
 
-def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig) -> dict[str, float]:
-    """The reward of one decision period, term by term (their sum is the reward)."""
+def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig, rule_vetoed: bool = False) -> dict[str, float]:
+    """The reward of one decision period, term by term (their sum is the reward); ``rule_vetoed``:
+    the gap rule rejected the lane change this period started (:func:`rule_vetoes`)."""
     kinds = [c.kind for c in outcome.collisions]
     at_fault = any(k.at_fault for k in kinds)
     rear_ended = (not at_fault) and any(k is CollisionKind.REAR_ENDED for k in kinds)
@@ -64,7 +71,19 @@ def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig) -> dict[str, float
         "ttc": (-cfg.ttc_penalty * (1.0 - max(ttc, 0.0) / cfg.ttc_safe_s)
                 if ttc is not None and np.isfinite(ttc) and ttc < cfg.ttc_safe_s else 0.0),
         "invalid": -cfg.invalid_action_penalty * bool(outcome.invalid_action),
+        "rule_veto": -cfg.rule_veto_penalty * bool(rule_vetoed and outcome.lane_change_started),
     }
+
+
+_RULE = PlannerConfig()
+
+
+def rule_vetoes(obs: Observation, action: Action) -> bool:
+    """Whether the service's gap rule rejects starting ``action`` from ``obs`` (False for LK and
+    for a change already under way, which the rule checks as an abort, not a start)."""
+    if action is Action.LK or lane_change_under_way(obs) is not None:
+        return False
+    return not gap_acceptance(obs, action, _RULE).ok
 
 
 def valid_mask(episode: Episode, obs: Observation) -> np.ndarray:
@@ -105,6 +124,7 @@ class HighwayEnv:
             raise ValueError(f"episode pool names recordings not given: {sorted(missing)}")
         self.rng = np.random.default_rng(seed)
         self.episode: Episode | None = None
+        self._obs: Observation | None = None  # what the policy saw at the current decision
         self.current: tuple[int, int] | None = None
         self._ret = 0.0
         self._len = 0
@@ -126,7 +146,7 @@ class HighwayEnv:
         self.episode = Episode(self.recordings[rec_id], ego_id, self.episode_config)
         self.current = (rec_id, ego_id)
         self._ret, self._len, self._speed_sum, self._lane_changes = 0.0, 0, 0.0, 0
-        obs = self.episode.observe()
+        obs = self._obs = self.episode.observe()
         return encode(obs), self._info(obs)
 
     def step(self, action: int | Action) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -134,8 +154,10 @@ class HighwayEnv:
         if self.episode is None or self.episode.done:
             raise RuntimeError("call reset() before step() and after an episode ends")
         act = action if isinstance(action, Action) else ACTION_ORDER[int(action)]
+        assert self._obs is not None  # reset() observed it
+        vetoed = self.reward_config.rule_veto_penalty > 0 and rule_vetoes(self._obs, act)
         outcome = self.episode.apply(act)
-        terms = reward_terms(outcome, self.reward_config)
+        terms = reward_terms(outcome, self.reward_config, vetoed)
         reward = float(sum(terms.values()))
         terminated = outcome.termination == "collision" or (
             bool(outcome.collisions) and outcome.done)
@@ -144,7 +166,7 @@ class HighwayEnv:
         self._len += 1
         self._speed_sum += outcome.mean_speed_mps
         self._lane_changes += int(bool(outcome.lane_change_started))
-        obs = self.episode.observe()
+        obs = self._obs = self.episode.observe()
         info = self._info(obs)
         info["reward_terms"] = terms
         info["outcome"] = outcome

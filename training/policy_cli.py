@@ -44,6 +44,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_recording_options(ev, "heldout")
     add_episode_options(ev, decision_period=False)
     ev.add_argument("--json", type=Path, default=None, help="also write the aggregated figures here")
+    ev.add_argument("--no-baselines", action="store_true",
+                    help="drive the DQN only, not DQN + gap rule, IDM and IDM + MOBIL (a quick look at a candidate)")
     add_parallel_options(ev, resume=False)
     ev.set_defaults(handler=_evaluate)
 
@@ -149,7 +151,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     check_candidates(listed, ep_cfg)
     recordings = {r.recording_id: r for r in listed}
     report = evaluate(policy, recordings, n_episodes=args.episodes, seed=args.seed, episode_config=ep_cfg,
-                      parallel=parallelism(args))
+                      include_baselines=not args.no_baselines, parallel=parallelism(args))
     print_table(report)
     if args.json is not None:
         write_json(report, args.json)

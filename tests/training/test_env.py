@@ -13,7 +13,7 @@ from sim.collisions import Collision, CollisionKind
 from sim.episode import EpisodeConfig
 from sim.scenes import TrackSpec
 from training.config import RewardConfig
-from training.env import HighwayEnv, reward_terms
+from training.env import HighwayEnv, reward_terms, rule_vetoes
 
 from .conftest import LANE_Y, SceneFactory
 
@@ -30,7 +30,8 @@ def _outcome(**kw: object) -> SimpleNamespace:
 def test_reward_terms_as_documented() -> None:
     r = RewardConfig()
     assert reward_terms(_outcome(), r) == pytest.approx(
-        {"speed": 0.5, "collision": 0.0, "lane_change": 0.0, "headway": 0.0, "ttc": 0.0, "invalid": 0.0})
+        {"speed": 0.5, "collision": 0.0, "lane_change": 0.0, "headway": 0.0, "ttc": 0.0, "invalid": 0.0,
+         "rule_veto": 0.0})
     assert reward_terms(_outcome(mean_speed_mps=50.0), r)["speed"] == 1.0  # saturates
     assert reward_terms(_outcome(mean_speed_mps=10.0), r)["speed"] == 0.0
     t = reward_terms(_outcome(min_thw_s=0.5, min_ttc_s=1.5, lane_change_started=True, invalid_action=True), r)
@@ -60,7 +61,7 @@ def test_free_road_is_truncated_not_terminated(scene: SceneFactory) -> None:
         assert reward == pytest.approx(sum(terms.values()))
         assert terms["speed"] == pytest.approx(np.clip((info["outcome"].mean_speed_mps - 20.0) / 16.0, 0.0, 1.0))
         assert {k: v for k, v in terms.items() if k != "speed"} == dict.fromkeys(
-            ("collision", "lane_change", "headway", "ttc", "invalid"), 0.0)
+            ("collision", "lane_change", "headway", "ttc", "invalid", "rule_veto"), 0.0)
         if terminated or truncated:
             break
     assert truncated and not terminated
@@ -109,6 +110,24 @@ def test_lane_change_cost_and_invalid_action(scene: SceneFactory) -> None:
     _, _, _, _, info = env.step(Action.RLC)
     assert info["reward_terms"]["lane_change"] == -RewardConfig().lane_change_cost
     assert info["reward_terms"]["invalid"] == 0.0
+
+
+def test_a_lane_change_the_gap_rule_rejects_costs_the_rule_veto_penalty(scene: SceneFactory) -> None:
+    r = RewardConfig(rule_veto_penalty=5.0)
+    # Lane 1, far enough into the section for the rear to be in view (no phantom follower); a car
+    # alongside in the right lane (lane 2), the left lane (0) empty.
+    rec = scene([TrackSpec(1, 150.0, LANE_Y[1], 30.0), TrackSpec(2, 151.0, LANE_Y[2], 30.0)], 25 * 30)
+    env = HighwayEnv({1: rec}, pool=[(1, 1)], episode_config=CFG, reward=r)
+    _, info = env.reset()
+    assert rule_vetoes(info["observation"], Action.RLC) and not rule_vetoes(info["observation"], Action.LLC)
+    _, _, _, _, info = env.step(Action.RLC)  # runs all the same: the penalty is the only difference
+    assert info["outcome"].lane_change_started and info["reward_terms"]["rule_veto"] == -5.0
+    env.reset()
+    _, _, _, _, info = env.step(Action.LLC)  # the empty lane passes
+    assert info["outcome"].lane_change_started and info["reward_terms"]["rule_veto"] == 0.0
+    env = HighwayEnv({1: rec}, pool=[(1, 1)], episode_config=CFG)  # off by default
+    env.reset()
+    assert env.step(Action.RLC)[4]["reward_terms"]["rule_veto"] == 0.0
 
 
 def test_sim_and_wire_observations_encode_identically(scene: SceneFactory) -> None:

@@ -212,32 +212,31 @@ def safety_loop() -> str:
     return "\n".join(lines)
 
 
-def dqn_mix() -> str:
-    """The DQN trained on a mix of families (scripts/train_mix.sh) against the shipped one, per family
-    (docs/results/dqn_mix/family_*.json beside docs/results/family_*.json)."""
+def dqn_previous() -> str:
+    """The shipped DQN against the one it replaced and IDM + MOBIL, per family and traffic mode
+    (docs/results/family_*.json and families_rear/ beside docs/results/dqn_previous/)."""
     sys.path.insert(0, str(ROOT))
     from sim.data.families import FAMILIES
 
-    lines = ["| family | traffic | at-fault / 100 km: shipped DQN | mix DQN | IDM + MOBIL | mean speed [km/h]: "
-             "shipped | mix | MOBIL |", "|---|---|---|---|---|---|---|---|"]
-    mix_version = None
+    lines = ["| family | traffic | at-fault / 100 km: previous DQN | shipped DQN | IDM + MOBIL | mean speed [km/h]: "
+             "previous | shipped | MOBIL |", "|---|---|---|---|---|---|---|---|"]
+    versions: dict[str, str] = {}
+    modes = (("", "", "replayed"), ("_reactive", "", "reactive"), ("", "rear", "replayed, rear in view"))
     for name in FAMILIES:
-        for suffix, traffic in (("", "replayed"), ("_reactive", "reactive")):
-            mix_path = RESULTS / "dqn_mix" / f"family_{name}{suffix}.json"
-            if not mix_path.exists():
-                continue
-            mix = json.loads(mix_path.read_text())
-            mix_version = mix["model_version"]
-            shipped = json.loads((RESULTS / f"family_{name}{suffix}.json").read_text())["policies"]
-            m = mix["policies"]
-            lines.append(f"| {name} | {traffic} | {_rate(shipped['DQN']['per_100km']['at_fault_collisions'])} | "
-                         f"{_rate(m['DQN']['per_100km']['at_fault_collisions'])} | "
-                         f"{_rate(shipped['IDM + MOBIL']['per_100km']['at_fault_collisions'])} | "
-                         f"{shipped['DQN']['mean_speed_kmh']['mean']:.1f} | {m['DQN']['mean_speed_kmh']['mean']:.1f} | "
-                         f"{shipped['IDM + MOBIL']['mean_speed_kmh']['mean']:.1f} |")
-    lines += ["", f"Mix DQN `{mix_version}`; the same 100 episodes per policy, family and traffic mode as the "
-                  "README's robustness table. Source: `docs/results/dqn_mix/family_*.json`, "
-                  "`docs/results/family_*.json`."]
+        for suffix, sub, traffic in modes:
+            now_dir = RESULTS / "families_rear" if sub else RESULTS
+            before = json.loads((RESULTS / "dqn_previous" / sub / f"family_{name}{suffix}.json").read_text())
+            now = json.loads((now_dir / f"family_{name}{suffix}.json").read_text())
+            versions["previous"], versions["shipped"] = before["model_version"], now["model_version"]
+            b, n = before["policies"]["DQN"], now["policies"]
+            lines.append(f"| {name} | {traffic} | {_rate(b['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(n['DQN']['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(n['IDM + MOBIL']['per_100km']['at_fault_collisions'])} | "
+                         f"{b['mean_speed_kmh']['mean']:.1f} | {n['DQN']['mean_speed_kmh']['mean']:.1f} | "
+                         f"{n['IDM + MOBIL']['mean_speed_kmh']['mean']:.1f} |")
+    lines += ["", f"Previous DQN `{versions['previous']}`, shipped DQN `{versions['shipped']}`; the same 100 "
+                  "episodes per policy, family and traffic mode as the README's robustness tables. Source: "
+                  "`docs/results/family_*.json`, `docs/results/families_rear/`, `docs/results/dqn_previous/`."]
     return "\n".join(lines)
 
 
@@ -268,7 +267,7 @@ def family_stats() -> str:
 
 
 TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families,
-                                        "family_stats": family_stats, "dqn_mix": dqn_mix, "safety_loop": safety_loop,
+                                        "family_stats": family_stats, "dqn_previous": dqn_previous, "safety_loop": safety_loop,
                                         "families_rear": families_rear}
 
 

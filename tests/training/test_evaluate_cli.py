@@ -52,10 +52,14 @@ def test_train_then_evaluate_commands(tmp_path: Path, capsys: pytest.CaptureFixt
     out = tmp_path / "run"
     args = _parser().parse_args(["train", "dqn", "--recordings", str(data), "--ids", "1", "--out", str(out),
                                  "--total-steps", "120", "--learning-starts", "60", "--hidden", "16",
-                                 "--max-time-s", "8", "--eval-episodes", "2"])
+                                 "--max-time-s", "8", "--eval-episodes", "2", "--rule-veto-penalty", "5"])
     assert args.handler(args) == 0
     assert "saved the network of step 120" in capsys.readouterr().out
     assert (out / "dqn.pt").is_file() and (out / "training_curve.png").is_file()
+    import torch
+
+    config = torch.load(out / "dqn.pt", weights_only=False)["config"]
+    assert config["hyperparameters"]["reward"]["rule_veto_penalty"] == 5.0  # the card can say what it was
     assert json.loads((out / "history.json").read_text())
     args = _parser().parse_args(["train", "evaluate", "--episodes", "2", "--checkpoint", str(out / "dqn.pt"),
                                  "--recordings", str(data), "--ids", "1", "--max-time-s", "8",
@@ -64,6 +68,11 @@ def test_train_then_evaluate_commands(tmp_path: Path, capsys: pytest.CaptureFixt
     text = capsys.readouterr().out
     assert "IDM + MOBIL" in text and "at-fault" in text
     assert json.loads((tmp_path / "eval.json").read_text())["episodes"] == 2
+    args = _parser().parse_args(["train", "evaluate", "--episodes", "2", "--checkpoint", str(out / "dqn.pt"),
+                                 "--recordings", str(data), "--ids", "1", "--max-time-s", "8", "--no-baselines",
+                                 "--json", str(tmp_path / "dqn_only.json")])
+    assert args.handler(args) == 0
+    assert list(json.loads((tmp_path / "dqn_only.json").read_text())["policies"]) == ["DQN"]
 
 
 def test_bad_cli_values_are_refused(tmp_path: Path) -> None:

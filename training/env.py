@@ -75,7 +75,7 @@ def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig, rule_vetoed: bool 
     }
 
 
-_RULE = PlannerConfig()
+_RULE = PlannerConfig()  # the rule /safety-check applies with the service's defaults
 
 
 def rule_vetoes(obs: Observation, action: Action) -> bool:

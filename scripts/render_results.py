@@ -267,8 +267,8 @@ def family_stats() -> str:
 
 
 TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families,
-                                        "family_stats": family_stats, "dqn_previous": dqn_previous, "safety_loop": safety_loop,
-                                        "families_rear": families_rear}
+                                        "family_stats": family_stats, "dqn_previous": dqn_previous,
+                                        "safety_loop": safety_loop, "families_rear": families_rear}
 
 
 def render(text: str) -> str:

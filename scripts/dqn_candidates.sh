@@ -38,18 +38,22 @@ from sim.data.families import FAMILIES
 from training.evaluate import SelectionScore
 
 names = [s.split("=", 1)[0] for s in sys.argv[1:]]
+SUFFIXES = ("", "_rear")
+# runs[name][(family, suffix)]: the DQN's aggregate of one evaluation, read once.
+runs = {n: {(f, s): json.loads(Path(f"out/dqn-candidates/{n}/family_{f}{s}.json").read_text())["policies"]["DQN"]
+            for f in FAMILIES for s in SUFFIXES} for n in names}
 lines = ["# DQN candidates on the model-choice recordings (seed 300)", "",
          "At-fault collisions (events) and mean speed [km/h] of the DQN alone, 100 episodes per family, "
          "replayed traffic, episodes of at most 60 s that go on after a collision, 200 m of road ahead; "
          "'entry': episodes start where the ego enters the section, 'rear in view': 200 m into it. "
          "Command: `bash scripts/dqn_candidates.sh " + " ".join(sys.argv[1:]) + "`.", ""]
-for suffix, title in (("", "entry"), ("_rear", "rear in view")):
+for suffix, title in zip(SUFFIXES, ("entry", "rear in view")):
     lines += [f"## {title}", "", "| family | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     total = {n: [0, 0.0] for n in names}
     for f in FAMILIES:
         cells = []
         for n in names:
-            d = json.loads(Path(f"out/dqn-candidates/{n}/family_{f}{suffix}.json").read_text())["policies"]["DQN"]
+            d = runs[n][f, suffix]
             ev = d["per_100km"]["at_fault_collisions"]["events"]
             total[n][0] += ev
             total[n][1] += d["distance_km"]
@@ -67,12 +71,11 @@ lines += ["## score", "", "`training.evaluate.SelectionScore` over all families 
           "|---|---|---|---|---|---|"]
 scores = {}
 for n in names:
-    runs = [json.loads(Path(f"out/dqn-candidates/{n}/family_{f}{s}.json").read_text())["policies"]["DQN"]
-            for f in FAMILIES for s in ("", "_rear")]
-    eps = sum(r["episodes"] for r in runs)
-    at_fault = sum(r["per_100km"]["at_fault_collisions"]["events"] for r in runs)
-    rear = sum(r["per_100km"]["rear_ended_by_replay"]["events"] for r in runs)
-    speed = sum(r["mean_speed_kmh"]["mean"] for r in runs) / len(runs)
+    every = list(runs[n].values())
+    eps = sum(r["episodes"] for r in every)
+    at_fault = sum(r["per_100km"]["at_fault_collisions"]["events"] for r in every)
+    rear = sum(r["per_100km"]["rear_ended_by_replay"]["events"] for r in every)
+    speed = sum(r["mean_speed_kmh"]["mean"] for r in every) / len(every)
     scores[n] = score(speed, at_fault / eps, rear / eps)
     lines.append(f"| {n} | {at_fault} | {rear} | {eps} | {speed:.2f} | {scores[n]:.2f} |")
 lines += ["", f"Highest score: **{max(scores, key=scores.__getitem__)}**.", ""]

@@ -66,14 +66,16 @@ for suffix, title in zip(SUFFIXES, ("entry", "rear in view")):
 score = SelectionScore()
 lines += ["## score", "", "`training.evaluate.SelectionScore` over all families and both starts (the score "
           "`train dqn` selects its network with): mean of the runs' mean speeds [km/h] - 300 x at-fault "
-          "collisions per episode - 50 x rear-endings by a replayed car per episode.", "",
-          "| candidate | at-fault | rear-ended by a replayed car | episodes | mean speed [km/h] | score |",
+          "collisions and cut-ins by replayed cars per episode - 50 x rear-endings by a replayed car per episode.", "",
+          "| candidate | at-fault and cut in on | rear-ended by a replayed car | episodes | mean speed [km/h] | score |",
           "|---|---|---|---|---|---|"]
 scores = {}
 for n in names:
     every = list(runs[n].values())
     eps = sum(r["episodes"] for r in every)
-    at_fault = sum(r["per_100km"]["at_fault_collisions"]["events"] for r in every)
+    # Cut-ins by replayed cars weigh as at-fault contacts, as in train dqn's selection (training.evaluate).
+    at_fault = sum(r["per_100km"]["at_fault_collisions"]["events"] + r["per_100km"]["cut_in_by_replay"]["events"]
+                   for r in every)
     rear = sum(r["per_100km"]["rear_ended_by_replay"]["events"] for r in every)
     speed = sum(r["mean_speed_kmh"]["mean"] for r in every) / len(every)
     scores[n] = score(speed, at_fault / eps, rear / eps)

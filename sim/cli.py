@@ -172,6 +172,7 @@ def _table(a: AggregateMetrics, policy: str, ids: list[int], seed: int, config: 
     t.add_row("terminations", ", ".join(f"{k} {v}" for k, v in sorted(a.terminations.items())), "", "", "")
     t.add_row("distance [km] / time [h], all episodes", f"{a.distance_km:.1f} / {a.hours:.2f}", "", "", "")
     names = {"at_fault_collisions": "at-fault collisions", "rear_ended_by_replay": "rear-ended by a replayed car",
+             "cut_in_by_replay": "cut in on by a replayed car",
              "near_misses": "near misses (TTC < 1.5 s)", "hard_brakes": "hard braking (< -3 m/s²)"}
     for key, label in names.items():
         t.add_row(escape(f"{label} / 100 km [95% CI]"), str(a.per_100km[key]), "", "", "")

@@ -7,14 +7,20 @@ says who ran into whom:
 * ``ego_rear_end``: the ego's front hits the rear of a vehicle ahead (ego at fault);
 * ``rear_ended``: a replayed vehicle behind runs into the ego's rear (a replay
   artefact as much as a fault: the recorded driver never saw the ego);
-* ``side_swipe``: the boxes meet side to side (typically a lane change into an
-  occupied gap);
+* ``side_swipe``: the boxes meet side to side and the ego moved sideways into the other
+  (typically a lane change into an occupied gap; ego at fault);
+* ``cut_in``: the boxes meet side to side while the ego kept its lateral position and a
+  replayed vehicle moved sideways into it (its recorded lane change into the ego's lane; as
+  with ``rear_ended``, the recorded driver never saw the ego);
 * ``off_road``: the ego's box crosses the outer lane markings of its carriageway.
 
 Classification at the first tick of contact: both overlaps (penetration depths) are
 divided by the relative speed on that axis, which says how long ago each overlap
-began; the one that began last is the face that touched.  A contact is reported once
-at its onset; it can be reported again only after the boxes have separated.
+began; the one that began last is the face that touched.  A side contact is the ego's unless
+the ego was not moving towards the other (lateral speed towards it at most
+``LANE_KEEP_VY_MPS``) and the other was: a lane change of the ego, into a vehicle that changes
+lanes too, stays the ego's fault.  A contact is reported once at its onset; it can be reported
+again only after the boxes have separated.
 """
 
 from __future__ import annotations
@@ -27,19 +33,31 @@ import numpy as np
 from sim.vehicle import VehicleState
 from sim.world import Traffic
 
+#: Lateral speed towards the other vehicle [m/s] up to which the ego counts as keeping its lateral
+#: position at a side contact.  The ego's lane change moves sideways at about 1-2 m/s for most of
+#: its duration (3.5 m in ~3 s); lane keeping after it settles well under this.
+LANE_KEEP_VY_MPS = 0.3
+
 
 class CollisionKind(str, Enum):
     EGO_REAR_END = "ego_rear_end"  # ego hits the vehicle ahead
     REAR_ENDED = "rear_ended"  # a replayed vehicle hits the ego from behind
-    SIDE_SWIPE = "side_swipe"  # side-to-side contact
+    SIDE_SWIPE = "side_swipe"  # side-to-side contact the ego moved into
+    CUT_IN = "cut_in"  # side-to-side contact a replayed vehicle moved into, the ego keeping its lane
     OFF_ROAD = "off_road"  # the ego leaves the carriageway
 
     @property
+    def by_replay(self) -> bool:
+        """Whether a replayed vehicle, which cannot react to the ego, ran into it: from behind
+        (``rear_ended``) or from the side (``cut_in``)."""
+        return self in (CollisionKind.REAR_ENDED, CollisionKind.CUT_IN)
+
+    @property
     def at_fault(self) -> bool:
-        """Whether the ego is to blame: every kind but ``rear_ended``.  Replayed vehicles do not
-        react, so a replayed car running into the ego from behind is not the ego's fault; counting
-        every side swipe against the ego is the conservative choice for a policy's claim."""
-        return self is not CollisionKind.REAR_ENDED
+        """Whether the ego is to blame: every kind but those ``by_replay``.  A side contact during
+        the ego's own lane change is the ego's even when the other moved too (the conservative
+        choice for a policy's claim)."""
+        return not self.by_replay
 
 
 @dataclass(frozen=True)
@@ -74,6 +92,11 @@ def classify(ego: VehicleState, traffic: Traffic, i: int) -> tuple[CollisionKind
         age_x, age_y = px, py
     if age_x <= age_y:
         return (CollisionKind.EGO_REAR_END if dx > 0 else CollisionKind.REAR_ENDED), dvx
+    side = 1.0 if dy >= 0 else -1.0  # where the other is, across the road
+    ego_towards = ego.vy_mps * side  # [m/s], > 0: the ego moves towards the other
+    other_towards = -float(traffic.vy_mps[i]) * side  # [m/s], > 0: the other moves towards the ego
+    if ego_towards <= LANE_KEEP_VY_MPS and other_towards > ego_towards:
+        return CollisionKind.CUT_IN, dvy
     return CollisionKind.SIDE_SWIPE, dvy
 
 

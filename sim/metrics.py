@@ -116,6 +116,10 @@ class EpisodeMetrics:
         return sum(1 for c in self.collisions if c.kind is CollisionKind.REAR_ENDED)
 
     @property
+    def cut_in_collisions(self) -> int:
+        return sum(1 for c in self.collisions if c.kind is CollisionKind.CUT_IN)
+
+    @property
     def collisions_by_kind(self) -> dict[CollisionKind, int]:
         counts = {k: 0 for k in CollisionKind}
         for c in self.collisions:
@@ -198,15 +202,15 @@ class Rate:
 
 #: Numeric per-episode fields that :func:`aggregate` summarises.
 AGGREGATED_FIELDS: tuple[str, ...] = (
-    "n_collisions", "at_fault_collisions", "rear_ended_collisions", "mean_speed_kmh", "distance_m",
-    "duration_s", "lane_changes", "min_ttc_s", "min_thw_s", "peak_abs_ay_mps2", "peak_abs_ax_mps2",
+    "n_collisions", "at_fault_collisions", "rear_ended_collisions", "cut_in_collisions", "mean_speed_kmh",
+    "distance_m", "duration_s", "lane_changes", "min_ttc_s", "min_thw_s", "peak_abs_ay_mps2", "peak_abs_ax_mps2",
     "peak_jerk_mps3", "decisions", "invalid_actions", "near_misses", "hard_brakes", "takeovers",
 )
 
 #: Events that :func:`aggregate` reports as rates: name -> per-episode count field.
 RATE_EVENTS: dict[str, str] = {
     "at_fault_collisions": "at_fault_collisions", "rear_ended_by_replay": "rear_ended_collisions",
-    "near_misses": "near_misses", "hard_brakes": "hard_brakes",
+    "cut_in_by_replay": "cut_in_collisions", "near_misses": "near_misses", "hard_brakes": "hard_brakes",
 }
 
 

@@ -57,14 +57,17 @@ def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig, rule_vetoed: bool 
     """The reward of one decision period, term by term (their sum is the reward); ``rule_vetoed``:
     the gap rule rejected the lane change this period started (:func:`rule_vetoes`)."""
     kinds = [c.kind for c in outcome.collisions]
-    at_fault = any(k.at_fault for k in kinds)
-    rear_ended = (not at_fault) and any(k is CollisionKind.REAR_ENDED for k in kinds)
+    # A replayed car's cut-in costs the collision penalty, as it did when every side contact
+    # counted at fault (the checkpoints were trained so): the policy can keep out of a merging
+    # car's way, the replayed car cannot keep out of the ego's.
+    hit = any(k is not CollisionKind.REAR_ENDED for k in kinds)
+    rear_ended = (not hit) and CollisionKind.REAR_ENDED in kinds
     thw = outcome.min_thw_s
     ttc = outcome.min_ttc_s
     return {
         "speed": cfg.speed_weight * float(np.clip((outcome.mean_speed_mps - cfg.min_speed_mps)
                                                   / (cfg.target_speed_mps - cfg.min_speed_mps), 0.0, 1.0)),
-        "collision": -cfg.collision_penalty * at_fault - cfg.rear_ended_penalty * rear_ended,
+        "collision": -cfg.collision_penalty * hit - cfg.rear_ended_penalty * rear_ended,
         "lane_change": -cfg.lane_change_cost * bool(outcome.lane_change_started),
         "headway": (-cfg.headway_penalty * (1.0 - max(thw, 0.0) / cfg.thw_safe_s)
                     if thw is not None and np.isfinite(thw) and thw < cfg.thw_safe_s else 0.0),

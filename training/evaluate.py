@@ -197,7 +197,9 @@ def greedy_evaluator(recordings: Mapping[int, Recording], n_episodes: int, seed:
         v = a.stats["mean_speed_kmh"].mean
         at_fault = pr.at_fault_per_episode.mean
         rear = a.collisions_by_kind[CollisionKind.REAR_ENDED].mean
-        return {"score": score(v, at_fault, rear), "mean_speed_kmh": v, "at_fault_per_episode": at_fault,
+        # Cut-ins by replayed cars weigh as at-fault contacts, as in training's reward (training.env).
+        cut_in = a.collisions_by_kind[CollisionKind.CUT_IN].mean
+        return {"score": score(v, at_fault + cut_in, rear), "mean_speed_kmh": v, "at_fault_per_episode": at_fault,
                 "rear_ended_per_episode": rear, "lane_changes_per_episode": a.stats["lane_changes"].mean}
 
     return run
@@ -255,7 +257,7 @@ def print_table(report: EvaluationReport) -> None:
     kinds = list(CollisionKind)
     t = Table(title=f"{len(report.pairs)} episodes on recordings {list(report.recordings)}, seed {report.seed}: "
                     "per episode, mean (± std); per 100 km, rate [exact 95 % Poisson interval]")
-    t.add_column("policy")
+    t.add_column("policy", no_wrap=True)
     t.add_column("at-fault coll./ep", justify="right")
     for k in kinds:
         t.add_column(k.value, justify="right")
@@ -265,6 +267,7 @@ def print_table(report: EvaluationReport) -> None:
     t.add_column("km", justify="right")
     t.add_column("at-fault /100 km", justify="right")
     t.add_column("rear-ended /100 km", justify="right")
+    t.add_column("cut in on /100 km", justify="right")
     t.add_column("near misses /100 km", justify="right")
     for name, pr in report.policies.items():
         a = pr.aggregate
@@ -273,9 +276,10 @@ def print_table(report: EvaluationReport) -> None:
                   *(f"{a.collisions_by_kind[k].mean:.3f}" for k in kinds),
                   f"{a.episodes_with_collision}/{a.episodes}", f"{v.mean:.1f} ± {v.std:.1f}",
                   f"{lc.mean:.2f} ± {lc.std:.2f}", f"{a.distance_km:.0f}", str(a.per_100km["at_fault_collisions"]),
-                  str(a.per_100km["rear_ended_by_replay"]), str(a.per_100km["near_misses"]))
-    console = Console(width=220)  # the table must not wrap into unreadable cells
+                  str(a.per_100km["rear_ended_by_replay"]), str(a.per_100km["cut_in_by_replay"]),
+                  str(a.per_100km["near_misses"]))
+    console = Console(width=250)  # the table must not wrap into unreadable cells
     console.print(t)
     console.print(f"DQN checkpoint: {report.model_version}; ego-at-fault = "
-                  f"{', '.join(k.value for k in CollisionKind if k.at_fault)}; near miss = TTC to the leader "
-                  "< 1.5 s (onsets)")
+                  f"{', '.join(k.value for k in CollisionKind if k.at_fault)} (rear_ended, cut_in: a replayed car, "
+                  "which cannot react, ran into the ego); near miss = TTC to the leader < 1.5 s (onsets)")

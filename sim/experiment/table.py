@@ -135,6 +135,8 @@ def table_rows(summaries: list[ModeSummary]) -> tuple[list[str], list[list[str]]
         ["  of which side-swipe", *(_pm(s.collisions["side_swipe"]) for s in summaries)],
         ["  of which off road", *(_pm(s.collisions["off_road"]) for s in summaries)],
         ["rear-ended by replayed car / episode", *(_pm(s.collisions["rear_ended"]) for s in summaries)],
+        ["cut in on by replayed car (side contact, ego keeping its lane) / episode",
+         *(_pm(s.collisions["cut_in"]) for s in summaries)],
         ["mean velocity [km/h]", *(_pm(s.metrics.stats["mean_speed_kmh"], ".1f")
                                     + paper(s, "velocity_kmh", ".1f") for s in summaries)],
         ["collisions / episode, ego at fault, 95% CI",
@@ -146,6 +148,7 @@ def table_rows(summaries: list[ModeSummary]) -> tuple[list[str], list[list[str]]
         ["at-fault collisions / h [95% CI]", *(str(s.metrics.per_hour["at_fault_collisions"]) for s in summaries)],
         ["rear-ended by replayed car / 100 km", *(str(s.metrics.per_100km["rear_ended_by_replay"])
                                                    for s in summaries)],
+        ["cut in on by replayed car / 100 km", *(str(s.metrics.per_100km["cut_in_by_replay"]) for s in summaries)],
         ["near misses (TTC < 1.5 s) / 100 km", *(str(s.metrics.per_100km["near_misses"]) for s in summaries)],
         ["hard braking (< -3 m/s²) / 100 km", *(str(s.metrics.per_100km["hard_brakes"]) for s in summaries)],
         ["replayed vehicles that switched to IDM / episode (reactive traffic)",
@@ -170,14 +173,14 @@ def write_results(results: list[EpisodeResult], summaries: list[ModeSummary], ou
     out.mkdir(parents=True, exist_ok=True)
     with (out / "episodes.csv").open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["mode", "recording", "ego", "ego_at_fault", "rear_ended", "mean_velocity_kmh", "distance_m",
-                    "duration_s", "near_misses", "hard_brakes", "lane_changes", "decisions",
+        w.writerow(["mode", "recording", "ego", "ego_at_fault", "rear_ended", "cut_in", "mean_velocity_kmh",
+                    "distance_m", "duration_s", "near_misses", "hard_brakes", "lane_changes", "decisions",
                     "decision_latency_ms_mean"])
         for r in results:
             m = r.metrics
             w.writerow([r.mode.value, r.recording_id, r.ego_id, m.at_fault_collisions, m.rear_ended_collisions,
-                        f"{m.mean_speed_kmh:.2f}", f"{m.distance_m:.1f}", f"{m.duration_s:.2f}", m.near_misses,
-                        m.hard_brakes, m.lane_changes, len(r.decision_latency_ms),
+                        m.cut_in_collisions, f"{m.mean_speed_kmh:.2f}", f"{m.distance_m:.1f}", f"{m.duration_s:.2f}",
+                        m.near_misses, m.hard_brakes, m.lane_changes, len(r.decision_latency_ms),
                         f"{np.mean(r.decision_latency_ms) if r.decision_latency_ms else 0.0:.3f}"])
     with (out / "calls.csv").open("w", newline="") as f:
         w = csv.writer(f)

@@ -199,6 +199,27 @@ def test_side_swipe_when_changing_into_an_occupied_lane(scene: SceneFactory) -> 
     assert kinds == [CollisionKind.SIDE_SWIPE]
 
 
+def test_a_replayed_car_changing_into_a_lane_keeping_ego_cuts_in_on_it(scene: SceneFactory) -> None:
+    # Alongside in the left lane, drifting right at 1 m/s (image y grows to the right): the ego keeps
+    # its lane and the replayed car, which never saw it, moves into it.
+    ep = _ego_among(scene, TrackSpec(2, 100.0, LANE_Y[0], 30.0, y_velocity_mps=1.0))
+    while not ep.done:
+        ep.apply(Action.LK)
+    m = ep.metrics()
+    assert [c.kind for c in m.collisions] == [CollisionKind.CUT_IN]
+    assert m.at_fault_collisions == 0 and m.cut_in_collisions == 1 and not CollisionKind.CUT_IN.at_fault
+
+
+def test_a_lane_change_into_a_car_that_changes_lanes_too_is_the_egos_side_swipe(scene: SceneFactory) -> None:
+    # Both move towards each other: the ego's own lane change keeps the fault with the ego.
+    ep = _ego_among(scene, TrackSpec(2, 99.0, LANE_Y[0], 30.0, y_velocity_mps=0.5))
+    ep.apply(Action.LLC)
+    while not ep.done:
+        ep.apply(Action.LK)
+    m = ep.metrics()
+    assert [c.kind for c in m.collisions] == [CollisionKind.SIDE_SWIPE] and m.at_fault_collisions == 1
+
+
 def test_off_road_and_continuing_after_collisions(scene: SceneFactory) -> None:
     rec = scene([TrackSpec(1, 20.0, LANE_Y[2], 30.0)], n_frames=300)
     ep = Episode(rec, 1, EpisodeConfig(min_road_ahead_m=0.0, stop_on_collision=False))

@@ -46,17 +46,19 @@ def test_stat_edge_cases() -> None:
         aggregate([])
 
 
-def test_only_rear_ended_is_not_the_egos_fault() -> None:
-    assert [k for k in CollisionKind if not k.at_fault] == [CollisionKind.REAR_ENDED]
+def test_only_a_replayed_car_running_into_the_ego_is_not_the_egos_fault() -> None:
+    assert [k for k in CollisionKind if not k.at_fault] == [CollisionKind.REAR_ENDED, CollisionKind.CUT_IN]
 
 
 def test_rates_sum_events_over_the_distance_and_time_driven() -> None:
     hit = (Collision(CollisionKind.SIDE_SWIPE, 7, 3.0), Collision(CollisionKind.REAR_ENDED, 8, 4.0))
-    a = aggregate([_m(100.0), _m(120.0, hit, termination="collision"), _m(110.0)])
+    cut = (Collision(CollisionKind.CUT_IN, 9, 5.0),)
+    a = aggregate([_m(100.0), _m(120.0, hit, termination="collision"), _m(110.0, cut)])
     assert a.distance_km == pytest.approx(0.9) and a.hours == pytest.approx(30.0 / 3600)
     fault = a.per_100km["at_fault_collisions"]
     assert fault.events == 1 and fault.value == pytest.approx(1 / 0.009)
     assert a.per_hour["rear_ended_by_replay"].value == pytest.approx(1 / (30.0 / 3600))
+    assert a.per_100km["cut_in_by_replay"].events == 1
     assert a.stats["at_fault_collisions"].mean == pytest.approx(1 / 3)
 
 

@@ -3,12 +3,13 @@
 # (seeds 200+) nor the README's robustness tables (seed 100) use: two recordings of 120 s of every
 # traffic family with seed 300 (out/families-val/NAME), 100 episodes per family, replayed traffic,
 # starting at the section's entry and 200 m into it, the DQN alone (`train evaluate --no-baselines`).
-# Writes out/dqn-candidates/NAME/family_FAMILY[_rear].json and the table docs/results/dqn_candidates.md.
+# Writes out/dqn-candidates/NAME/family_FAMILY[_rear].json and the table $TABLE (docs/results/dqn_candidates.md).
 #
 #   bash scripts/dqn_candidates.sh shipped=service/policy/checkpoints/dqn.pt p50=runs/mix/dqn.pt
 set -euo pipefail
 cd "$(dirname "$0")/.."
 HL=.venv/bin/highwayllm
+export TABLE=${TABLE:-docs/results/dqn_candidates.md}
 [ $# -gt 0 ] || { echo "usage: $0 NAME=CHECKPOINT [NAME=CHECKPOINT ...]" >&2; exit 2; }
 FAMILIES=$(.venv/bin/python -c "from sim.data.families import FAMILIES; print(' '.join(FAMILIES))")
 for f in $FAMILIES; do
@@ -32,7 +33,7 @@ for spec in "$@"; do
   done
 done
 .venv/bin/python - "$@" <<'PY'
-import json, sys
+import json, os, sys
 from pathlib import Path
 from sim.data.families import FAMILIES
 from training.evaluate import SelectionScore
@@ -81,6 +82,6 @@ for n in names:
     scores[n] = score(speed, at_fault / eps, rear / eps)
     lines.append(f"| {n} | {at_fault} | {rear} | {eps} | {speed:.2f} | {scores[n]:.2f} |")
 lines += ["", f"Highest score: **{max(scores, key=scores.__getitem__)}**.", ""]
-Path("docs/results/dqn_candidates.md").write_text("\n".join(lines))
+Path(os.environ["TABLE"]).write_text("\n".join(lines))
 print("\n".join(lines))
 PY

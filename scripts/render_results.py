@@ -39,15 +39,17 @@ def traffic_modes() -> str:
     first = runs["replay"]
     lines = [
         "| policy | traffic | at-fault collisions / episode | at-fault / 100 km [95% CI] | rear-ended by a replayed "
-        "car / 100 km | near misses / 100 km | mean speed [km/h] | vehicles that switched to IDM / episode |",
-        "|---|---|---|---|---|---|---|---|",
+        "car / 100 km | cut in on by a replayed car / 100 km | near misses / 100 km | mean speed [km/h] | "
+        "vehicles that switched to IDM / episode |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for policy in first["policies"]:
         for name, run in runs.items():
             p = run["policies"][policy]
             lines.append(f"| {policy} | {name} | {_pm(p['at_fault_collisions_per_episode'], '.3f')} | "
                          f"{_rate(p['per_100km']['at_fault_collisions'])} | "
-                         f"{_rate(p['per_100km']['rear_ended_by_replay'])} | {_rate(p['per_100km']['near_misses'])} | "
+                         f"{_rate(p['per_100km']['rear_ended_by_replay'])} | "
+                         f"{_rate(p['per_100km']['cut_in_by_replay'])} | {_rate(p['per_100km']['near_misses'])} | "
                          f"{_pm(p['mean_speed_kmh'], '.1f')} | {p['takeovers_per_episode']['mean']:.2f} |")
     km = first["policies"][next(iter(first["policies"]))]["distance_km"]
     lines.append("")
@@ -74,7 +76,9 @@ def _families(folder: Path) -> str:
     from sim.data.families import FAMILIES
 
     lines = ["| family | policy | at-fault / 100 km [95% CI], replayed | reactive | rear-ended by a replayed car "
-             "/ 100 km, replayed | reactive | mean speed [km/h] | km |", "|---|---|---|---|---|---|---|---|"]
+             "/ 100 km, replayed | reactive | cut in on by a replayed car / 100 km, replayed | mean speed [km/h] "
+             "| km |",
+             "|---|---|---|---|---|---|---|---|---|"]
     first = None
     for name in FAMILIES:
         path = folder / f"family_{name}.json"
@@ -90,6 +94,7 @@ def _families(folder: Path) -> str:
                          f"{_rate(r['per_100km']['at_fault_collisions']) if r else '-'} | "
                          f"{_rate(p['per_100km']['rear_ended_by_replay'])} | "
                          f"{_rate(r['per_100km']['rear_ended_by_replay']) if r else '-'} | "
+                         f"{_rate(p['per_100km']['cut_in_by_replay'])} | "
                          f"{_pm(p['mean_speed_kmh'], '.1f')} | {p['distance_km']:.0f} |")
     if first is not None:
         ep = first["episode"]
@@ -126,6 +131,7 @@ def table_i() -> str:
          lambda m: _pm(m["collisions"]["ego_at_fault"]) + paper(m, "collisions", ".2f")),
         ("at-fault collisions / 100 km [95% CI]", lambda m: _rate(m["per_100km"]["at_fault_collisions"])),
         ("rear-ended by a replayed car / episode", lambda m: _pm(m["collisions"]["rear_ended"])),
+        ("cut in on by a replayed car / episode", lambda m: _pm(m["collisions"]["cut_in"])),
         ("mean velocity [km/h]", lambda m: _pm(m["velocity_kmh"], ".1f") + paper(m, "velocity_kmh", ".1f")),
         ("lane changes / episode", lambda m: _pm(m["lane_changes"])),
         ("proposed lane changes, rollout-labelled: unsafe that ran / unsafe; safe vetoed / safe",
@@ -174,7 +180,8 @@ def safety_loop() -> str:
     sys.path.insert(0, str(ROOT))
     from sim.experiment.table import proposal_confusion
 
-    lines = ["| episodes | safety layer | mode | at-fault / episode (events) | at-fault / 100 km [95% CI] | "
+    lines = ["| episodes | safety layer | mode | at-fault / episode (events; cut-ins by replayed cars apart) | "
+             "at-fault / 100 km [95% CI] | "
              "rear-ended by a replayed car / episode | mean speed [km/h] | lane changes / episode (kept) | "
              "proposed lane changes, rollout-labelled: unsafe that ran / unsafe | safe vetoed / safe | "
              "aborts | judge agreed |",
@@ -194,8 +201,10 @@ def safety_loop() -> str:
             agreed = f"{sh['llm_agreed_share']:.0%} of {sh['llm_consulted']:.0f}" if "llm_consulted" in sh else "-"
             mode = "RL+IDM" if m is base else "RL+IDM+LLM_safety"
             events = m["per_100km"]["at_fault_collisions"]["events"]
+            cut_ins = m["per_100km"]["cut_in_by_replay"]["events"]
+            cut = f"; {cut_ins} cut in on" if cut_ins else ""
             lines.append(f"| {group} | {'-' if m is base else setting} | {mode} | "
-                         f"{_pm(m['collisions']['ego_at_fault'])} ({events}) | "
+                         f"{_pm(m['collisions']['ego_at_fault'])} ({events}{cut}) | "
                          f"{_rate(m['per_100km']['at_fault_collisions'])} | {_pm(m['collisions']['rear_ended'])} | "
                          f"{_pm(m['velocity_kmh'], '.1f')} | {_pm(m['lane_changes'])}{kept} | "
                          f"{proposal_confusion(sh).replace('; ', ' | ') if 'proposals_labelled' in sh else '- | -'} | "
@@ -210,6 +219,19 @@ def safety_loop() -> str:
                   "Source: `docs/results/safety_loop_*_summary.json` "
                   "(each run's report beside it, `safety_loop_*.md`)."]
     return "\n".join(lines)
+
+
+def _with_cut_ins(p: dict) -> str:
+    """At-fault collisions and cut-ins by replayed cars together per 100 km [95% CI]: what counted
+    at fault before ``cut_in`` was a kind of its own (results of the previous checkpoint)."""
+    sys.path.insert(0, str(ROOT))
+    from sim.metrics import Rate
+
+    r = p["per_100km"]
+    events = r["at_fault_collisions"]["events"] + r["cut_in_by_replay"]["events"]
+    rate = Rate(events, r["at_fault_collisions"]["exposure"], "100 km")
+    lo, hi = rate.ci()
+    return f"{rate.value:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
 def dqn_previous() -> str:
@@ -230,12 +252,13 @@ def dqn_previous() -> str:
             versions["previous"], versions["shipped"] = before["model_version"], now["model_version"]
             b, n = before["policies"]["DQN"], now["policies"]
             lines.append(f"| {name} | {traffic} | {_rate(b['per_100km']['at_fault_collisions'])} | "
-                         f"{_rate(n['DQN']['per_100km']['at_fault_collisions'])} | "
-                         f"{_rate(n['IDM + MOBIL']['per_100km']['at_fault_collisions'])} | "
+                         f"{_with_cut_ins(n['DQN'])} | {_with_cut_ins(n['IDM + MOBIL'])} | "
                          f"{b['mean_speed_kmh']['mean']:.1f} | {n['DQN']['mean_speed_kmh']['mean']:.1f} | "
                          f"{n['IDM + MOBIL']['mean_speed_kmh']['mean']:.1f} |")
     lines += ["", f"Previous DQN `{versions['previous']}`, shipped DQN `{versions['shipped']}`; the same 100 "
-                  "episodes per policy, family and traffic mode as the README's robustness tables. Source: "
+                  "episodes per policy, family and traffic mode as the README's robustness tables. At-fault here "
+                  "counts every side contact, a replayed car's cut-in included, as when the previous checkpoint was "
+                  "measured (before cut-ins had their own kind). Source: "
                   "`docs/results/family_*.json`, `docs/results/families_rear/`, `docs/results/dqn_previous/`."]
     return "\n".join(lines)
 

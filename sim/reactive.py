@@ -10,7 +10,12 @@ and Waymax's IDM agents) a replayed vehicle *takes over* from its replay when
   band it occupies, or enters within ``LOOKAHEAD_S`` at their relative lateral speed (it
   would hit it, it is merging in behind it, or the ego is changing into its lane), and
 * its bumper gap to that leader is below IDM's desired gap ``s*(v, v - v_leader)``
-  (``client.idm.desired_gap_m``): a human there would already be braking.
+  (``client.idm.desired_gap_m``): a human there would already be braking;
+
+or when it is *beside* a leader, the two boxes overlapping along the road, and its recorded
+lateral motion brings it into the leader's band within ``LOOKAHEAD_S``: a recorded lane change
+into the side of the ego, which a human there would have called off (otherwise a cut-in,
+``sim.collisions``).
 
 From then on it drives IDM (the ego's parameters, its own speed at takeover as the desired
 speed) behind the nearest leader in its
@@ -142,7 +147,13 @@ class ReactiveAgents:
             gap = lx - x - (llen + replayed.length_m) / 2.0
             s_star = p.s0_m + np.maximum(0.0, v * p.time_headway_s
                                          + v * (v - lv) / (2.0 * math.sqrt(p.a_max_mps2 * p.b_safe_mps2)))
-            for j in np.flatnonzero(free & (x < lx) & lateral & (gap < s_star)):
+            behind = (x < lx) & (gap < s_star)
+            # Beside it (ahead of its centre, the boxes overlapping along the road), outside its band
+            # and closing in sideways: its recorded lane change would cut into the leader's side.
+            band = (replayed.width_m + lwid) / 2.0
+            beside = (x >= lx) & (x - lx < (llen + replayed.length_m) / 2.0) & (np.abs(dy0) >= band) & \
+                     (np.abs(dy1) < np.abs(dy0))
+            for j in np.flatnonzero(free & lateral & (behind | beside)):
                 vid = int(replayed.ids[j])
                 agent = _Agent(float(x[j]), float(y[j]), float(v[j]), float(replayed.length_m[j]),
                                float(replayed.width_m[j]), int(replayed.lane[j]),

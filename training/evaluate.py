@@ -5,9 +5,10 @@ recordings (``sample_episodes(recordings, n, seed, config)``); the simulator car
 actions out (IDM longitudinal, PID lateral) and ``sim.metrics`` aggregates.
 
 Collisions are split as the replay world requires: replayed cars do not
-react, so ``rear_ended`` (a recorded car drives into the ego) is reported apart from
-the *ego-at-fault* kinds: ``ego_rear_end``, ``side_swipe`` and ``off_road``.  Counting
-every side swipe against the ego is the conservative choice for the DQN's claim.
+react, so ``rear_ended`` (a recorded car drives into the ego) and ``cut_in`` (a recorded
+car changes lanes into the side of an ego keeping its lane) are reported apart from
+the *ego-at-fault* kinds: ``ego_rear_end``, ``side_swipe`` and ``off_road``
+(``sim.collisions``).  A side contact during the ego's own lane change stays the ego's.
 """
 
 from __future__ import annotations

@@ -106,9 +106,11 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
         + ", ".join(f"{k} {v}" for k, v in (meta or {}).items()) + ".\n",
         "Lockstep simulation: simulated time waits for every answer, so the driving results do not "
         "depend on machine speed; inference time is the wall-clock latency the client saw per decision "
-        "(sum of its service calls). Collisions are split: *ego at fault* (the ego hits the vehicle ahead, "
-        "side-swipes, or leaves the road) and *rear-ended* (a replayed vehicle, which cannot react, runs "
-        "into the ego). Values are mean ± standard deviation over episodes; the paper's figures in brackets. "
+        "(sum of its service calls). Collisions are split: *ego at fault* (the ego hits the vehicle "
+        "ahead, side-swipes, or leaves the road), *rear-ended* (a replayed vehicle, which cannot react, "
+        "runs into the ego from behind) and *cut in on* (a replayed vehicle changes lanes into the side "
+        "of the ego, which keeps its lane). Values are mean ± standard deviation over episodes; the "
+        "paper's figures in brackets. "
         "Rates are events per 100 km (or per hour) driven, summed over the mode's episodes, with Garwood's exact "
         "95 % Poisson interval: unlike per-episode counts they do not depend on episode length, and an "
         "episode that stops at its first collision still contributes the distance it drove.\n",

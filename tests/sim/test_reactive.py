@@ -50,6 +50,18 @@ def test_a_recorded_merge_into_the_gap_behind_the_ego_is_called_off(scene: Scene
     assert reactive.metrics().collisions == () and [v for v, _ in reactive.takeovers] == [2]
 
 
+def test_a_recorded_lane_change_into_the_egos_side_is_called_off(scene: SceneFactory) -> None:
+    # Vehicle 2 is beside the ego, its centre 2 m ahead, already 1 m towards the ego's lane, and
+    # moves right into it, a little faster than the ego (which accelerates, but does not pass it).
+    cut = TrackSpec(2, 102.0, LANE_Y[0] + 1.0, 31.0, y_velocity_mps=1.0)
+    rec = scene([TrackSpec(1, 100.0, LANE_Y[1], 30.0), cut], n_frames=300)
+    assert [c.kind for c in _drive(Episode(rec, 1, FREE)).metrics().collisions] == [CollisionKind.CUT_IN]
+    reactive = _drive(Episode(rec, 1, REACTIVE))
+    assert reactive.metrics().collisions == () and [v for v, _ in reactive.takeovers] == [2]
+    tr = reactive.traffic()
+    assert abs(tr.y_m[list(tr.ids).index(2)] - reactive.ego.y_m) > 1.9  # it kept out of the ego's lane
+
+
 def test_vehicles_that_never_come_close_keep_their_replay(scene: SceneFactory) -> None:
     specs = [TrackSpec(1, 100.0, LANE_Y[1], 30.0), TrackSpec(2, 20.0, LANE_Y[1], 30.0),
              TrackSpec(3, 150.0, LANE_Y[0], 25.0)]

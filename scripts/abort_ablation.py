@@ -4,9 +4,12 @@ without ``PlannerConfig.safety_abort``, and with the RL's own abort unchecked
 
 Same episodes as ``scripts/families.sh`` (100 per family, seed 1234, replayed traffic, episodes
 go on after a collision, 200 m of road ahead at the start); writes
-``docs/results/abort_ablation.json`` (at-fault collisions, per 100 km, mean speed, lane changes).
+``docs/results/abort_ablation.json`` (at-fault collisions, per 100 km, cut-ins by replayed cars,
+mean speed, lane changes).
 
     .venv/bin/python scripts/abort_ablation.py [--families dense,congested] [--out FILE]
+    .venv/bin/python scripts/abort_ablation.py --reactive --out docs/results/abort_ablation_reactive.json
+    .venv/bin/python scripts/abort_ablation.py --min-road-behind-m 200 --out docs/results/abort_ablation_rear.json
 """
 
 from __future__ import annotations
@@ -34,6 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--families", default=",".join(FAMILIES), help="comma-separated families (default: all)")
     ap.add_argument("--data", type=Path, default=ROOT / "out/families", help="folder of FAMILY/ recordings")
     ap.add_argument("--out", type=Path, default=ROOT / "docs/results/abort_ablation.json")
+    ap.add_argument("--reactive", action="store_true", help="reactive traffic (sim/reactive.py)")
+    ap.add_argument("--min-road-behind-m", type=float, default=0.0,
+                    help="start every episode this far into the section [m] (0: at its entry)")
     args = ap.parse_args(argv)
     names = [n for n in args.families.split(",") if n]
     unknown = sorted(set(names) - set(FAMILIES))
@@ -42,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     missing = [n for n in names if not (args.data / n).is_dir()]
     if missing:
         ap.error(f"--data: no recordings for {missing} in {args.data}; bash scripts/families.sh generates them")
-    cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200)
+    cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200,
+                        min_road_behind_m=args.min_road_behind_m, reactive=args.reactive)
     policy = load_policy()
 
     def dqn(obs: Observation) -> Action:
@@ -59,17 +66,20 @@ def main(argv: list[str] | None = None) -> int:
             rate = agg.per_100km["at_fault_collisions"]
             events = rate.events
             out[name][label] = {"episodes": agg.episodes, "at_fault_collisions": events,
+                                "cut_ins_by_replay": agg.per_100km["cut_in_by_replay"].events,
                                 "km": round(agg.distance_km, 2), "at_fault_per_100km": round(rate.value, 3),
                                 "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
                                 "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
             print(f"{name:10s} {label:20s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
                   f"/ 100 km)  {out[name][label]['mean_speed_kmh']:6.1f} km/h  "
                   f"{out[name][label]['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
-    # A run of some families keeps the others' rows when they are of the same policy and seed.
+    # A run of some families keeps the others' rows when they are of the same policy, seed and episodes.
+    head = {"policy": policy.version, "seed": 1234, "reactive": args.reactive,
+            "min_road_behind_m": args.min_road_behind_m}
     old = json.loads(args.out.read_text()) if args.out.exists() else {}
-    if old.get("policy") == policy.version and old.get("seed") == 1234:
+    if all(old.get(k) == v for k, v in head.items()):
         out = {f: out.get(f, old["families"].get(f)) for f in FAMILIES if f in out or f in old["families"]}
-    args.out.write_text(json.dumps({"policy": policy.version, "seed": 1234, "families": out}, indent=1) + "\n")
+    args.out.write_text(json.dumps({**head, "families": out}, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
 

@@ -44,6 +44,9 @@ def test_reward_terms_as_documented() -> None:
     assert reward_terms(_outcome(collisions=(hit_from_behind,)), r)["collision"] == -r.rear_ended_penalty
     # both at once: the at-fault penalty only, not the sum
     assert reward_terms(_outcome(collisions=(hit, hit_from_behind)), r)["collision"] == -r.collision_penalty
+    # a replayed car's cut-in costs what it did when it counted at fault (the checkpoints' training)
+    cut_in = Collision(CollisionKind.CUT_IN, 5, 1.0)
+    assert reward_terms(_outcome(collisions=(cut_in,)), r)["collision"] == -r.collision_penalty
 
 
 def test_free_road_is_truncated_not_terminated(scene: SceneFactory) -> None:

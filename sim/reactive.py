@@ -136,6 +136,9 @@ class ReactiveAgents:
         leaders += [(a.x_m, a.y_m, a.vx_mps, 0.0, a.length_m, a.width_m) for a in self._agents.values()]
         free = ~np.isin(replayed.ids, list(self._agents)) if self._agents else np.ones(len(replayed), bool)
         x, y, v = replayed.x_m, replayed.y_m, replayed.vx_mps
+        # Not beyond the drop distance: such an agent would be dropped at the next step and its
+        # replay taken over again behind the agent ahead of it, every step.
+        free &= x > ego.x_m - DROP_BEHIND_M
         while leaders:
             lx, ly, lv, lvy, llen, lwid = leaders.pop()
             # In the leader's lateral band now or within LOOKAHEAD_S: a recorded merge into its lane,

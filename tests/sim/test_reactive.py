@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
+from client.idm import IDMParams
 from client.models import Action
 from sim.collisions import CollisionKind
 from sim.episode import Episode, EpisodeConfig
+from sim.reactive import DROP_BEHIND_M, ReactiveAgents
 from sim.scenes import TrackSpec
+from sim.vehicle import VehicleState
+from sim.world import Traffic
 from tests.sim.conftest import LANE_Y, SceneFactory
 
 FREE = EpisodeConfig(min_road_ahead_m=0.0, max_time_s=10.0)
@@ -82,3 +88,23 @@ def test_a_fork_carries_the_agents(scene: SceneFactory) -> None:
     assert fork.takeovers == ep.takeovers != []
     _drive(fork)
     assert len(ep.takeovers) <= len(fork.takeovers) and ep.time_s == 3.0  # the original did not move
+
+
+def _traffic(xs: list[float], vs: list[float]) -> Traffic:
+    n = len(xs)
+    return Traffic(ids=np.arange(1, n + 1, dtype=np.int64), x_m=np.array(xs), y_m=np.zeros(n), vx_mps=np.array(vs),
+                   vy_mps=np.zeros(n), length_m=np.full(n, 4.5), width_m=np.full(n, 1.9),
+                   lane=np.zeros(n, dtype=np.int64), ax_mps2=np.zeros(n))
+
+
+def test_no_takeover_beyond_the_drop_distance_behind_the_ego() -> None:
+    # Vehicle 1 takes over behind the ego; the ego is then far ahead, vehicle 1 just inside the drop
+    # distance and vehicle 2 close behind it, beyond it: 2 keeps its replay (it would be dropped at
+    # the next step and taken over again, every step).
+    agents = ReactiveAgents(IDMParams())
+    agents.apply(_traffic([992.0], [40.0]), VehicleState(1000.0, 0.0, 30.0, 0.0), 0.0, 0.04)
+    assert [v for v, _ in agents.takeovers] == [1]
+    ego = VehicleState(992.0 + DROP_BEHIND_M - 5.0, 0.0, 30.0, 0.0)
+    tr = agents.apply(_traffic([992.0, 979.0], [40.0, 40.0]), ego, 0.04, 0.04)
+    assert [v for v, _ in agents.takeovers] == [1] and len(agents) == 1
+    assert list(tr.ids) == [2, 1]  # the replayed row of 2, then agent 1

@@ -145,15 +145,14 @@ class ReactiveAgents:
             # or the ego's own lane change into the vehicle's.
             dy0 = y - ly
             dy1 = dy0 + (replayed.vy_mps - lvy) * LOOKAHEAD_S
-            lateral = (np.minimum(np.abs(dy0), np.abs(dy1)) < (replayed.width_m + lwid) / 2.0) | \
-                      (np.sign(dy0) != np.sign(dy1))
+            band = (replayed.width_m + lwid) / 2.0  # centre distance across the road below which boxes overlap
+            lateral = (np.minimum(np.abs(dy0), np.abs(dy1)) < band) | (np.sign(dy0) != np.sign(dy1))
             gap = lx - x - (llen + replayed.length_m) / 2.0
             s_star = p.s0_m + np.maximum(0.0, v * p.time_headway_s
                                          + v * (v - lv) / (2.0 * math.sqrt(p.a_max_mps2 * p.b_safe_mps2)))
             behind = (x < lx) & (gap < s_star)
             # Beside it (ahead of its centre, the boxes overlapping along the road), outside its band
             # and closing in sideways: its recorded lane change would cut into the leader's side.
-            band = (replayed.width_m + lwid) / 2.0
             beside = (x >= lx) & (x - lx < (llen + replayed.length_m) / 2.0) & (np.abs(dy0) >= band) & \
                      (np.abs(dy1) < np.abs(dy0))
             for j in np.flatnonzero(free & lateral & (behind | beside)):

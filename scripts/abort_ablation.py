@@ -1,11 +1,12 @@
 """The safety layer's abort, measured: the DQN behind the deterministic safety layer with and
-without ``PlannerConfig.safety_abort``, and with the RL's own abort unchecked
-(``PlannerConfig.safety_check_return`` off), on each traffic family's evaluation recordings.
+without ``PlannerConfig.safety_abort``, with the abort run only when the way back passes the rule
+(``safety_abort_way_back``), and with the RL's own abort unchecked (``safety_check_return`` off), on
+each traffic family's evaluation recordings.
 
 Same episodes as ``scripts/families.sh`` (100 per family, seed 1234, replayed traffic, episodes
 go on after a collision, 200 m of road ahead at the start); writes
-``docs/results/abort_ablation.json`` (at-fault collisions, per 100 km, cut-ins by replayed cars,
-mean speed, lane changes).
+``docs/results/abort_ablation.json`` (at-fault collisions, per 100 km, rear-endings and cut-ins by replayed
+cars, mean speed, lane changes).
 
     .venv/bin/python scripts/abort_ablation.py [--families dense,congested] [--out FILE]
     .venv/bin/python scripts/abort_ablation.py --reactive --out docs/results/abort_ablation_reactive.json
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,6 +32,15 @@ from sim.data.highd import read_folder  # noqa: E402
 from sim.episode import EpisodeConfig  # noqa: E402
 from sim.sampling import sample_episodes  # noqa: E402
 from training.evaluate import run_policy, with_gap_rule  # noqa: E402
+
+# Every arm spelled out in full, so that a change of PlannerConfig's defaults does not move them.
+_ON = PlannerConfig(safety_abort=True, safety_abort_way_back=False, safety_check_return=True)
+ARMS: dict[str, PlannerConfig] = {
+    "abort on": _ON,
+    "abort off": replace(_ON, safety_abort=False),
+    "abort if the way back is safe": replace(_ON, safety_abort_way_back=True),
+    "RL's abort unchecked": replace(_ON, safety_check_return=False),
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,18 +71,19 @@ def main(argv: list[str] | None = None) -> int:
         recs = {r.recording_id: r for r in read_folder(args.data / name)}
         pairs = sample_episodes(list(recs.values()), 100, 1234, cfg)
         out[name] = {}
-        for label, rule in (("abort on", PlannerConfig()), ("abort off", PlannerConfig(safety_abort=False)),
-                            ("RL's abort unchecked", PlannerConfig(safety_check_return=False))):
+        for label, rule in ARMS.items():
             agg = run_policy(label, with_gap_rule(dqn, rule), recs, pairs, cfg, progress=False).aggregate
             rate = agg.per_100km["at_fault_collisions"]
             events = rate.events
             out[name][label] = {"episodes": agg.episodes, "at_fault_collisions": events,
                                 "cut_ins_by_replay": agg.per_100km["cut_in_by_replay"].events,
+                                "rear_ended_by_replay": agg.per_100km["rear_ended_by_replay"].events,
                                 "km": round(agg.distance_km, 2), "at_fault_per_100km": round(rate.value, 3),
                                 "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
                                 "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
-            print(f"{name:10s} {label:20s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
-                  f"/ 100 km)  {out[name][label]['mean_speed_kmh']:6.1f} km/h  "
+            print(f"{name:10s} {label:30s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
+                  f"/ 100 km), rear-ended {out[name][label]['rear_ended_by_replay']:2d}  "
+                  f"{out[name][label]['mean_speed_kmh']:6.1f} km/h  "
                   f"{out[name][label]['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
     # A run of some families keeps the others' rows when they are of the same policy, seed and episodes.
     head = {"policy": policy.version, "seed": 1234, "reactive": args.reactive,

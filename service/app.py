@@ -101,7 +101,9 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
             f"built with plan step {kb.plan_step_s} s: unset it or rebuild the KB with that step")
     llm_config = settings.llm_config()
     planner_config = PlannerConfig(plan_step_s=kb.plan_step_s, safety_gap_rule=settings.safety_gap_rule,
-                                   safety_abort=settings.safety_abort, safety_check_return=settings.safety_check_return,
+                                   safety_abort=settings.safety_abort,
+                                   safety_abort_way_back=settings.safety_abort_way_back,
+                                   safety_check_return=settings.safety_check_return,
                                    safety_prediction=settings.safety_prediction,
                                    prediction=PredictionConfig(phantom_follower=settings.safety_phantom),
                                    prompt=resolve_prompt(llm_config))

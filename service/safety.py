@@ -26,11 +26,13 @@ again at every decision with the same gap rule, without the LLM: when its target
 become unsafe (a car alongside, a closing follower) the answer is the opposite action, which
 aborts the change (back to the lane it started from, ``sim.lane_change``), else the change goes
 on.  A decision-time check alone misses the hazards that appear during the 4-5 s of a change; a
-setting (``PlannerConfig.safety_abort``) turns it off.  The opposite proposal (the RL aborting the
-change itself) heads back into the ego's own lane, which may have filled in behind it meanwhile:
-it runs when the way back passes the same rule (``return_acceptance``: the gaps to the ego's own
-leader and follower and their prediction, ``service.prediction.predict_return``) or the target lane
-fails it too, else the change goes on (``PlannerConfig.safety_check_return``).
+setting (``PlannerConfig.safety_abort``) turns it off, another (``safety_abort_way_back``) lets the
+abort run only when the way back passes the rule too (``return_acceptance``), else the change goes
+on.  The opposite proposal (the RL aborting the change itself) heads back into the ego's own
+lane, which may have filled in behind it meanwhile: it runs when the way back passes the same
+rule (``return_acceptance``: the gaps to the ego's own leader and follower and their prediction,
+``service.prediction.predict_return``) or the target lane fails it too, else the change goes on
+(``PlannerConfig.safety_check_return``).
 
 Fast path: when the RL proposes LK (and no change under way is aborted) the answer is LK
 whatever the LLM would say, so the LLM is not asked (``fast_path=True``, ``llm_action=None``).
@@ -174,6 +176,10 @@ def lane_change_under_way(obs: Observation) -> Action | None:
     return Action.LLC if lanes.changing_to < lanes.ego_lane else Action.RLC  # lane 0 = leftmost
 
 
+def _way_back(back: GapAcceptance | None) -> str:
+    return "" if back is None else f" (the way back is: {back.reason})"
+
+
 def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
@@ -198,12 +204,19 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
     if changing is not None:
         t0 = time.perf_counter()
         gap = gap_acceptance(obs, changing, cfg, under_way=True)
+        back = return_acceptance(obs, cfg) if not gap.ok and cfg.safety_abort_way_back else None
         timings["gap"] = _ms(t0)
-        if not gap.ok:
+        if not gap.ok and (back is None or back.ok):
             return done(llm_action=None, executed_action=changing.opposite, agreed=True, gap_acceptance_ok=False,
                         fast_path=False, source=PlanSource.RETRIEVAL, llm=None,
                         reason=f"{changing.value} under way and its target lane is no longer safe ({gap.reason}): "
-                               f"aborting with {changing.opposite.value}; LLM not consulted.")
+                               f"aborting with {changing.opposite.value}{_way_back(back)}; LLM not consulted.")
+        if back is not None:  # neither way is safe: the change under way goes on (LK or itself continues it)
+            return done(llm_action=None, executed_action=proposed, agreed=True, gap_acceptance_ok=False,
+                        fast_path=False, source=PlanSource.RETRIEVAL, llm=None,
+                        reason=f"{changing.value} under way: its target lane is no longer safe ({gap.reason}) "
+                               f"but the way back is not either ({back.reason}): the {changing.value} goes on; "
+                               "LLM not consulted.")
         if proposed is Action.LK or proposed is changing:  # nothing new to decide: the change goes on
             return done(llm_action=None, executed_action=proposed, agreed=True, gap_acceptance_ok=True,
                         fast_path=False, source=PlanSource.RETRIEVAL, llm=None,

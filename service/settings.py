@@ -100,6 +100,10 @@ class Settings(BaseSettings):
         default=True, description="/safety-check: a lane change under way whose target lane fails gap acceptance "
                                   "again is aborted (the answer is the opposite action), without the LLM; false = "
                                   "a started change always goes on.")
+    safety_abort_way_back: bool = Field(
+        default=False, description="/safety-check: that abort runs only when the way back into the ego's lane "
+                                   "passes gap acceptance too, else the change goes on; false = the abort runs "
+                                   "whatever the ego's lane holds.")
     safety_check_return: bool = Field(
         default=True, description="/safety-check: the RL's own abort of a lane change under way (the opposite "
                                   "action) runs only when the way back into the ego's lane passes gap acceptance "

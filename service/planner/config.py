@@ -54,6 +54,10 @@ class PlannerConfig:
     # Whether a lane change under way (the client's LaneGeometry.changing_to) is aborted when its
     # target lane fails the gap rule again (service.safety).
     safety_abort: bool = True
+    # Whether that abort also needs the way back into the ego's lane to pass the gap rule
+    # (service.safety.return_acceptance); when it fails too the change goes on.  An abort into a lane
+    # that has filled in behind the ego is no safer than the change it calls off.
+    safety_abort_way_back: bool = False
     # Whether the RL's own abort of a change under way (the opposite action) is checked too: it runs
     # when the way back into the ego's lane passes the gap rule (service.prediction.predict_return) or
     # the target lane fails it as well, else the change goes on.  False: the abort always runs.
@@ -76,7 +80,8 @@ class PlannerConfig:
             v = getattr(self, f.name)
             if f.name in ("prompt", "prediction"):
                 continue
-            if f.name in ("safety_gap_rule", "safety_abort", "safety_check_return", "safety_prediction"):
+            if f.name in ("safety_gap_rule", "safety_abort", "safety_abort_way_back", "safety_check_return",
+                          "safety_prediction"):
                 if not isinstance(v, bool):
                     raise ValueError(f"PlannerConfig.{f.name} must be a bool, got {v!r}")
                 continue

@@ -225,6 +225,23 @@ def test_the_rls_abort_runs_unless_the_way_back_is_unsafe_and_the_target_lane_is
     assert safety_check(changing_left(filled_in), Action.RLC, None, off).executed_action is Action.RLC
 
 
+def test_the_layers_abort_can_require_a_safe_way_back():
+    closing = [car(Slot.LEFT_FOLLOWING, -8.0, 21.2, 36.0)]  # the target lane gone unsafe
+    filled_in = [car(Slot.FOLLOWING, -9.0, 25.1, 37.0)]  # and the ego's own lane filled in behind
+    way_back = PlannerConfig(safety_abort_way_back=True)
+    # Only the target lane unsafe: the abort runs in either setting.
+    out = safety_check(changing_left(closing), Action.LK, None, way_back)
+    assert out.executed_action is Action.RLC and "the way back is:" in out.reason
+    # Both unsafe: without the setting the abort runs anyway; with it the change goes on.
+    anyway = PlannerConfig(safety_abort_way_back=False)
+    assert safety_check(changing_left(closing + filled_in), Action.LK, None, anyway).executed_action is Action.RLC
+    for proposed in (Action.LK, Action.LLC):
+        backend = says(Action.LLC)
+        out = safety_check(changing_left(closing + filled_in), proposed, backend, way_back)
+        assert out.executed_action is proposed and backend.calls == [] and not out.gap_acceptance_ok
+        assert "the way back is not either" in out.reason and "the LLC goes on" in out.reason
+
+
 def test_only_a_change_the_client_reports_and_not_yet_across_is_under_way():
     from service.safety import lane_change_under_way
 

@@ -289,9 +289,47 @@ def family_stats() -> str:
     return "\n".join(lines)
 
 
+#: The abort ablation's runs (scripts/abort_ablation.py): file, the traffic it drove in.
+ABORT_RUNS = (("abort_ablation", "replayed, blind start"), ("abort_ablation_rear", "replayed, rear in view"),
+              ("abort_ablation_reactive", "reactive, blind start"))
+
+
+def abort_ablation() -> str:
+    """The safety layer's abort settings, DQN + gap rule, pooled over the families and for congestion
+    alone, in each run of ``ABORT_RUNS`` (scripts/abort_ablation.py)."""
+    lines = ["| traffic | abort setting | at-fault (congested) | rear-ended by a replayed car (congested) | "
+             "all collisions (congested) | congested: at-fault / 100 km | congested: mean speed [km/h] | "
+             "congested: lane changes / episode |",
+             "|---|---|---|---|---|---|---|---|"]
+    episodes = set()
+    for file, traffic in ABORT_RUNS:
+        run = json.loads((RESULTS / f"{file}.json").read_text())
+        fams = run["families"]
+        for arm in next(iter(fams.values())):
+            rows = [f[arm] for f in fams.values()]
+            episodes.add((len(fams), rows[0]["episodes"]))
+            c = fams["congested"][arm]
+
+            def total(r: dict) -> int:
+                return int(r["at_fault_collisions"] + r["rear_ended_by_replay"] + r["cut_ins_by_replay"])
+
+            lines.append(f"| {traffic} | {arm} | {sum(r['at_fault_collisions'] for r in rows)} "
+                         f"({c['at_fault_collisions']}) | {sum(r['rear_ended_by_replay'] for r in rows)} "
+                         f"({c['rear_ended_by_replay']}) | {sum(map(total, rows))} ({total(c)}) | "
+                         f"{c['at_fault_per_100km']:.1f} | {c['mean_speed_kmh']:.1f} | "
+                         f"{c['lane_changes_per_episode']:.2f} |")
+    (n_fam, n_ep), = episodes
+    lines += ["", f"Events, the shipped DQN behind the deterministic layer, {n_ep} episodes per family and arm "
+                  f"({n_fam} families, seed 1234, the episodes of the families table), pooled, congestion in "
+                  "brackets; all collisions = at-fault + rear-ended + cut in on by a replayed car. Source: "
+                  + ", ".join(f"`docs/results/{f}.json`" for f, _ in ABORT_RUNS) + " (`scripts/abort_ablation.py`)."]
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families,
                                         "family_stats": family_stats, "dqn_previous": dqn_previous,
-                                        "safety_loop": safety_loop, "families_rear": families_rear}
+                                        "safety_loop": safety_loop, "families_rear": families_rear,
+                                        "abort_ablation": abort_ablation}
 
 
 def render(text: str) -> str:

@@ -7,6 +7,8 @@
 #
 #   bash scripts/families.sh                               # the shipped checkpoint, into docs/results
 #   CHECKPOINT=runs/mix/dqn.pt RESULTS=out/mix-eval bash scripts/families.sh   # a candidate, elsewhere
+#   NO_BASELINES=1 CHECKPOINT=runs/previous/dqn.pt RESULTS=docs/results/dqn_previous bash scripts/families.sh
+#                                                          # the previous checkpoint alone (its comparison)
 #   MIN_ROAD_BEHIND=200 TRAFFIC=replayed RESULTS=docs/results/families_rear bash scripts/families.sh
 #                                                          # episodes that start with the rear in view
 set -euo pipefail
@@ -20,6 +22,7 @@ MIN_ROAD_BEHIND=${MIN_ROAD_BEHIND:-0}  # [m] 0: episodes start at the section's 
 FAMILIES=${FAMILIES:-$(.venv/bin/python -c "from sim.data.families import FAMILIES; print(' '.join(FAMILIES))")}
 CKPT_ARGS=()
 [ -n "${CHECKPOINT:-}" ] && CKPT_ARGS=(--checkpoint "$CHECKPOINT")
+[ -n "${NO_BASELINES:-}" ] && CKPT_ARGS+=(--no-baselines)  # the DQN alone (a candidate, the previous one)
 mkdir -p "$RESULTS"
 for f in $FAMILIES; do
   data=out/families/$f

@@ -11,8 +11,12 @@ Meta-action semantics (also mid-lane-change):
 * The opposite direction during a lane change: abort, the target returns to the lane the
   change started from; until the ego is back within ``done_m`` of that lane's centre the
   lateral PID runs with the firmer ``abort_gains`` (a safety manoeuvre, not a comfortable one).
-* A lane change is in progress from its start until the ego's centre is within ``done_m`` of
-  the target lane's centre.
+* During an abort's return the direction back is the change under way: it continues it; the
+  other direction heads for the aborted lane again (a new start).  Without that, a lane change
+  in the direction back would start from the origin lane onwards while the ego is still in the
+  aborted one: two lanes in one movement, the second one never checked.
+* A lane change, an abort's return included, is in progress from its start until the ego's
+  centre is within ``done_m`` of the target lane's centre.
 * ``lane_changes`` counts how often the lane of the ego's centre changed (highD's
   definition), so an abort after crossing a marking counts twice.
 """
@@ -50,6 +54,7 @@ class LaneChange:
         self.lane = road.nearest_lane(y_m)  # lane of the ego's centre
         self.target_lane = self.lane
         self.origin_lane = self.lane  # where the current change started (= target when none)
+        self.aborted_lane: int | None = None  # during an abort's return: the lane it aborted
         self.lane_changes = 0
         self.gains, self.abort_gains, self.done_m = gains, abort_gains, done_m
         self.pid = PID(gains)
@@ -63,7 +68,7 @@ class LaneChange:
 
     @property
     def in_progress(self) -> bool:
-        return self.target_lane != self.origin_lane
+        return self.target_lane != self.origin_lane or self.aborted_lane is not None
 
     def valid_actions(self) -> tuple[Action, ...]:
         """LK always; LLC / RLC when the lane they lead to exists (during a lane change one
@@ -77,9 +82,15 @@ class LaneChange:
         if action is Action.LK:
             return Command()
         d = -1 if action is Action.LLC else 1
-        if self.in_progress:
+        if self.aborted_lane is not None:  # an abort's return
+            if (self.origin_lane - self.aborted_lane) * d > 0:
+                return Command()  # the direction back: the return continues
+            self.aborted_lane = None  # towards the aborted lane again: a new change from the origin
+            self.pid.gains = self.gains
+        elif self.in_progress:
             if (self.target_lane - self.origin_lane) * d > 0:
                 return Command()  # same direction: the change continues
+            self.aborted_lane = self.target_lane
             self.target_lane = self.origin_lane  # opposite: abort
             self.pid.integral_ms = 0.0
             self.pid.gains = self.abort_gains  # until the ego is back on the lane centre
@@ -109,5 +120,6 @@ class LaneChange:
         near_target = abs(y_m - self._centres[target]) < self.done_m
         if target != self.origin_lane and near_target:
             self.origin_lane = target
-        elif near_target and self.pid.gains is not self.gains:
-            self.pid.gains = self.gains  # an abort is over
+        elif near_target and self.aborted_lane is not None:
+            self.aborted_lane = None  # an abort is over
+            self.pid.gains = self.gains

@@ -45,11 +45,26 @@ def test_an_abort_returns_with_firmer_limits_until_back_on_the_centre() -> None:
     m.command(Action.LLC)
     m.observe(3.9)  # over the marking into lane 0
     assert m.command(Action.RLC) == Command(aborted=True)
-    assert m.target_lane == 1 and not m.in_progress and m.pid.gains is ABORT
+    assert m.target_lane == 1 and m.in_progress and m.pid.gains is ABORT  # the return is under way
     m.observe(4.5)  # back in lane 1: counted again (highD's definition)
-    assert m.lane_changes == 2 and m.pid.gains is ABORT
+    assert m.lane_changes == 2 and m.pid.gains is ABORT and m.in_progress
     m.observe(5.8)
-    assert m.pid.gains is GAINS
+    assert m.pid.gains is GAINS and not m.in_progress
+
+
+def test_the_direction_back_during_an_abort_continues_it_and_starts_nothing_beyond() -> None:
+    m = _machine()
+    m.command(Action.LLC)
+    m.observe(3.9)  # in lane 0, heading left
+    m.command(Action.RLC)  # abort: back to lane 1
+    # Before the fix this started a change from lane 1 to lane 2 while the ego was still in lane 0:
+    # two lanes in one movement.
+    assert m.command(Action.RLC) == Command() and m.target_lane == 1 and m.pid.gains is ABORT
+    assert m.valid_actions() == (Action.LLC, Action.RLC, Action.LK)
+    # The other direction heads for the aborted lane again: a new change from the origin.
+    assert m.command(Action.LLC) == Command(started=True) and m.target_lane == 0 and m.pid.gains is GAINS
+    m.observe(2.1)
+    assert not m.in_progress and m.origin_lane == 0
 
 
 def test_the_lateral_command_steers_to_the_target_centre() -> None:

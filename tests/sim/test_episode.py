@@ -130,7 +130,10 @@ def test_lane_change_through_episode_and_invalid_actions(scene: SceneFactory) ->
     out = ep.apply(Action.LLC)
     assert out.lane_change_aborted and ep.target_lane == 1
     assert ep._lc.pid.gains is ep.config.abort_pid  # firmer limits while aborting
-    for _ in range(6):
+    assert ep.lane_change_in_progress and ep.observe().lanes.changing_to == 1  # the return, as the API says
+    out = ep.apply(Action.LLC)  # the direction back: the return goes on, no new change to lane 0
+    assert not out.lane_change_started and ep.target_lane == 1
+    for _ in range(5):
         ep.apply(Action.LK)
     assert ep.ego.y_m == pytest.approx(LANE_Y[1], abs=0.15)
     assert ep._lc.pid.gains is ep.config.pid and ep.metrics().peak_abs_ay_mps2 <= 3.0 + 1e-9

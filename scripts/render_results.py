@@ -109,12 +109,22 @@ def _families(folder: Path) -> str:
 
 
 def table_i() -> str:
-    """The main job's Table I (main_job_summary.json, the experiment's summary.json)."""
+    """The main job's Table I at its default size (main_job_summary.json)."""
+    return _table_i("main_job")
+
+
+def table_i_50() -> str:
+    """Table I at the issue's 50 episodes, the modes whose per-decision cost allows it (main_job_50_summary.json)."""
+    return _table_i("main_job_50")
+
+
+def _table_i(stem: str) -> str:
+    """Table I from ``docs/results/STEM_summary.json`` (the experiment's summary.json)."""
     sys.path.insert(0, str(ROOT))
     from sim.experiment.modes import Mode
     from sim.experiment.table import proposal_confusion
 
-    modes = json.loads((RESULTS / "main_job_summary.json").read_text())["modes"]
+    modes = json.loads((RESULTS / f"{stem}_summary.json").read_text())["modes"]
 
     def paper(m: dict, key: str, fmt: str) -> str:
         return f" (paper {m['paper'][key]:{fmt}})" if m.get("paper") else ""
@@ -142,8 +152,8 @@ def table_i() -> str:
              "|---|" + "---|" * len(modes)]
     lines += [f"| {name} | " + " | ".join(cell(m) for m in modes) + " |" for name, cell in rows]
     km = sum(m["distance_km"] for m in modes) / len(modes)
-    lines += ["", f"About {km:.0f} km per mode. Source: `docs/results/main_job_summary.json` "
-                  "(the report: `docs/results/main_job.md`)."]
+    lines += ["", f"About {km:.0f} km per mode. Source: `docs/results/{stem}_summary.json` "
+                  f"(the report: `docs/results/{stem}.md`)."]
     return "\n".join(lines)
 
 
@@ -221,19 +231,6 @@ def safety_loop() -> str:
     return "\n".join(lines)
 
 
-def _with_cut_ins(p: dict) -> str:
-    """At-fault collisions and cut-ins by replayed cars together per 100 km [95% CI]: what counted
-    at fault before ``cut_in`` was a kind of its own (results of the previous checkpoint)."""
-    sys.path.insert(0, str(ROOT))
-    from sim.metrics import Rate
-
-    r = p["per_100km"]
-    events = r["at_fault_collisions"]["events"] + r["cut_in_by_replay"]["events"]
-    rate = Rate(events, r["at_fault_collisions"]["exposure"], "100 km")
-    lo, hi = rate.ci()
-    return f"{rate.value:.2f} [{lo:.2f}, {hi:.2f}]"
-
-
 def dqn_previous() -> str:
     """The shipped DQN against the one it replaced and IDM + MOBIL, per family and traffic mode
     (docs/results/family_*.json and families_rear/ beside docs/results/dqn_previous/)."""
@@ -252,13 +249,13 @@ def dqn_previous() -> str:
             versions["previous"], versions["shipped"] = before["model_version"], now["model_version"]
             b, n = before["policies"]["DQN"], now["policies"]
             lines.append(f"| {name} | {traffic} | {_rate(b['per_100km']['at_fault_collisions'])} | "
-                         f"{_with_cut_ins(n['DQN'])} | {_with_cut_ins(n['IDM + MOBIL'])} | "
+                         f"{_rate(n['DQN']['per_100km']['at_fault_collisions'])} | "
+                         f"{_rate(n['IDM + MOBIL']['per_100km']['at_fault_collisions'])} | "
                          f"{b['mean_speed_kmh']['mean']:.1f} | {n['DQN']['mean_speed_kmh']['mean']:.1f} | "
                          f"{n['IDM + MOBIL']['mean_speed_kmh']['mean']:.1f} |")
     lines += ["", f"Previous DQN `{versions['previous']}`, shipped DQN `{versions['shipped']}`; the same 100 "
-                  "episodes per policy, family and traffic mode as the README's robustness tables. At-fault here "
-                  "counts every side contact, a replayed car's cut-in included, as when the previous checkpoint was "
-                  "measured (before cut-ins had their own kind). Source: "
+                  "episodes per policy, family and traffic mode as the README's robustness tables, both checkpoints "
+                  "measured with the same simulator (cut-ins by replayed cars apart). Source: "
                   "`docs/results/family_*.json`, `docs/results/families_rear/`, `docs/results/dqn_previous/`."]
     return "\n".join(lines)
 
@@ -326,7 +323,8 @@ def abort_ablation() -> str:
     return "\n".join(lines)
 
 
-TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "families": families,
+TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "table_i_50": table_i_50,
+                                        "families": families,
                                         "family_stats": family_stats, "dqn_previous": dqn_previous,
                                         "safety_loop": safety_loop, "families_rear": families_rear,
                                         "abort_ablation": abort_ablation}

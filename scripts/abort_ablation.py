@@ -75,16 +75,16 @@ def main(argv: list[str] | None = None) -> int:
             agg = run_policy(label, with_gap_rule(dqn, rule), recs, pairs, cfg, progress=False).aggregate
             rate = agg.per_100km["at_fault_collisions"]
             events = rate.events
-            out[name][label] = {"episodes": agg.episodes, "at_fault_collisions": events,
-                                "cut_ins_by_replay": agg.per_100km["cut_in_by_replay"].events,
-                                "rear_ended_by_replay": agg.per_100km["rear_ended_by_replay"].events,
-                                "km": round(agg.distance_km, 2), "at_fault_per_100km": round(rate.value, 3),
-                                "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
-                                "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
-            print(f"{name:10s} {label:30s} at-fault {events:2d} ({out[name][label]['at_fault_per_100km']:5.2f} "
-                  f"/ 100 km), rear-ended {out[name][label]['rear_ended_by_replay']:2d}  "
-                  f"{out[name][label]['mean_speed_kmh']:6.1f} km/h  "
-                  f"{out[name][label]['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
+            row = out[name][label] = {
+                "episodes": agg.episodes, "at_fault_collisions": events,
+                "cut_ins_by_replay": agg.per_100km["cut_in_by_replay"].events,
+                "rear_ended_by_replay": agg.per_100km["rear_ended_by_replay"].events,
+                "km": round(agg.distance_km, 2), "at_fault_per_100km": round(rate.value, 3),
+                "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
+                "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
+            print(f"{name:10s} {label:30s} at-fault {events:2d} ({row['at_fault_per_100km']:5.2f} / 100 km), "
+                  f"rear-ended {row['rear_ended_by_replay']:2d}  {row['mean_speed_kmh']:6.1f} km/h  "
+                  f"{row['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
     # A run of some families keeps the others' rows when they are of the same policy, seed and episodes.
     head = {"policy": policy.version, "seed": 1234, "reactive": args.reactive,
             "min_road_behind_m": args.min_road_behind_m}

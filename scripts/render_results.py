@@ -291,6 +291,11 @@ ABORT_RUNS = (("abort_ablation", "replayed, blind start"), ("abort_ablation_rear
               ("abort_ablation_reactive", "reactive, blind start"))
 
 
+def _all_collisions(arm: dict) -> int:
+    """At-fault + rear-ended + cut in on by a replayed car, one arm of one family (abort_ablation.json)."""
+    return int(arm["at_fault_collisions"] + arm["rear_ended_by_replay"] + arm["cut_ins_by_replay"])
+
+
 def abort_ablation() -> str:
     """The safety layer's abort settings, DQN + gap rule, pooled over the families and for congestion
     alone, in each run of ``ABORT_RUNS`` (scripts/abort_ablation.py)."""
@@ -306,13 +311,9 @@ def abort_ablation() -> str:
             rows = [f[arm] for f in fams.values()]
             episodes.add((len(fams), rows[0]["episodes"]))
             c = fams["congested"][arm]
-
-            def total(r: dict) -> int:
-                return int(r["at_fault_collisions"] + r["rear_ended_by_replay"] + r["cut_ins_by_replay"])
-
             lines.append(f"| {traffic} | {arm} | {sum(r['at_fault_collisions'] for r in rows)} "
                          f"({c['at_fault_collisions']}) | {sum(r['rear_ended_by_replay'] for r in rows)} "
-                         f"({c['rear_ended_by_replay']}) | {sum(map(total, rows))} ({total(c)}) | "
+                         f"({c['rear_ended_by_replay']}) | {sum(map(_all_collisions, rows))} ({_all_collisions(c)}) | "
                          f"{c['at_fault_per_100km']:.1f} | {c['mean_speed_kmh']:.1f} | "
                          f"{c['lane_changes_per_episode']:.2f} |")
     (n_fam, n_ep), = episodes

@@ -144,6 +144,13 @@ class LaneGeometry(_Strict):
                     "crossed, the lane it started from after an abort), as the client's lane-change state "
                     "machine knows it; null when none is under way or the client does not say. /safety-check "
                     "checks the gaps of such a change again at every decision and aborts it when they fail.")
+    returning: bool = Field(
+        default=False, strict=True,
+        description="Whether the change under way is an abort's return to the lane it started from (then "
+                    "changing_to is that lane); false when it is not or the client does not say. "
+                    "/safety-check treats a return whose lane fails gap acceptance by its setting "
+                    "HIGHWAYLLM_SAFETY_ABORT_RETURN (an abort of the abort turns the ego back into the lane "
+                    "it just called off).")
 
     @model_validator(mode="after")
     def _check(self) -> LaneGeometry:
@@ -156,12 +163,16 @@ class LaneGeometry(_Strict):
         # from an aborted one heads two lanes away.
         if self.changing_to is not None and self.changing_to >= len(m) - 1:
             raise ValueError(f"changing_to {self.changing_to} does not exist: markings bound {len(m) - 1} lanes")
+        if self.returning and self.changing_to is None:
+            raise ValueError("returning needs changing_to: the lane the return heads back to")
         return self
 
     @classmethod
-    def of(cls, road: Road, ego_lane: int, changing_to: int | None = None) -> LaneGeometry:
-        """The wire form of ``road`` with the ego in ``ego_lane`` (and changing to ``changing_to``)."""
-        return cls(markings_y_m=list(road.markings_y_m), ego_lane=ego_lane, changing_to=changing_to)
+    def of(cls, road: Road, ego_lane: int, changing_to: int | None = None, returning: bool = False) -> LaneGeometry:
+        """The wire form of ``road`` with the ego in ``ego_lane`` (and changing to ``changing_to``,
+        on an abort's return when ``returning``)."""
+        return cls(markings_y_m=list(road.markings_y_m), ego_lane=ego_lane, changing_to=changing_to,
+                   returning=returning)
 
     @property
     def road(self) -> Road:

@@ -1,6 +1,7 @@
 """The safety layer's abort, measured: the DQN behind the deterministic safety layer with and
 without ``PlannerConfig.safety_abort``, with the abort run only when the way back passes the rule
-(``safety_abort_way_back``), and with the RL's own abort unchecked (``safety_check_return`` off), on
+(``safety_abort_way_back``), with an abort's return aborted again only then or never
+(``safety_abort_return``), and with the RL's own abort unchecked (``safety_check_return`` off), on
 each traffic family's evaluation recordings.
 
 Same episodes as ``scripts/families.sh`` (100 per family, seed 1234, replayed traffic, episodes
@@ -34,11 +35,14 @@ from sim.sampling import sample_episodes  # noqa: E402
 from training.evaluate import run_policy, with_gap_rule  # noqa: E402
 
 # Every arm spelled out in full, so that a change of PlannerConfig's defaults does not move them.
-_ON = PlannerConfig(safety_abort=True, safety_abort_way_back=False, safety_check_return=True)
+_ON = PlannerConfig(safety_abort=True, safety_abort_way_back=False, safety_abort_return="always",
+                    safety_check_return=True)
 ARMS: dict[str, PlannerConfig] = {
     "abort on": _ON,
     "abort off": replace(_ON, safety_abort=False),
     "abort if the way back is safe": replace(_ON, safety_abort_way_back=True),
+    "a return aborted if the way back is safe": replace(_ON, safety_abort_return="way-back"),
+    "a return never aborted": replace(_ON, safety_abort_return="never"),
     "RL's abort unchecked": replace(_ON, safety_check_return=False),
 }
 

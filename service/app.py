@@ -103,6 +103,7 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
     planner_config = PlannerConfig(plan_step_s=kb.plan_step_s, safety_gap_rule=settings.safety_gap_rule,
                                    safety_abort=settings.safety_abort,
                                    safety_abort_way_back=settings.safety_abort_way_back,
+                                   safety_abort_return=settings.safety_abort_return,
                                    safety_check_return=settings.safety_check_return,
                                    safety_prediction=settings.safety_prediction,
                                    prediction=PredictionConfig(phantom_follower=settings.safety_phantom),

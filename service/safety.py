@@ -21,18 +21,20 @@ gap-acceptance check of the target lane can only make the decision more conserva
   0.10 less safe agreement (``bench/safety.py``), so the prediction replaces them.
 
 A lane change under way whose centre has not crossed into its target lane yet
-(``lane_change_under_way``: the client says so in ``LaneGeometry.changing_to``) is checked
-again at every decision with the same gap rule, without the LLM: when its target lane has
-become unsafe (a car alongside, a closing follower) the answer is the opposite action, which
-aborts the change (back to the lane it started from, ``sim.lane_change``), else the change goes
-on.  A decision-time check alone misses the hazards that appear during the 4-5 s of a change; a
-setting (``PlannerConfig.safety_abort``) turns it off, another (``safety_abort_way_back``) lets the
-abort run only when the way back passes the rule too (``return_acceptance``), else the change goes
-on.  The opposite proposal (the RL aborting the change itself) heads back into the ego's own
-lane, which may have filled in behind it meanwhile: it runs when the way back passes the same
-rule (``return_acceptance``: the gaps to the ego's own leader and follower and their prediction,
-``service.prediction.predict_return``) or the target lane fails it too, else the change goes on
-(``PlannerConfig.safety_check_return``).
+(``lane_change_under_way``: the client says so in ``LaneGeometry.changing_to``) is checked again at
+every decision with the same gap rule, without the LLM: when its target lane has become unsafe (a
+car alongside, a closing follower) the answer is the opposite action, which aborts the change (back
+to the lane it started from, ``sim.lane_change``), else the change goes on. A decision-time check
+alone misses the hazards that appear during the 4-5 s of a change; a setting
+(``PlannerConfig.safety_abort``) turns it off, another (``safety_abort_way_back``) lets the abort
+run only when the way back passes the rule too (``return_acceptance``), else the change goes on. An
+abort's return (``LaneGeometry.returning``) is such a change too; whether the layer aborts it again
+(back into the lane it has just called off) is a setting of its own (``safety_abort_return``:
+always, only when that lane passes the rule now, never). The opposite proposal (the RL aborting the
+change itself) heads back into the ego's own lane, which may have filled in behind it meanwhile: it
+runs when the way back passes the same rule (``return_acceptance``: the gaps to the ego's own leader
+and follower and their prediction, ``service.prediction.predict_return``) or the target lane fails
+it too, else the change goes on (``PlannerConfig.safety_check_return``).
 
 Fast path: when the RL proposes LK (and no change under way is aborted) the answer is LK
 whatever the LLM would say, so the LLM is not asked (``fast_path=True``, ``llm_action=None``).
@@ -204,8 +206,14 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
     if changing is not None:
         t0 = time.perf_counter()
         gap = gap_acceptance(obs, changing, cfg, under_way=True)
-        back = return_acceptance(obs, cfg) if not gap.ok and cfg.safety_abort_way_back else None
+        back = return_acceptance(obs, cfg) if not gap.ok and _abort_needs_way_back(obs, cfg) else None
         timings["gap"] = _ms(t0)
+        if not gap.ok and obs.lanes.returning and cfg.safety_abort_return == "never":
+            return done(llm_action=None, executed_action=proposed, agreed=True, gap_acceptance_ok=False,
+                        fast_path=False, source=PlanSource.RETRIEVAL, llm=None,
+                        reason=f"the return of an aborted change ({changing.value}) is under way and its lane is "
+                               f"not safe ({gap.reason}), but a return is not aborted: it goes on; "
+                               "LLM not consulted.")
         if not gap.ok and (back is None or back.ok):
             return done(llm_action=None, executed_action=changing.opposite, agreed=True, gap_acceptance_ok=False,
                         fast_path=False, source=PlanSource.RETRIEVAL, llm=None,
@@ -270,6 +278,13 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
     return done(llm_action=llm_action, executed_action=executed, agreed=agreed, gap_acceptance_ok=gap.ok,
                 fast_path=False, source=PlanSource.LLM, llm=usage_of(backend, reply, spec.style),
                 reason=f"{verdict} LLM reason: {llm_reason or '(none given)'}")
+
+
+def _abort_needs_way_back(obs: Observation, cfg: PlannerConfig) -> bool:
+    """Whether the layer's abort of the change under way needs the way back to pass the rule: a
+    return's way back is the lane it called off (``safety_abort_return``), a change's the lane it
+    started from (``safety_abort_way_back``)."""
+    return cfg.safety_abort_return == "way-back" if obs.lanes.returning else cfg.safety_abort_way_back
 
 
 def _rl_abort(obs: Observation, changing: Action, cfg: PlannerConfig) -> tuple[Action, bool, str]:

@@ -21,6 +21,7 @@ from pydantic import Field, SecretStr, ValidationError, field_validator, model_v
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from service.llm.config import LLMConfig, MergeWeights, PromptStyle
+from service.planner.config import AbortReturn
 
 if TYPE_CHECKING:
     from service.cache import CacheConfig
@@ -104,6 +105,11 @@ class Settings(BaseSettings):
         default=False, description="/safety-check: that abort runs only when the way back into the ego's lane "
                                    "passes gap acceptance too, else the change goes on; false = the abort runs "
                                    "whatever the ego's lane holds.")
+    safety_abort_return: AbortReturn = Field(
+        default="always", description="/safety-check: what the abort does to an abort's return (the observation's "
+                                      "lanes.returning) whose lane fails gap acceptance: always = abort it again, "
+                                      "way-back = only when the lane it called off passes now, never = the return "
+                                      "runs to its end.")
     safety_check_return: bool = Field(
         default=True, description="/safety-check: the RL's own abort of a lane change under way (the opposite "
                                   "action) runs only when the way back into the ego's lane passes gap acceptance "

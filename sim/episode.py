@@ -234,7 +234,7 @@ class Episode:
         # The recorded section starts at x = 0 (road frame): nothing behind it is in the replay yet.
         behind = self.ego.x_m if self.ego.x_m < self.config.radar_range_m else None
         return observe(self.ego, self._traffic, self.road, self.time_s, self.config.radar_range_m, changing_to,
-                       behind)
+                       behind, returning=self._lc.aborted_lane is not None)
 
     def neighbour_ids(self) -> dict[str, int]:
         """Vehicle id in each occupied neighbour slot (highD semantics), by slot name."""

@@ -79,10 +79,11 @@ def _measured(v: float, lo: float, hi: float) -> float | None:
 
 def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0,
             radar_range_m: float = RADAR_RANGE_M, changing_to: int | None = None,
-            visible_behind_m: float | None = None) -> Observation:
+            visible_behind_m: float | None = None, returning: bool = False) -> Observation:
     """The Observation the service receives: ego state, up to 8 neighbours, lane geometry
-    (``changing_to``: the target lane of a lane change under way; ``visible_behind_m``: how far
-    back the traffic is known when that is less than the radar range [m], else None).
+    (``changing_to``: the target lane of a lane change under way, ``returning``: whether that
+    change is an abort's return; ``visible_behind_m``: how far back the traffic is known when
+    that is less than the radar range [m], else None).
 
     Values are clipped into the wire model's physical ranges (e.g. a replayed vehicle
     recorded at -0.01 m/s is reported at 0 m/s).
@@ -104,7 +105,7 @@ def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0
         ay_mps2=_clip(ego.ay_mps2, -15.0, 15.0), length_m=_clip(ego.length_m, 0.51, 30.0),
         width_m=_clip(ego.width_m, 0.51, 4.0))
     return Observation(ego=state, surrounding=surrounding,
-                       lanes=LaneGeometry.of(road, ego_lane, changing_to),
+                       lanes=LaneGeometry.of(road, ego_lane, changing_to, returning and changing_to is not None),
                        time_s=max(0.0, float(time_s)),
                        visible_behind_m=None if visible_behind_m is None else max(0.0, float(visible_behind_m)))
 

@@ -5,9 +5,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import Literal, get_args
 
 from service.llm.prompt_styles import PromptSpec
 from service.prediction import PredictionConfig
+
+#: What the safety layer does to an abort's return whose lane fails the gap rule (PlannerConfig).
+AbortReturn = Literal["always", "way-back", "never"]
+ABORT_RETURN: tuple[str, ...] = get_args(AbortReturn)
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,11 @@ class PlannerConfig:
     # (service.safety.return_acceptance); when it fails too the change goes on.  An abort into a lane
     # that has filled in behind the ego is no safer than the change it calls off.
     safety_abort_way_back: bool = False
+    # What that abort does to an abort's return (LaneGeometry.returning) whose lane fails the rule:
+    # "always" aborts it again, "way-back" only when the lane it called off passes the rule now,
+    # "never" lets the return run to its end.  Aborting a return turns the ego back into a lane the
+    # layer has just called off: between two lanes that both fail the rule it swings to and fro.
+    safety_abort_return: AbortReturn = "always"
     # Whether the RL's own abort of a change under way (the opposite action) is checked too: it runs
     # when the way back into the ego's lane passes the gap rule (service.prediction.predict_return) or
     # the target lane fails it as well, else the change goes on.  False: the abort always runs.
@@ -79,6 +89,11 @@ class PlannerConfig:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in ("prompt", "prediction"):
+                continue
+            if f.name == "safety_abort_return":
+                if v not in ABORT_RETURN:
+                    raise ValueError(f"PlannerConfig.safety_abort_return must be one of {', '.join(ABORT_RETURN)}, "
+                                     f"got {v!r}")
                 continue
             if f.name in ("safety_gap_rule", "safety_abort", "safety_abort_way_back", "safety_check_return",
                           "safety_prediction"):

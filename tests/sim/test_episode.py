@@ -118,6 +118,7 @@ def test_lane_change_through_episode_and_invalid_actions(scene: SceneFactory) ->
     out = ep.apply(Action.RLC)
     assert out.lane_change_started and ep.lane_change_in_progress
     assert ep.observe().lanes.changing_to == 1  # the change under way, as /safety-check reads it
+    assert not ep.observe().lanes.returning
     assert ep.valid_actions() == (Action.LLC, Action.RLC, Action.LK)
     for _ in range(5):
         ep.apply(Action.LK)  # LK continues the change
@@ -131,11 +132,13 @@ def test_lane_change_through_episode_and_invalid_actions(scene: SceneFactory) ->
     assert out.lane_change_aborted and ep.target_lane == 1
     assert ep._lc.pid.gains is ep.config.abort_pid  # firmer limits while aborting
     assert ep.lane_change_in_progress and ep.observe().lanes.changing_to == 1  # the return, as the API says
+    assert ep.observe().lanes.returning
     out = ep.apply(Action.LLC)  # the direction back: the return goes on, no new change to lane 0
     assert not out.lane_change_started and ep.target_lane == 1
     for _ in range(5):
         ep.apply(Action.LK)
     assert ep.ego.y_m == pytest.approx(LANE_Y[1], abs=0.15)
+    assert not ep.observe().lanes.returning and ep.observe().lanes.changing_to is None
     assert ep._lc.pid.gains is ep.config.pid and ep.metrics().peak_abs_ay_mps2 <= 3.0 + 1e-9
     with pytest.raises(ValueError, match="Action"):
         ep.apply("LK")  # type: ignore[arg-type]

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from client.models import Action, PlanSource, Slot
+from client.models import Action, LaneGeometry, PlanSource, Slot
 from service.llm.base import LLMTask, LLMTimeoutError
 from service.llm.prompt_styles import PromptSpec
 from service.planner.config import PlannerConfig
@@ -173,10 +173,12 @@ def test_a_verdict_outside_the_format_fails_closed():
     assert out.executed_action is Action.LK and out.failed_checks == ("schema",)
 
 
-def changing_left(surrounding: list | None = None, changing_to: int | None = 0):
-    """The ego 0.8 m left of its lane's centre (25.1), in an LLC to lane 0 not yet across the marking."""
+def changing_left(surrounding: list | None = None, changing_to: int | None = 0, returning: bool = False):
+    """The ego 0.8 m left of its lane's centre (25.1), in an LLC to lane 0 not yet across the marking
+    (``returning``: an abort's return to lane 0)."""
     o = obs(surrounding=surrounding, y=24.3)
-    return o.model_copy(update={"lanes": o.lanes.model_copy(update={"changing_to": changing_to})})
+    return o.model_copy(update={"lanes": o.lanes.model_copy(update={"changing_to": changing_to,
+                                                                    "returning": returning})})
 
 
 def test_a_change_under_way_into_a_lane_gone_unsafe_is_aborted_without_the_llm():
@@ -242,11 +244,35 @@ def test_the_layers_abort_can_require_a_safe_way_back():
         assert "the way back is not either" in out.reason and "the LLC goes on" in out.reason
 
 
+def test_an_aborts_return_is_aborted_again_by_its_own_setting():
+    closing = [car(Slot.LEFT_FOLLOWING, -8.0, 21.2, 36.0)]  # the lane the return heads back to gone unsafe
+    filled_in = [car(Slot.FOLLOWING, -9.0, 25.1, 37.0)]  # and the lane it called off still unsafe
+    always, way_back, never = (PlannerConfig(safety_abort_return=v) for v in ("always", "way-back", "never"))
+    # A change, not a return: the setting does not apply (the abort runs in all three).
+    for cfg in (always, way_back, never):
+        assert safety_check(changing_left(closing + filled_in), Action.LK, None, cfg).executed_action is Action.RLC
+    returning = changing_left(closing + filled_in, returning=True)
+    assert safety_check(returning, Action.LK, None, always).executed_action is Action.RLC
+    for cfg in (way_back, never):
+        for proposed in (Action.LK, Action.LLC):
+            out = safety_check(returning, proposed, None, cfg)
+            assert out.executed_action is proposed and not out.gap_acceptance_ok and "goes on" in out.reason
+    # The lane it called off is clear now: way-back aborts the return, never lets it go on.
+    only_closing = changing_left(closing, returning=True)
+    assert safety_check(only_closing, Action.LK, None, way_back).executed_action is Action.RLC
+    out = safety_check(only_closing, Action.LK, None, never)
+    assert out.executed_action is Action.LK and "a return is not aborted" in out.reason
+    with pytest.raises(ValueError, match="safety_abort_return must be one of always, way-back, never"):
+        PlannerConfig(safety_abort_return="sometimes")  # type: ignore[arg-type]
+
+
 def test_only_a_change_the_client_reports_and_not_yet_across_is_under_way():
     from service.safety import lane_change_under_way
 
     assert lane_change_under_way(changing_left(changing_to=None)) is None  # none, or the client does not say
     assert lane_change_under_way(changing_left(changing_to=1)) is None  # across: the ego's own lane
     assert lane_change_under_way(changing_left(changing_to=2)) is Action.RLC
+    with pytest.raises(ValueError, match="returning needs changing_to"):
+        LaneGeometry.model_validate({**obs().lanes.model_dump(), "changing_to": None, "returning": True})
     with pytest.raises(ValueError, match="changing_to 3 does not exist"):
         obs(lane=2).lanes.model_validate({**obs(lane=2).lanes.model_dump(), "changing_to": 3})

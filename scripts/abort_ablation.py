@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
                 "km": round(agg.distance_km, 2), "at_fault_per_100km": round(rate.value, 3),
                 "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
                 "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
-            print(f"{name:10s} {label:30s} at-fault {events:2d} ({row['at_fault_per_100km']:5.2f} / 100 km), "
+            print(f"{name:10s} {label:40s} at-fault {events:2d} ({row['at_fault_per_100km']:5.2f} / 100 km), "
                   f"rear-ended {row['rear_ended_by_replay']:2d}  {row['mean_speed_kmh']:6.1f} km/h  "
                   f"{row['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
     # A run of some families keeps the others' rows when they are of the same policy, seed and episodes.

@@ -66,7 +66,8 @@ class PlannerConfig:
     # What that abort does to an abort's return (LaneGeometry.returning) whose lane fails the rule:
     # "always" aborts it again, "way-back" only when the lane it called off passes the rule now,
     # "never" lets the return run to its end.  Aborting a return turns the ego back into a lane the
-    # layer has just called off: between two lanes that both fail the rule it swings to and fro.
+    # layer has just called off; the three measure alike (scripts/abort_ablation.py): by then both
+    # lanes hold a vehicle beside the ego.
     safety_abort_return: AbortReturn = "always"
     # Whether the RL's own abort of a change under way (the opposite action) is checked too: it runs
     # when the way back into the ego's lane passes the gap rule (service.prediction.predict_return) or

@@ -18,6 +18,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -66,9 +68,8 @@ def main() -> int:
                 proposed = policy.decide(obs).action
                 out = safety_check(obs, proposed, None, rule)
                 log.append((ep.time_s, proposed.value, out.executed_action.value, out.reason))
-                n = len(ep.metrics().collisions)
                 ep.apply(out.executed_action)
-                for k, c in enumerate(ep.metrics().collisions[n:], start=n):
+                for k, c in enumerate(ep.metrics().collisions[len(where):], start=len(where)):
                     where[k] = _where(ep, c.other_id)
             for k, c in enumerate(ep.metrics().collisions):
                 if c.kind.at_fault:
@@ -97,9 +98,9 @@ def _where(ep: Episode, other_id: int | None) -> str:
     ego = ep.ego
     text = f" (ego {ego.x_m:.0f} m into the section at {ego.vx_mps:.1f} m/s"
     traffic = ep.traffic()
-    hit = [i for i, v in enumerate(traffic.ids) if v == other_id]
-    if hit:
-        i = hit[0]
+    hit = np.flatnonzero(traffic.ids == other_id)
+    if hit.size:
+        i = int(hit[0])
         off = min(abs(float(traffic.y_m[i]) - m) for m in ep.road.markings_y_m)
         text += (f"; vehicle {other_id} at {traffic.x_m[i]:.0f} m, {traffic.vx_mps[i]:.1f} m/s, "
                  f"{traffic.length_m[i]:.0f} m long, its centre {off:.1f} m from a marking")

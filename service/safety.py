@@ -10,7 +10,10 @@ gap-acceptance check of the target lane can only make the decision more conserva
 (its veto is a setting, ``PlannerConfig.safety_gap_rule``):
 
 * the target lane must exist, nobody may drive alongside in it, and the bumper gaps to the new
-  leader and follower must be >= ``min_gap_m``;
+  leader and follower must be >= ``min_gap_m``; before a change starts, the ego lane's own leader
+  or follower counts as alongside when its box reaches ``STRADDLE_M`` or more across the marking
+  into the target lane within ``min_gap_m`` of the ego's along x (a truck astride the marking: its
+  centre puts it in the ego's lane slots, its box is in the lane the change heads to);
 * by default (``PlannerConfig.safety_prediction``) the next 5 s, predicted (``service.prediction``):
   the others at their measured acceleration, the new follower must not have to brake harder than
   b_safe (4 m/s²) behind the ego, and no TTC with the new leader or follower may fall below 1.5 s;
@@ -65,6 +68,10 @@ log = logging.getLogger(__name__)
 #: The checks of the gap rule, by the name ``GapAcceptance.check`` gives the one that failed.
 GAP_CHECKS = ("no lane", "alongside", "gap", "brake", "ttc", "headway")
 
+#: How far [m] a box of the ego's lane must reach across the marking into the target lane to
+#: count there (a car centred in a 3.75 m lane keeps 0.9 m from it, a 2.5 m truck 0.6 m).
+STRADDLE_M = 0.3
+
 
 @dataclass(frozen=True)
 class GapAcceptance:
@@ -115,6 +122,8 @@ def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig, under_w
     lead_slot, along_slot, follow_slot = TARGET_LANE_SLOTS[action]
     if obs.neighbour(along_slot) is not None:
         return GapAcceptance(False, "a vehicle is alongside in the target lane", "alongside")
+    if not under_way and (straddler := _straddler(obs, action, cfg)) is not None:
+        return GapAcceptance(False, straddler, "alongside")
     lead, follow = obs.neighbour(lead_slot), obs.neighbour(follow_slot)
     for who, other in (("to the new leader", lead), ("to the new follower", follow)):
         if other is not None and (gap := bumper_gap_m(ego, other)) < cfg.min_gap_m:
@@ -127,6 +136,23 @@ def gap_acceptance(obs: Observation, action: Action, cfg: PlannerConfig, under_w
         return GapAcceptance(True, "the gaps to the new leader and follower are acceptable and stay so "
                                    f"for {cfg.prediction.horizon_s:g} s")
     return _instant_thresholds(obs, lead, follow, cfg)
+
+
+def _straddler(obs: Observation, action: Action, cfg: PlannerConfig) -> str | None:
+    """Why the ego lane's leader or follower counts as alongside in the target lane, or None
+    (module docstring: its box reaches ``STRADDLE_M`` into it within ``min_gap_m`` along x)."""
+    lane = target_lane(obs, action)
+    assert lane is not None  # the caller checked that the lane exists
+    lo, hi = obs.lanes.markings_y_m[lane], obs.lanes.markings_y_m[lane + 1]
+    for name, slot in (("leader", Slot.PRECEDING), ("follower", Slot.FOLLOWING)):
+        other = obs.neighbour(slot)
+        if other is None or (gap := bumper_gap_m(obs.ego, other)) >= cfg.min_gap_m:
+            continue
+        reach = min(other.y_m + other.width_m / 2.0, hi) - max(other.y_m - other.width_m / 2.0, lo)
+        if reach >= STRADDLE_M:
+            return (f"a vehicle is alongside in the target lane: the {name} straddles the marking "
+                    f"({reach:.1f} m into the lane, bumper gap {gap:.1f} m)")
+    return None
 
 
 def _instant_thresholds(obs: Observation, lead: SurroundingVehicle | None, follow: SurroundingVehicle | None,

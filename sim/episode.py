@@ -36,7 +36,7 @@ from sim.collisions import Collision, CollisionDetector
 from sim.control.pid import PIDGains
 from sim.control.waypoints import WaypointTracker, WaypointTrackerParams
 from sim.data.highd import Recording
-from sim.lane_change import LaneChange
+from sim.lane_change import LaneChange, keep_clear_ref
 from sim.metrics import EpisodeMetrics, MetricsAccumulator
 from sim.reactive import ReactiveAgents
 from sim.sensors import neighbour_indices, observe
@@ -70,6 +70,10 @@ class EpisodeConfig:
     waypoint_tracker: WaypointTrackerParams = WaypointTrackerParams()  # LLM-trajectory mode
     idm_guard_waypoints: bool = False  # in waypoint mode, never accelerate more than IDM allows
     lane_change_done_m: float = 0.3  # a lane change ends this close to the target centre [m]
+    # Lane keeping keeps this lateral clearance [m] from the box of a vehicle alongside (its
+    # centre outside the ego's width, boxes within 2 m along x) by moving over within the lane
+    # (sim.lane_change.keep_clear_ref); 0 = always the lane's centre.
+    lane_keep_clearance_m: float = 0.5
     sim_rate_hz: float | None = None  # dynamics rate [Hz]; None = the recording's frame rate
     radar_range_m: float = RADAR_RANGE_M  # sensor range along x [m]
     reactive: bool = False  # replayed vehicles switch to IDM once their replay is implausible (sim.reactive)
@@ -80,7 +84,7 @@ class EpisodeConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"EpisodeConfig.{name} must be a positive finite number, got {v!r}")
-        for name in ("min_road_ahead_m", "min_road_behind_m"):
+        for name in ("min_road_ahead_m", "min_road_behind_m", "lane_keep_clearance_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"EpisodeConfig.{name} must be >= 0, got {v!r}")
@@ -188,6 +192,8 @@ class Episode:
         self._half_len_all = (self.replay.column("length_m") + self.ego.length_m) / 2.0
         self._half_wid_all = (self.replay.column("width_m") + self.ego.width_m) / 2.0
         self._reactive = ReactiveAgents(config.idm) if config.reactive else None
+        # Lane keeping's clearance: bounds on the ego centre's y set by _scan [m] (no bound: -inf, inf).
+        self._clear_min_m, self._clear_max_m = -INF, INF
         self._traffic = self.replay.at(0)
         hits = self._scan()
         self._detector.check(self.ego, self._traffic, 0.0, hits)  # prime: contacts at the start are not reported
@@ -238,7 +244,7 @@ class Episode:
 
     def neighbour_ids(self) -> dict[str, int]:
         """Vehicle id in each occupied neighbour slot (highD semantics), by slot name."""
-        idx = neighbour_indices(self.ego, self._traffic, self.lane, self.config.radar_range_m)
+        idx = neighbour_indices(self.ego, self._traffic, self.road, self.lane, self.config.radar_range_m)
         return {slot.value: int(self._traffic.ids[i]) for slot, i in idx.items()}
 
     @property
@@ -303,12 +309,14 @@ class Episode:
 
     def _scan(self) -> np.ndarray:
         """One vectorised pass over the traffic now: sets the leader (``_leader``, ``_gap_m``) and
-        returns the indices of the boxes that overlap the ego.
+        lane keeping's clearance bounds (``_clear_min_m``, ``_clear_max_m``), and returns the
+        indices of the boxes that overlap the ego.
 
         Same semantics as :func:`sim.collisions.overlaps` and :func:`sim.sensors.leader_index`
         (the tests check both against each other), with the half sizes precomputed.
         """
         tr, ego = self._traffic, self.ego
+        self._clear_min_m, self._clear_max_m = -INF, INF
         if self._reactive is not None and len(self._reactive):  # agents joined: rows no longer the replay's
             if len(tr) == 0:
                 self._leader, self._gap_m = -1, INF
@@ -322,10 +330,22 @@ class Episode:
                 return _NO_HITS
             half_len, half_wid = self._half_len_all[lo:hi], self._half_wid_all[lo:hi]
         dx = tr.x_m - ego.x_m
-        lateral = np.abs(tr.y_m - ego.y_m) < half_wid
-        hits = lateral & (np.abs(dx) < half_len)
+        dy = tr.y_m - ego.y_m
+        abs_dx = np.abs(dx)
+        lateral = np.abs(dy) < half_wid
+        hits = lateral & (abs_dx < half_len)
         lane = tr.lane
         ego_lane, target = self._lc.lane, self._lc.target_lane
+        clearance = self.config.lane_keep_clearance_m
+        if clearance > 0.0 and target == self._lc.origin_lane and self._lc.aborted_lane is None:
+            # alongside: boxes within 2 m along x, centre outside the ego's width (not a leader)
+            beside = (abs_dx < half_len + 2.0) & (np.abs(dy) > ego.width_m / 2.0)
+            if beside.any():
+                below, above = beside & (dy < 0.0), beside & (dy > 0.0)
+                if below.any():
+                    self._clear_min_m = float((tr.y_m[below] + half_wid[below]).max()) + clearance
+                if above.any():
+                    self._clear_max_m = float((tr.y_m[above] - half_wid[above]).min()) - clearance
         follow = lateral | (lane == ego_lane)
         if target != ego_lane:
             follow |= lane == target
@@ -346,7 +366,13 @@ class Episode:
             a_idm = idm_acceleration(ego.vx_mps, None, None, cfg.idm)
         if tracker is None:
             ax = a_idm
-            ay = self._lc.lateral(ego.y_m, ego.vy_mps, dt)
+            ref = None
+            if self._clear_min_m != -INF or self._clear_max_m != INF:
+                lane, half_w = self._lc.target_lane, ego.width_m / 2.0
+                m = self.road.markings_y_m
+                ref = keep_clear_ref(self.road.centres_y_m[lane], m[lane] + half_w, m[lane + 1] - half_w,
+                                     self._clear_min_m, self._clear_max_m)
+            ay = self._lc.lateral(ego.y_m, ego.vy_mps, dt, ref)
         else:
             ax, ay = tracker.command(tau_s, ego.x_m, ego.y_m, ego.vx_mps, ego.vy_mps, dt)
             if cfg.idm_guard_waypoints:

@@ -19,6 +19,12 @@ Meta-action semantics (also mid-lane-change):
   centre is within ``done_m`` of the target lane's centre.
 * ``lane_changes`` counts how often the lane of the ego's centre changed (highD's
   definition), so an abort after crossing a marking counts twice.
+
+Lane keeping keeps clear (:func:`keep_clear_ref`): while no change is under way the lateral
+reference is the lane's centre moved, within the lane, away from a vehicle alongside whose box
+reaches towards the ego (a truck astride a marking), as a driver moves over in the lane.
+Without it the PID steers a driver who sat off-centre to keep away from such a truck back to
+the centre, into the truck.
 """
 
 from __future__ import annotations
@@ -105,9 +111,9 @@ class LaneChange:
     # lateral() and observe() run every tick (25 Hz per episode, the simulator's hot path): plain
     # attribute and tuple lookups, no property calls.
 
-    def lateral(self, y_m: float, vy_mps: float, dt_s: float) -> float:
-        """Lateral acceleration command [m/s²] towards the target lane's centre."""
-        return self.pid.update(self._centres[self.target_lane] - y_m, -vy_mps, dt_s)
+    def lateral(self, y_m: float, vy_mps: float, dt_s: float, ref_m: float | None = None) -> float:
+        """Lateral acceleration command [m/s²] towards ``ref_m`` [m], by default the target lane's centre."""
+        return self.pid.update((self._centres[self.target_lane] if ref_m is None else ref_m) - y_m, -vy_mps, dt_s)
 
     def observe(self, y_m: float) -> None:
         """Update the lanes after a dynamics step that left the ego's centre at ``y_m`` [m]."""
@@ -123,3 +129,12 @@ class LaneChange:
         elif near_target and self.aborted_lane is not None:
             self.aborted_lane = None  # an abort is over
             self.pid.gains = self.gains
+
+
+def keep_clear_ref(centre_m: float, lane_lo_m: float, lane_hi_m: float, min_m: float, max_m: float) -> float:
+    """Lane keeping's lateral reference [m]: ``centre_m`` moved into ``[min_m, max_m]`` (the ego
+    centre's positions that keep the clearance from the vehicles alongside, below and above it
+    in y), never outside ``[lane_lo_m, lane_hi_m]`` (the ego centre's positions that keep its
+    box within its lane).  Squeezed from both sides (``min_m > max_m``) it takes the middle."""
+    ref = (min_m + max_m) / 2.0 if min_m > max_m else min(max(centre_m, min_m), max_m)
+    return min(max(ref, lane_lo_m), lane_hi_m)

@@ -9,7 +9,12 @@ Observation mean what they mean on recorded data:
   smaller y) / right of the ego lane: ``alongside`` when the boxes overlap
   longitudinally (the nearest centre), otherwise ``preceding`` (ahead) or
   ``following`` (behind), the nearest of each;
-* only vehicles within :data:`client.models.RADAR_RANGE_M` (centre to centre along x).
+* only vehicles within :data:`client.models.RADAR_RANGE_M` (centre to centre along x);
+* one departure from highD: a vehicle astride a marking of the ego lane (its centre within
+  :data:`client.models.SLOT_LANE_TOLERANCE_M` of it, on the ego lane's side) whose box overlaps
+  the ego's along x is reported ``alongside`` in the lane beyond that marking, not as the ego
+  lane's leader or follower: it is beside the ego, in the lane a change that way heads to (a
+  truck queued on the marking), and the nearest car behind or ahead would otherwise hide it.
 
 Lanes come from the road model (:class:`client.road.Road`; the ego lane from the ego's centre; an ego off
 the road is reported in the nearest lane).  Positions are absolute, road frame.
@@ -23,6 +28,7 @@ import numpy as np
 
 from client.models import (
     RADAR_RANGE_M,
+    SLOT_LANE_TOLERANCE_M,
     EgoState,
     LaneGeometry,
     Observation,
@@ -37,9 +43,10 @@ _SIDE_SLOTS = ((-1, Slot.LEFT_PRECEDING, Slot.LEFT_ALONGSIDE, Slot.LEFT_FOLLOWIN
                (+1, Slot.RIGHT_PRECEDING, Slot.RIGHT_ALONGSIDE, Slot.RIGHT_FOLLOWING))
 
 
-def neighbour_indices(ego: VehicleState, traffic: Traffic, ego_lane: int,
+def neighbour_indices(ego: VehicleState, traffic: Traffic, road: Road, ego_lane: int,
                       radar_range_m: float = RADAR_RANGE_M) -> dict[Slot, int]:
-    """Index into ``traffic`` of the vehicle in each occupied slot (highD semantics, see above)."""
+    """Index into ``traffic`` of the vehicle in each occupied slot (highD semantics and the one
+    departure for vehicles astride a marking, see above)."""
     out: dict[Slot, int] = {}
     if len(traffic) == 0:
         return out
@@ -47,6 +54,13 @@ def neighbour_indices(ego: VehicleState, traffic: Traffic, ego_lane: int,
     in_range = np.abs(dx) <= radar_range_m
     half = (traffic.length_m + ego.length_m) / 2.0
     lane = traffic.lane
+    overlap = np.abs(dx) < half
+    m = road.markings_y_m
+    for offset, marking in ((-1, ego_lane), (+1, ego_lane + 1)):  # the marking on each side of the ego lane
+        if 0 <= ego_lane + offset < road.n_lanes:
+            astride = overlap & (lane == ego_lane) & (np.abs(traffic.y_m - m[marking]) < SLOT_LANE_TOLERANCE_M)
+            if astride.any():
+                lane = np.where(astride, ego_lane + offset, lane)
 
     def pick(mask: np.ndarray, key: np.ndarray, slot: Slot) -> None:
         if mask.any():
@@ -61,7 +75,6 @@ def neighbour_indices(ego: VehicleState, traffic: Traffic, ego_lane: int,
         side = in_range & (lane >= 0) & (lane == ego_lane + offset)
         if not side.any():
             continue
-        overlap = np.abs(dx) < half
         pick(side & overlap, np.abs(dx), along)
         pick(side & ~overlap & (dx > 0), dx, pre)
         pick(side & ~overlap & (dx < 0), -dx, fol)
@@ -89,7 +102,7 @@ def observe(ego: VehicleState, traffic: Traffic, road: Road, time_s: float = 0.0
     recorded at -0.01 m/s is reported at 0 m/s).
     """
     ego_lane = road.nearest_lane(ego.y_m)
-    slots = neighbour_indices(ego, traffic, ego_lane, radar_range_m)
+    slots = neighbour_indices(ego, traffic, road, ego_lane, radar_range_m)
     surrounding = [
         SurroundingVehicle(
             slot=slot, x_m=float(traffic.x_m[i]), y_m=float(traffic.y_m[i]),

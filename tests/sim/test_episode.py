@@ -108,6 +108,18 @@ def test_neighbour_slots_follow_highd_semantics(scene: SceneFactory) -> None:
     assert obs.neighbour(Slot.RIGHT_PRECEDING) is None
 
 
+def test_a_truck_astride_the_marking_beside_the_ego_is_alongside_in_the_next_lane(scene: SceneFactory) -> None:
+    # Its centre 0.1 m inside the ego lane, on the marking to lane 2 (28.5 m), its box beside the
+    # ego's: highD would make it the ego lane's follower, where the nearer car 4 would hide it.
+    ego = TrackSpec(1, 100.0, LANE_Y[1] - 1.0, 5.0)
+    specs = [ego, TrackSpec(2, 95.0, 28.4, 5.0, length_m=17.0, width_m=2.5, vehicle_class="Truck"),
+             TrackSpec(4, 93.0, LANE_Y[1] - 1.0, 5.0),
+             TrackSpec(5, 60.0, 28.4, 5.0, length_m=17.0, width_m=2.5, vehicle_class="Truck")]  # not alongside
+    ep = Episode(scene(specs, n_frames=30), 1, FREE)
+    assert ep.neighbour_ids() == {"following": 4, "right_alongside": 2}
+    assert ep.observe().neighbour(Slot.RIGHT_ALONGSIDE) is not None  # the wire form accepts it (lane tolerance)
+
+
 def test_lane_change_through_episode_and_invalid_actions(scene: SceneFactory) -> None:
     rec = scene([TrackSpec(1, 20.0, LANE_Y[0], 30.0)], n_frames=1000)
     ep = Episode(rec, 1, FREE)
@@ -226,6 +238,39 @@ def test_a_lane_change_into_a_car_that_changes_lanes_too_is_the_egos_side_swipe(
     assert [c.kind for c in m.collisions] == [CollisionKind.SIDE_SWIPE] and m.at_fault_collisions == 1
 
 
+def _beside_a_truck_astride_the_marking(scene: SceneFactory, config: EpisodeConfig) -> Episode:
+    # The ego drives 1 m off its lane's centre, away from a 16 m, 2.5 m wide truck alongside whose
+    # centre sits on the marking to lane 2 (28.5 m): at the centre its box would overlap the truck's.
+    ego = TrackSpec(1, 100.0, LANE_Y[1] - 1.0, 20.0)
+    truck = TrackSpec(2, 100.0, 28.5, 20.0, length_m=16.0, width_m=2.5, vehicle_class="Truck", n_frames=150)
+    return Episode(scene([ego, truck], n_frames=400), 1, config)
+
+
+def test_lane_keeping_moves_over_for_a_truck_astride_the_marking(scene: SceneFactory) -> None:
+    ep = _beside_a_truck_astride_the_marking(scene, FREE)
+    alongside: list[float] = []  # the ego's y while the truck's box is within 2 m of its own along x
+
+    def record(e: Episode) -> None:
+        tr = e.traffic()
+        if len(tr) and abs(float(tr.x_m[0]) - e.ego.x_m) < (16.0 + 4.5) / 2 + 2.0:
+            alongside.append(e.ego.y_m)
+
+    while not ep.done:
+        ep.apply(Action.LK, on_tick=record)
+    assert ep.metrics().collisions == () and len(alongside) > 50
+    # towards the centre only as far as 0.5 m from the truck's box (28.5 - 2.5 / 2 - 1.9 / 2 - 0.5)
+    assert max(alongside) == pytest.approx(25.8, abs=0.03)
+    assert ep.ego.y_m == pytest.approx(LANE_Y[1], abs=0.05)  # once past it: back to the centre
+
+
+def test_without_the_clearance_lane_keeping_steers_into_the_truck(scene: SceneFactory) -> None:
+    ep = _beside_a_truck_astride_the_marking(scene, EpisodeConfig(min_road_ahead_m=0.0, lane_keep_clearance_m=0.0))
+    while not ep.done:
+        ep.apply(Action.LK)
+    m = ep.metrics()
+    assert [c.kind for c in m.collisions] == [CollisionKind.SIDE_SWIPE] and m.at_fault_collisions == 1
+
+
 def test_off_road_and_continuing_after_collisions(scene: SceneFactory) -> None:
     rec = scene([TrackSpec(1, 20.0, LANE_Y[2], 30.0)], n_frames=300)
     ep = Episode(rec, 1, EpisodeConfig(min_road_ahead_m=0.0, stop_on_collision=False))
@@ -297,6 +342,8 @@ def test_config_validation() -> None:
         EpisodeConfig(decision_period_s=0.0)
     with pytest.raises(ValueError, match="sim_rate_hz"):
         EpisodeConfig(sim_rate_hz=-1.0)
+    with pytest.raises(ValueError, match="lane_keep_clearance_m"):
+        EpisodeConfig(lane_keep_clearance_m=-0.5)
 
 
 def test_fast_scan_matches_the_reference_functions(scene: SceneFactory) -> None:

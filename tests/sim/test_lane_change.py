@@ -83,3 +83,15 @@ def test_a_copy_is_independent() -> None:
     c.command(Action.RLC)
     c.lateral(6.0, 0.0, 0.04)
     assert not m.in_progress and c.in_progress and c.pid is not m.pid
+
+
+def test_keep_clear_ref_moves_over_within_the_lane() -> None:
+    from sim.lane_change import keep_clear_ref
+
+    inf = float("inf")
+    assert keep_clear_ref(6.0, 5.0, 7.0, -inf, inf) == 6.0  # nothing alongside: the centre
+    assert keep_clear_ref(6.0, 5.0, 7.0, -inf, 5.6) == 5.6  # a box above in y: moves down to clear it
+    assert keep_clear_ref(6.0, 5.0, 7.0, 6.3, inf) == 6.3  # a box below: moves up
+    assert keep_clear_ref(6.0, 5.0, 7.0, -inf, 3.0) == 5.0  # never out of its lane
+    assert keep_clear_ref(6.0, 5.0, 7.0, 6.4, 6.0) == pytest.approx(6.2)  # squeezed: the middle
+    assert keep_clear_ref(6.0, 5.0, 7.0, 4.0, 8.0) == 6.0  # loose bounds change nothing

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from client.models import Action, LaneGeometry, PlanSource, Slot
+from client.models import Action, LaneGeometry, PlanSource, Slot, SurroundingVehicle
 from service.llm.base import LLMTask, LLMTimeoutError
 from service.llm.prompt_styles import PromptSpec
 from service.planner.config import PlannerConfig
@@ -83,6 +83,24 @@ def test_gap_acceptance_thresholds(surrounding, ok, words):
     """The rule without its prediction: instantaneous headway / TTC thresholds."""
     g = gap_acceptance(obs(surrounding=surrounding), Action.LLC, replace(CFG, safety_prediction=False))
     assert g.ok is ok and words in g.reason
+
+
+def _truck(slot: Slot, dx: float, y: float) -> SurroundingVehicle:
+    return SurroundingVehicle(slot=slot, x_m=120.0 + dx, y_m=y, vx_mps=5.0, length_m=17.0, width_m=2.5)
+
+
+@pytest.mark.parametrize("truck, action, vetoed", [
+    (_truck(Slot.PRECEDING, 4.0, 26.9), Action.RLC, True),  # astride the right marking, boxes alongside
+    (_truck(Slot.FOLLOWING, -9.0, 26.9), Action.RLC, True),  # the follower, its front 1.75 m past the ego's rear
+    (_truck(Slot.PRECEDING, 4.0, 26.9), Action.LLC, False),  # it reaches into the other lane, not this one
+    (_truck(Slot.PRECEDING, 40.0, 26.9), Action.RLC, False),  # far ahead: the ego's leader in both lanes
+    (_truck(Slot.PRECEDING, 4.0, 25.1), Action.RLC, False),  # in its lane (0.6 m from the marking)
+])
+def test_a_vehicle_astride_the_marking_is_alongside_in_the_target_lane(truck, action, vetoed):
+    g = gap_acceptance(obs(surrounding=[truck], vx=5.0), action, CFG)
+    assert (g.check == "alongside" and "straddles" in g.reason) is vetoed
+    # a change under way is not called off for it: its box was there when the change was checked
+    assert "straddles" not in gap_acceptance(obs(surrounding=[truck], vx=5.0), action, CFG, under_way=True).reason
 
 
 def test_no_target_lane_is_rejected():

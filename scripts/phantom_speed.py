@@ -1,12 +1,15 @@
 """The phantom follower's speed, measured: the shipped DQN behind the deterministic safety layer with
-the assumed follower just out of view at the ego's speed (``PredictionConfig.phantom_speed_mps``
-None, the default) and at fixed speeds, on one family's evaluation recordings.
+the assumed follower just out of view at the lane's speed (the faster of the ego's and the target
+lane leader's, the default), at the ego's speed (``PredictionConfig.phantom_at_lane_speed`` off, the
+assumption before 2026-12-24) and at fixed speeds (``phantom_speed_mps``), on one family's
+evaluation recordings.
 
 The phantom stands in for a vehicle the sensors cannot see yet (``Observation.visible_behind_m``,
 the replay's section entry for the simulator). In congestion the vehicles that enter behind a slow
 ego come at the upstream speed, not the ego's: this measures what assuming that costs and gains.
 Same episodes as ``scripts/families.sh`` (100, seed 1234, 200 m of road ahead, going on after a
-collision, blind start); writes ``docs/results/phantom_speed[_reactive].json``.
+collision, blind start); writes ``docs/results/phantom_speed[_reactive].json``. Every arm but the
+default spelled out, so that a change of the default does not move them.
 
     .venv/bin/python scripts/phantom_speed.py                      # congested, replayed, ~1 min
     .venv/bin/python scripts/phantom_speed.py --reactive           # reactive traffic, ~8 min
@@ -49,8 +52,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--speeds-mps: {args.speeds_mps!r} is not a comma-separated list of numbers")
     cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200, reactive=args.reactive)
     base = PlannerConfig()
-    arms = {"the ego's speed (default)": base} | {
-        f"{v:g} m/s": replace(base, prediction=replace(base.prediction, phantom_speed_mps=v)) for v in speeds}
+    lane = replace(base.prediction, phantom_speed_mps=None, phantom_at_lane_speed=True)
+    arms = {"the lane's speed (default)": base,
+            "the ego's speed": replace(base, prediction=replace(lane, phantom_at_lane_speed=False))} | {
+        f"{v:g} m/s": replace(base, prediction=replace(lane, phantom_speed_mps=v)) for v in speeds}
     policy = load_policy()
 
     def dqn(obs: Observation) -> Action:

@@ -123,8 +123,8 @@ class Settings(BaseSettings):
     safety_phantom: bool = Field(
         default=True, description="/safety-check: when the observation says the sensors see less far back than "
                                   "the radar's range (visible_behind_m) and no new follower is in view, the "
-                                  "prediction assumes one just out of view at the ego's speed; false = an unseen "
-                                  "rear counts as empty.")
+                                  "prediction assumes one just out of view at the lane's speed (the faster of "
+                                  "the ego's and the target lane leader's); false = an unseen rear counts as empty.")
     llm_threads: int = Field(default=2, ge=1, le=64,
                              description="llama.cpp threads (2: measured fastest on 2 cores, bench/llm.py).")
     llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")

@@ -94,6 +94,22 @@ def test_a_short_view_behind_assumes_a_follower_just_out_of_view():
     assert not predict_change(seen, Action.LLC).phantom
 
 
+def test_the_phantom_comes_at_the_speed_the_target_lane_flows_at():
+    # Stopped in a queue 40 m into the section beside a lane that flows at 16 m/s: whoever enters
+    # behind comes at the lane's speed, not at the ego's 0 m/s.
+    queued = obs(vx=0.0).model_copy(update={"visible_behind_m": 40.0})
+    flowing = queued.model_copy(update={"surrounding": [car(Slot.LEFT_PRECEDING, 30.0, LEFT, 16.0)]})
+    verdict = gap_acceptance(flowing, Action.LLC, CFG)
+    assert not verdict.ok and "assumed just out of view behind" in verdict.reason
+    # a lane that is not seen to flow (no leader in view, or one as slow as the ego): at the ego's speed
+    assert gap_acceptance(queued, Action.LLC, CFG).ok
+    stopped = queued.model_copy(update={"surrounding": [car(Slot.LEFT_PRECEDING, 30.0, LEFT, 0.0)]})
+    assert gap_acceptance(stopped, Action.LLC, CFG).ok
+    # a fixed speed overrides it; the assumption before was the ego's speed
+    for before in (PredictionConfig(phantom_speed_mps=0.0), PredictionConfig(phantom_at_lane_speed=False)):
+        assert gap_acceptance(flowing, Action.LLC, replace(CFG, prediction=before)).ok
+
+
 def test_a_far_follower_passes():
     o = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -120.0, LEFT, 32.0)])
     assert gap_acceptance(o, Action.LLC, CFG).ok

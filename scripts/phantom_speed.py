@@ -1,7 +1,7 @@
 """The phantom follower's speed, measured: the shipped DQN behind the deterministic safety layer with
 the assumed follower just out of view at the lane's speed (the faster of the ego's and the target
 lane leader's, the default), at the ego's speed (``PredictionConfig.phantom_at_lane_speed`` off, the
-assumption before 2026-12-24) and at fixed speeds (``phantom_speed_mps``), on one family's
+assumption before 2026-12-23 23:30 UTC) and at fixed speeds (``phantom_speed_mps``), on one family's
 evaluation recordings.
 
 The phantom stands in for a vehicle the sensors cannot see yet (``Observation.visible_behind_m``,

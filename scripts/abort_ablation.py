@@ -25,6 +25,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ablation_rows import arm_row, family_names  # noqa: E402
+
 from client.models import Action, Observation  # noqa: E402
 from service.planner.config import PlannerConfig  # noqa: E402
 from service.policy import load_policy  # noqa: E402
@@ -56,13 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--min-road-behind-m", type=float, default=0.0,
                     help="start every episode this far into the section [m] (0: at its entry)")
     args = ap.parse_args(argv)
-    names = [n for n in args.families.split(",") if n]
-    unknown = sorted(set(names) - set(FAMILIES))
-    if unknown:
-        ap.error(f"--families: {unknown} are not families; choose from {', '.join(FAMILIES)}")
-    missing = [n for n in names if not (args.data / n).is_dir()]
-    if missing:
-        ap.error(f"--data: no recordings for {missing} in {args.data}; bash scripts/families.sh generates them")
+    names = family_names(ap, args.families, args.data)
     cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200,
                         min_road_behind_m=args.min_road_behind_m, reactive=args.reactive)
     policy = load_policy()
@@ -77,16 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         out[name] = {}
         for label, rule in ARMS.items():
             agg = run_policy(label, with_gap_rule(dqn, rule), recs, pairs, cfg, progress=False).aggregate
-            rate = agg.per_100km["at_fault_collisions"]
-            events = rate.events
-            row = out[name][label] = {
-                "episodes": agg.episodes, "at_fault_collisions": events,
-                "cut_ins_by_replay": agg.per_100km["cut_in_by_replay"].events,
-                "rear_ended_by_replay": agg.per_100km["rear_ended_by_replay"].events,
-                "km": round(agg.distance_km, 2), "at_fault_per_100km": round(rate.value, 3),
-                "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
-                "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
-            print(f"{name:10s} {label:40s} at-fault {events:2d} ({row['at_fault_per_100km']:5.2f} / 100 km), "
+            row = out[name][label] = arm_row(agg)
+            print(f"{name:10s} {label:40s} at-fault {row['at_fault_collisions']:2d} "
+                  f"({row['at_fault_per_100km']:5.2f} / 100 km), "
                   f"rear-ended {row['rear_ended_by_replay']:2d}  {row['mean_speed_kmh']:6.1f} km/h  "
                   f"{row['lane_changes_per_episode']:.2f} lane changes / episode", flush=True)
     # A run of some families keeps the others' rows when they are of the same policy, seed and episodes.

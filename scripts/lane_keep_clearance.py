@@ -22,8 +22,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ablation_rows import arm_row, family_names  # noqa: E402
+
 from service.policy import load_policy  # noqa: E402
-from sim.data.families import FAMILIES  # noqa: E402
 from sim.data.highd import read_folder  # noqa: E402
 from sim.episode import EpisodeConfig  # noqa: E402
 from sim.sampling import sample_episodes  # noqa: E402
@@ -40,13 +41,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated lane_keep_clearance_m values [m] (0: always the lane's centre)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs/results/lane_keep_clearance.json")
     args = ap.parse_args(argv)
-    names = [n for n in args.families.split(",") if n]
-    unknown = sorted(set(names) - set(FAMILIES))
-    if unknown:
-        ap.error(f"--families: {unknown} are not families; choose from {', '.join(FAMILIES)}")
-    missing = [n for n in names if not (args.data / n).is_dir()]
-    if missing:
-        ap.error(f"--data: no recordings for {missing} in {args.data}; bash scripts/families.sh generates them")
+    names = family_names(ap, args.families, args.data)
     try:
         clearances = [float(v) for v in args.clearances_m.split(",") if v]
     except ValueError:
@@ -66,15 +61,8 @@ def main(argv: list[str] | None = None) -> int:
                 cfg = replace(base, lane_keep_clearance_m=c)
                 for label, act in acts.items():
                     agg = run_policy(label, act, recs, pairs, cfg, progress=False).aggregate
-                    p = agg.per_100km
-                    row = out.setdefault(name, {}).setdefault(start, {}).setdefault(f"{c:g} m", {})[label] = {
-                        "episodes": agg.episodes, "km": round(agg.distance_km, 2),
-                        "at_fault_collisions": p["at_fault_collisions"].events,
-                        "at_fault_per_100km": round(p["at_fault_collisions"].value, 3),
-                        "rear_ended_by_replay": p["rear_ended_by_replay"].events,
-                        "cut_ins_by_replay": p["cut_in_by_replay"].events,
-                        "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
-                        "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
+                    row = out.setdefault(name, {}).setdefault(start, {}).setdefault(f"{c:g} m", {})[label] = \
+                        arm_row(agg)
                     print(f"{name:10s} {start:12s} clearance {c:4g} m  {label:15s} at-fault "
                           f"{row['at_fault_collisions']:2d} ({row['at_fault_per_100km']:5.2f} / 100 km), rear-ended "
                           f"{row['rear_ended_by_replay']:3d}, cut in on {row['cut_ins_by_replay']:2d}, "

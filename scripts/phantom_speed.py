@@ -26,6 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ablation_rows import arm_row  # noqa: E402
+
 from client.models import Action, Observation  # noqa: E402
 from service.planner.config import PlannerConfig  # noqa: E402
 from service.policy import load_policy  # noqa: E402
@@ -66,14 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = {}
     for label, rule in arms.items():
         agg = run_policy(label, with_gap_rule(dqn, rule), recs, pairs, cfg, progress=False).aggregate
-        p = agg.per_100km
-        row = rows[label] = {
-            "episodes": agg.episodes, "km": round(agg.distance_km, 2),
-            "at_fault_collisions": p["at_fault_collisions"].events,
-            "rear_ended_by_replay": p["rear_ended_by_replay"].events,
-            "cut_ins_by_replay": p["cut_in_by_replay"].events,
-            "mean_speed_kmh": round(agg.stats["mean_speed_kmh"].mean, 2),
-            "lane_changes_per_episode": round(agg.stats["lane_changes"].mean, 3)}
+        row = rows[label] = arm_row(agg)
         print(f"{args.family} phantom at {label:26s} at-fault {row['at_fault_collisions']:2d}, rear-ended "
               f"{row['rear_ended_by_replay']:3d}, cut in on {row['cut_ins_by_replay']}, "
               f"{row['mean_speed_kmh']:5.1f} km/h, "

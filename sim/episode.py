@@ -47,6 +47,9 @@ log = logging.getLogger(__name__)
 
 INF = float("inf")
 _NO_HITS = np.empty(0, dtype=np.int64)
+#: Lane keeping keeps clear of boxes this close to the ego's along x [m] (a bumper gap), not
+#: only of those alongside: it starts moving over before the ego draws level.
+BESIDE_MARGIN_M = 2.0
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,7 @@ class EpisodeConfig:
     idm_guard_waypoints: bool = False  # in waypoint mode, never accelerate more than IDM allows
     lane_change_done_m: float = 0.3  # a lane change ends this close to the target centre [m]
     # Lane keeping keeps this lateral clearance [m] from the box of a vehicle alongside (its
-    # centre outside the ego's width, boxes within 2 m along x) by moving over within the lane
+    # centre outside the ego's width, boxes within BESIDE_MARGIN_M along x) by moving over within the lane
     # (sim.lane_change.keep_clear_ref); 0 = always the lane's centre.
     lane_keep_clearance_m: float = 0.5
     sim_rate_hz: float | None = None  # dynamics rate [Hz]; None = the recording's frame rate
@@ -191,6 +194,7 @@ class Episode:
         # Per-row sums of half sizes with the ego's, for the overlap and gap tests of every tick.
         self._half_len_all = (self.replay.column("length_m") + self.ego.length_m) / 2.0
         self._half_wid_all = (self.replay.column("width_m") + self.ego.width_m) / 2.0
+        self._near_len_all = self._half_len_all + BESIDE_MARGIN_M  # lane keeping's clearance
         self._reactive = ReactiveAgents(config.idm) if config.reactive else None
         # Lane keeping's clearance: bounds on the ego centre's y set by _scan [m] (no bound: -inf, inf).
         self._clear_min_m, self._clear_max_m = -INF, INF
@@ -243,7 +247,8 @@ class Episode:
                        behind, returning=self._lc.aborted_lane is not None)
 
     def neighbour_ids(self) -> dict[str, int]:
-        """Vehicle id in each occupied neighbour slot (highD semantics), by slot name."""
+        """Vehicle id in each occupied neighbour slot (``sim.sensors``: highD's, a vehicle astride a
+        marking beside the ego alongside), by slot name."""
         idx = neighbour_indices(self.ego, self._traffic, self.road, self.lane, self.config.radar_range_m)
         return {slot.value: int(self._traffic.ids[i]) for slot, i in idx.items()}
 
@@ -323,12 +328,14 @@ class Episode:
                 return _NO_HITS
             half_len = (tr.length_m + ego.length_m) / 2.0
             half_wid = (tr.width_m + ego.width_m) / 2.0
+            near_len = half_len + BESIDE_MARGIN_M
         else:
             lo, hi = self.replay.rows_at(self.tick)
             if hi == lo:
                 self._leader, self._gap_m = -1, INF
                 return _NO_HITS
             half_len, half_wid = self._half_len_all[lo:hi], self._half_wid_all[lo:hi]
+            near_len = self._near_len_all[lo:hi]
         dx = tr.x_m - ego.x_m
         dy = tr.y_m - ego.y_m
         abs_dx = np.abs(dx)
@@ -338,14 +345,15 @@ class Episode:
         ego_lane, target = self._lc.lane, self._lc.target_lane
         clearance = self.config.lane_keep_clearance_m
         if clearance > 0.0 and target == self._lc.origin_lane and self._lc.aborted_lane is None:
-            # alongside: boxes within 2 m along x, centre outside the ego's width (not a leader)
-            beside = (abs_dx < half_len + 2.0) & (np.abs(dy) > ego.width_m / 2.0)
-            if beside.any():
-                below, above = beside & (dy < 0.0), beside & (dy > 0.0)
-                if below.any():
-                    self._clear_min_m = float((tr.y_m[below] + half_wid[below]).max()) + clearance
-                if above.any():
-                    self._clear_max_m = float((tr.y_m[above] - half_wid[above]).min()) - clearance
+            near = abs_dx < near_len
+            if near.any():  # rarely more than a few: plain floats from here (the hot path)
+                half_w = ego.width_m / 2.0
+                for k in np.flatnonzero(near).tolist():
+                    d = float(dy[k])
+                    if d < -half_w:  # beside, below in y (its centre outside the ego's width: not a leader)
+                        self._clear_min_m = max(self._clear_min_m, float(tr.y_m[k] + half_wid[k]) + clearance)
+                    elif d > half_w:
+                        self._clear_max_m = min(self._clear_max_m, float(tr.y_m[k] - half_wid[k]) - clearance)
         follow = lateral | (lane == ego_lane)
         if target != ego_lane:
             follow |= lane == target

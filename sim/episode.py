@@ -344,7 +344,7 @@ class Episode:
         lane = tr.lane
         ego_lane, target = self._lc.lane, self._lc.target_lane
         clearance = self.config.lane_keep_clearance_m
-        if clearance > 0.0 and target == self._lc.origin_lane and self._lc.aborted_lane is None:
+        if clearance > 0.0 and not self._lc.in_progress:  # lane keeping only
             near = abs_dx < near_len
             if near.any():  # rarely more than a few: plain floats from here (the hot path)
                 half_w = ego.width_m / 2.0

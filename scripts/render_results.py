@@ -184,6 +184,18 @@ def _aborts(shares: dict) -> str:
     return f"{shares.get('aborts', '-')}" + (f" (+{refused:.0f} refused)" if refused else "")
 
 
+def _paired(m: dict) -> str:
+    """`` (-1.85 [-4.02, +0.31])``: the mode's mean speed minus the first mode's, paired by episode; "" without."""
+    p = m.get("paired_speed")
+    return "" if p is None else f" ({p['mean_kmh']:+.2f} [{p['ci95_low']:+.2f}, {p['ci95_high']:+.2f}])"
+
+
+def _paired_causes(m: dict) -> str:
+    """``-1.81 / -0.05``: the part of the paired difference from episodes whose first veto was unsafe / safe."""
+    p = m.get("paired_speed")
+    return "-" if p is None else f"{p['by_cause_kmh']['unsafe vetoed']:+.2f} / {p['by_cause_kmh']['safe vetoed']:+.2f}"
+
+
 def safety_loop() -> str:
     """RL+IDM against RL+IDM+LLM_safety in closed loop, per run of ``SAFETY_LOOPS`` (their summary.json);
     RL+IDM once per group (the same episodes in every run of a group)."""
@@ -192,10 +204,11 @@ def safety_loop() -> str:
 
     lines = ["| episodes | safety layer | mode | at-fault / episode (events; cut-ins by replayed cars apart) | "
              "at-fault / 100 km [95% CI] | "
-             "rear-ended by a replayed car / episode | mean speed [km/h] | lane changes / episode (kept) | "
+             "rear-ended by a replayed car / episode | mean speed [km/h] (paired difference [95% CI]) | "
+             "of the difference: after an unsafe veto / a safe veto [km/h] | lane changes / episode (kept) | "
              "proposed lane changes, rollout-labelled: unsafe that ran / unsafe | safe vetoed / safe | "
              "aborts | judge agreed |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     shown: dict[str, float] = {}  # group -> RL+IDM's lane changes / episode
     for stem, group, setting in SAFETY_LOOPS:
         path = RESULTS / f"{stem}_summary.json"
@@ -216,7 +229,8 @@ def safety_loop() -> str:
             lines.append(f"| {group} | {'-' if m is base else setting} | {mode} | "
                          f"{_pm(m['collisions']['ego_at_fault'])} ({events}{cut}) | "
                          f"{_rate(m['per_100km']['at_fault_collisions'])} | {_pm(m['collisions']['rear_ended'])} | "
-                         f"{_pm(m['velocity_kmh'], '.1f')} | {_pm(m['lane_changes'])}{kept} | "
+                         f"{_pm(m['velocity_kmh'], '.1f')}{_paired(m)} | {_paired_causes(m)} | "
+                         f"{_pm(m['lane_changes'])}{kept} | "
                          f"{proposal_confusion(sh).replace('; ', ' | ') if 'proposals_labelled' in sh else '- | -'} | "
                          f"{_aborts(sh) if m is layer else '-'} | {agreed} |")
             if m is base:
@@ -225,7 +239,10 @@ def safety_loop() -> str:
                   "enters at the recorded section's start; rear in view: it starts 200 m into the section "
                   "(`--min-road-behind-m 200`). aborts: the lane changes under way the layer aborted (their target "
                   "lane failing the gap rule again), and in brackets the DQN's own aborts it refused (the way back "
-                  "into the ego's lane failing the rule: the change went on). "
+                  "into the ego's lane failing the rule: the change went on). Paired difference: the layer's "
+                  "per-episode mean speed minus RL+IDM's in the same episode, averaged, with its 95 % interval; its "
+                  "parts: from the episodes whose first vetoed proposal was unsafe by its rollout label, and safe "
+                  "(`sim/experiment/paired.py`). "
                   "Source: `docs/results/safety_loop_*_summary.json` "
                   "(each run's report beside it, `safety_loop_*.md`)."]
     return "\n".join(lines)

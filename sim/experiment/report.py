@@ -14,6 +14,7 @@ import numpy as np
 
 from sim.data.highd import Recording
 from sim.experiment.modes import Mode
+from sim.experiment.paired import CAUSES
 from sim.experiment.runner import EpisodeResult, PlanFrame
 from sim.experiment.table import ModeSummary, table_rows
 from sim.metrics import Rate
@@ -92,6 +93,28 @@ def _pick_lane_change(results: list[EpisodeResult]) -> EpisodeResult | None:
     return max(cands, key=lambda r: len(r.plan_frames)) if cands else None
 
 
+def _paired_section(summaries: list[ModeSummary]) -> list[str]:
+    """The modes' mean speeds against the first mode's, paired by episode (``sim.experiment.paired``)."""
+    rows = []
+    for s in summaries:
+        p = s.paired_speed
+        if p is None:
+            continue
+        lo, hi = p.ci95_kmh
+        rows.append([s.mode.paper_label, f"{p.differ} of {p.pairs}", f"{p.mean_kmh:+.2f} [{lo:+.2f}, {hi:+.2f}]",
+                     *(f"{p.by_cause_kmh[c]:+.2f} ({p.by_cause_episodes[c]})" for c in CAUSES)])
+    if not rows:
+        return []
+    base = summaries[0].mode.paper_label
+    return [f"## Mean speed against {base}, paired by episode\n",
+            f"Both modes drive the same episodes, identical until their first different decision: the difference "
+            f"of the per-episode mean speeds (mode minus {base}) with its 95 % interval, and the part of it from "
+            "the episodes whose first vetoed proposal was unsafe by its rollout label, safe, or that had no "
+            "vetoed proposal (episodes in brackets; differences under 0.05 km/h left out).\n",
+            _markdown_table(["mode", "episodes that differ", "mean speed difference [km/h] [95% CI]",
+                             *(f"of it: {c} [km/h] (episodes)" for c in CAUSES)], rows) + "\n"]
+
+
 def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], recordings: list[Recording],
                  out: Path, figures: bool = True, meta: dict[str, object] | None = None) -> Path:
     """Write ``out/report.md`` (and its figures under ``out/figures``); returns its path."""
@@ -117,6 +140,7 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
         "## Table I\n",
         _markdown_table(header, rows) + "\n",
     ]
+    md += _paired_section(summaries)
     rate_rows = [[s.mode.paper_label, ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
                                                   for k, v in s.shares.items())]
                  for s in summaries if s.shares]
@@ -173,7 +197,8 @@ def write_report(results: list[EpisodeResult], summaries: list[ModeSummary], rec
     md.append(f"Interactive replay of the episodes (play, pause, scrub; the DQN's action, the safety verdict and "
               f"the LLM's reason at each decision), self-contained, opens from disk: [{viewer.name}]({viewer.name})\n")
     md.append("Raw data: `episodes.csv` (one row per episode), `calls.csv` (one row per service call, "
-              "with reasons), `summary.json`.\n")
+              "with reasons), `proposals.csv` (one row per proposed lane change, with its rollout label), "
+              "`summary.json`.\n")
     path = out / "report.md"
     path.write_text("\n".join(md))
     return path

@@ -17,6 +17,7 @@ import numpy as np
 from client.models import PlanSource
 from sim.collisions import CollisionKind
 from sim.experiment.modes import PAPER_TABLE_I, Mode
+from sim.experiment.paired import PairedSpeed, paired_speed
 from sim.experiment.runner import EpisodeResult
 from sim.metrics import AggregateMetrics, Stat, aggregate
 
@@ -31,6 +32,7 @@ class ModeSummary:
     decision_latency_s: Stat  # service time per decision (client-seen)
     endpoint_latency_ms: dict[str, Stat]
     shares: dict[str, float] = field(default_factory=dict)  # LLM validity, fallback, agreement, fast path
+    paired_speed: PairedSpeed | None = None  # against the first mode run, episode by episode (sim.experiment.paired)
 
     @property
     def n_episodes(self) -> int:
@@ -86,7 +88,8 @@ def _proposal_shares(results: list[EpisodeResult]) -> dict[str, float]:
 def summarise(results: list[EpisodeResult]) -> list[ModeSummary]:
     """One summary per mode, in the order the modes were run."""
     out = []
-    for mode in dict.fromkeys(r.mode for r in results):
+    modes = list(dict.fromkeys(r.mode for r in results))
+    for mode in modes:
         rs = [r for r in results if r.mode is mode]
         calls = [c for r in rs for c in r.calls]
         endpoints = {e: Stat.of([c.latency_ms for c in calls if c.endpoint == e])
@@ -94,7 +97,8 @@ def summarise(results: list[EpisodeResult]) -> list[ModeSummary]:
         out.append(ModeSummary(
             mode=mode, metrics=aggregate([r.metrics for r in rs]),
             decision_latency_s=Stat.of([ms / 1e3 for r in rs for ms in r.decision_latency_ms]),
-            endpoint_latency_ms=endpoints, shares=_shares(calls) | _proposal_shares(rs)))
+            endpoint_latency_ms=endpoints, shares=_shares(calls) | _proposal_shares(rs),
+            paired_speed=paired_speed(results, mode, modes[0]) if mode is not modes[0] else None))
     return out
 
 
@@ -169,7 +173,8 @@ def table_rows(summaries: list[ModeSummary]) -> tuple[list[str], list[list[str]]
 
 
 def write_results(results: list[EpisodeResult], summaries: list[ModeSummary], out: Path) -> None:
-    """episodes.csv (one row per episode), calls.csv (one row per service call), summary.json."""
+    """episodes.csv (one row per episode), calls.csv (one row per service call), proposals.csv (one row
+    per lane change a policy proposed, with its rollout label), summary.json."""
     out.mkdir(parents=True, exist_ok=True)
     with (out / "episodes.csv").open("w", newline="") as f:
         w = csv.writer(f)
@@ -192,6 +197,13 @@ def write_results(results: list[EpisodeResult], summaries: list[ModeSummary], ou
                             f"{c.latency_ms:.3f}", c.action.value, c.source.value if c.source else "",
                             c.llm_action.value if c.llm_action else "", c.executed.value if c.executed else "",
                             "" if c.fast_path is None else c.fast_path, ";".join(c.failed_checks), c.reason])
+    with (out / "proposals.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["mode", "recording", "ego", "time_s", "action", "label", "ran"])
+        for r in results:
+            for p in r.proposals:
+                w.writerow([r.mode.value, r.recording_id, r.ego_id, f"{p.time_s:.2f}", p.action.value,
+                            "unsafe" if p.unsafe else "safe", p.ran])
     payload = {"modes": [summary_dict(s) for s in summaries]}
     (out / "summary.json").write_text(json.dumps(payload, indent=2, default=float))
 
@@ -207,4 +219,5 @@ def summary_dict(s: ModeSummary) -> dict[str, object]:
             "per_hour": {k: r.as_dict() for k, r in m.per_hour.items()},
             "decision_latency_s": s.decision_latency_s.as_dict(),
             "endpoint_latency_ms": {e: v.as_dict() for e, v in s.endpoint_latency_ms.items()},
-            "shares": s.shares, "paper": PAPER_TABLE_I.get(s.mode)}
+            "shares": s.shares, "paper": PAPER_TABLE_I.get(s.mode),
+            **({"paired_speed": s.paired_speed.as_dict()} if s.paired_speed is not None else {})}

@@ -29,6 +29,10 @@ def test_experiment_cli_writes_table_csv_json_and_report(tmp_path: Path, capsys:
     for m in summary["modes"]:
         assert 30.0 < m["velocity_kmh"]["mean"] < 200.0
         assert set(EGO_AT_FAULT_KINDS) <= set(m["collisions"])
+    # One row per labelled proposal, as many as the summary counts, each with its label.
+    proposals = list(csv.DictReader((out / "proposals.csv").open()))
+    assert len(proposals) == sum(int(m["shares"].get("proposals_labelled", 0)) for m in summary["modes"])
+    assert proposals and {p["label"] for p in proposals} <= {"safe", "unsafe"}
     report = (out / "report.md").read_text()
     assert "## Table I" in report and "figures/modes.png" in report and "figures/episode.gif" in report
     assert (out / "figures" / "modes.png").stat().st_size > 1000

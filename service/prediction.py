@@ -18,11 +18,8 @@ new leader.  This predicts the next ``prediction_horizon_s`` from the observatio
   the ego and of the ego to the new leader is watched too.
 * when the sensors see less far back than the radar's range (``Observation.visible_behind_m``: a
   simulator at the start of a recorded section, where vehicles enter behind the ego unseen) and no
-  new follower is in view, a *phantom* new follower is assumed at the edge of the view
-  (occlusion-aware planning's usual stand-in for unknown space) at the speed that lane is seen to
-  flow at: the faster of the ego's and the lane's leader's (the ego's when no leader is in view).
-  Vehicles entering unseen come at the upstream speed, not the ego's: with the ego stopped in a
-  queue beside a lane that flows, a phantom at the ego's speed is a parked car and lets the change
+  new follower is in view, a *phantom* new follower is assumed at the edge of the view at the speed
+  that lane is seen to flow at (``service.occlusion``).  At the ego's speed it lets the change
   run into the vehicles arriving (``scripts/phantom_speed.py``); a fixed fast one (130 km/h) vetoes
   changes into a lane that is queueing too (on the held-out labels 5 more unsafe lane changes caught
   for 88 more vetoes of safe ones, ``bench/safety.py``).
@@ -46,6 +43,7 @@ from dataclasses import dataclass
 
 from client.idm import IDMParams, idm_acceleration, imposed_acceleration
 from client.models import Action, Observation, Slot, SurroundingVehicle
+from service.occlusion import PHANTOM_LENGTH_M, phantom_follower
 from service.scene import TARGET_LANE_SLOTS
 
 INF = math.inf
@@ -63,7 +61,7 @@ class PredictionConfig:
     critical_ttc_s: float = 1.5  # [s]
     constant_accel: bool = True  # the others at their measured acceleration; False: at constant speed
     phantom_follower: bool = True  # assume a new follower just out of view when the sensors see less far back
-    phantom_length_m: float = 4.5  # its length [m] (a car; the wire model's range)
+    phantom_length_m: float = PHANTOM_LENGTH_M  # its length [m] (a car; the wire model's range)
     phantom_speed_mps: float | None = None  # its speed [m/s]; None: the lane's (phantom_at_lane_speed)
     phantom_at_lane_speed: bool = True  # the faster of the ego's and the lane leader's speed; False: the ego's
     idm: IDMParams = IDMParams()
@@ -158,14 +156,10 @@ def _predict(obs: Observation, lead: SurroundingVehicle | None, follow: Surround
     ego = obs.ego
     leader_name, follower_name = f"{which} leader".strip(), f"{which} follower".strip()
     phantom = False
-    if follow is None and obs.visible_behind_m is not None and cfg.phantom_follower:
-        # Its front bumper at the edge of the view; at the lane's speed unless phantom_speed_mps says otherwise.
-        phantom, edge_m = True, ego.x_m - obs.visible_behind_m
-        speed = cfg.phantom_speed_mps
-        if speed is None:
-            speed = max(ego.vx_mps, lead.vx_mps) if lead is not None and cfg.phantom_at_lane_speed else ego.vx_mps
-        follow = SurroundingVehicle(slot=follow_slot, x_m=edge_m - cfg.phantom_length_m / 2.0, y_m=ego.y_m,
-                                    vx_mps=speed, length_m=cfg.phantom_length_m)
+    if follow is None and cfg.phantom_follower:
+        follow = phantom_follower(obs, follow_slot, lead, cfg.phantom_length_m, cfg.phantom_speed_mps,
+                                  cfg.phantom_at_lane_speed)
+        phantom = follow is not None
     x, v = ego.x_m, ego.vx_mps
     a_f, a_f_at, ttc, ttc_at, ttc_with = INF, None, INF, None, None
     for k in range(int(round(cfg.horizon_s / cfg.step_s))):

@@ -18,6 +18,15 @@ Layout (``OBS_DIM`` = 37 float32 values, every one in [-1, 1]):
 Where an adjacent lane does not exist its slots read as empty; the "lane exists"
 flags tell the network (and :func:`action_mask` the decision rule) that the lane
 change is impossible.
+
+Unknown space is not an empty lane: when the sensors see less far back than the radar's range
+(``Observation.visible_behind_m``, a simulator at the start of a recorded section) an adjacent
+lane's empty rear slot reads as the phantom follower of ``service.occlusion`` (a car at the edge
+of the view at that lane's speed), the one the gap rule's prediction assumes.  The layout and
+scales are unchanged, so ``obs-v1`` checkpoints trained before read it as a car close behind; on
+the congested family with the episode starting at the section's entry it took the shipped DQN
+from 8 at-fault collisions to 2 in 100 episodes (README, robustness).  The ego lane's own rear slot
+stays as seen: the policy does not change lanes into it.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from client.models import ACTION_ORDER, RADAR_RANGE_M, Observation, Slot, SurroundingVehicle
+from service.occlusion import phantom_follower
 
 OBS_VERSION = "obs-v1"
 """Identifier of the layout and scales below; stored in every checkpoint."""
@@ -58,6 +68,9 @@ _FRONT_REAR_SLOTS: tuple[tuple[Slot, bool], ...] = (
     (Slot.RIGHT_FOLLOWING, False),
 )
 _ALONGSIDE_SLOTS: tuple[Slot, ...] = (Slot.LEFT_ALONGSIDE, Slot.RIGHT_ALONGSIDE)
+#: The adjacent lanes' rear slots an unseen rear fills with a phantom, each with its lane's front slot.
+_PHANTOM_SLOTS: dict[Slot, Slot] = {Slot.LEFT_FOLLOWING: Slot.LEFT_PRECEDING,
+                                    Slot.RIGHT_FOLLOWING: Slot.RIGHT_PRECEDING}
 _EGO_DIM = 7
 OBS_DIM = _EGO_DIM + 4 * len(_FRONT_REAR_SLOTS) + 3 * len(_ALONGSIDE_SLOTS)
 """Length of the vector :func:`encode` returns."""
@@ -88,8 +101,9 @@ def _front_rear(v: SurroundingVehicle | None, obs: Observation, ahead: bool,
     return 1.0, _clip(gap_m / n.gap_scale_m), _clip(dv / n.dv_scale_mps), _clip(inv_ttc, 0.0, 1.0)
 
 
-def encode(obs: Observation, norm: Normalisation = NORMALISATION) -> np.ndarray:
-    """The observation as a float32 vector of shape ``(OBS_DIM,)``, values in [-1, 1]."""
+def encode(obs: Observation, norm: Normalisation = NORMALISATION, phantom_rear: bool = True) -> np.ndarray:
+    """The observation as a float32 vector of shape ``(OBS_DIM,)``, values in [-1, 1]; without
+    ``phantom_rear`` an unseen rear reads as empty (as before 2026-12-24, for comparisons)."""
     lanes = obs.lanes
     ego = obs.ego
     lane = lanes.ego_lane
@@ -106,6 +120,10 @@ def encode(obs: Observation, norm: Normalisation = NORMALISATION) -> np.ndarray:
         float(has_right),
     ]
     by_slot = {v.slot: v for v in obs.surrounding}
+    if phantom_rear and obs.visible_behind_m is not None:
+        for rear, front in _PHANTOM_SLOTS.items():
+            if rear not in by_slot and (phantom := phantom_follower(obs, rear, by_slot.get(front))) is not None:
+                by_slot[rear] = phantom
     for slot, ahead in _FRONT_REAR_SLOTS:
         exists = has_left if slot.value.startswith("left") else has_right if slot.value.startswith("right") else True
         out.extend(_front_rear(by_slot.get(slot) if exists else None, obs, ahead, norm))

@@ -75,3 +75,27 @@ def test_action_mask_follows_lane_existence() -> None:
                                    "ax_mps2": 0.0, "ay_mps2": 0.0},
                               lanes={"markings_y_m": [19.2, 23.2], "ego_lane": 0}, surrounding=[]))
     assert single.tolist() == [a is Action.LK for a in ACTION_ORDER]
+
+
+def test_an_unseen_rear_reads_as_the_phantom_follower_in_an_adjacent_lane() -> None:
+    # The example seen only 30 m back (the start of a recorded section): the empty right lane's rear
+    # slot holds a car whose front bumper is at the edge of the view, at the lane's speed (no right
+    # leader in view: the ego's 30 m/s); the left follower in view stays; the ego's own rear stays empty.
+    x = dict(zip(FEATURE_NAMES, encode(_obs(visible_behind_m=30.0)).tolist()))
+    assert x["right_following_present"] == 1.0
+    assert x["right_following_gap"] == pytest.approx((30.0 - 4.6 / 2) / 200.0, abs=1e-6)
+    assert x["right_following_dv"] == 0.0
+    assert x["left_following_gap"] == pytest.approx((50.0 - 4.55) / 200.0, abs=1e-6)
+    assert (x["following_present"], x["following_gap"]) == (0.0, 1.0)
+    # With the rear in view, or the phantom turned off, an empty slot reads as empty.
+    assert encode(_obs(visible_behind_m=None)).tolist() == encode(_obs()).tolist()
+    off = dict(zip(FEATURE_NAMES, encode(_obs(visible_behind_m=30.0), phantom_rear=False).tolist()))
+    assert (off["right_following_present"], off["right_following_gap"]) == (0.0, 1.0)
+
+
+def test_the_phantom_comes_at_the_speed_its_lane_flows_at() -> None:
+    o = _obs(visible_behind_m=10.0, surrounding=[{"slot": "right_preceding", "x_m": 150.0, "y_m": 29.0,
+                                                   "vx_mps": 36.0}])
+    x = dict(zip(FEATURE_NAMES, encode(o).tolist()))
+    assert x["right_following_present"] == 1.0 and x["right_following_dv"] == pytest.approx(6.0 / 20.0)
+    assert x["right_following_inv_ttc"] > 0.0  # closing in on the ego

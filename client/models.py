@@ -207,7 +207,8 @@ class Observation(_Strict):
         description="How far behind the ego's centre its sensors see [m]; null: the whole radar range. A "
                     "simulator replaying a recorded section sends the distance to the section's start (vehicles "
                     "behind it are not in the recording yet); the safety layer then assumes a vehicle may be "
-                    "just out of view in the target lane.")
+                    "just out of view in the target lane, and /decide's DQN reads an adjacent lane's empty "
+                    "rear slot as such a vehicle.")
 
     @model_validator(mode="after")
     def _unique_slots(self) -> Observation:

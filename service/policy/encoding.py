@@ -120,7 +120,7 @@ def encode(obs: Observation, norm: Normalisation = NORMALISATION, phantom_rear: 
         float(has_right),
     ]
     by_slot = {v.slot: v for v in obs.surrounding}
-    if phantom_rear and obs.visible_behind_m is not None:
+    if phantom_rear:  # phantom_follower says whether the view behind is short (None when it is not)
         for rear, front in _PHANTOM_SLOTS.items():
             if rear not in by_slot and (phantom := phantom_follower(obs, rear, by_slot.get(front))) is not None:
                 by_slot[rear] = phantom

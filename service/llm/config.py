@@ -11,7 +11,8 @@ BACKENDS: tuple[str, ...] = ("local", "openai", "none")
 #: Prompt styles (``service.llm.prompt_styles``): the paper's wording, compact fields, compact
 #: fields + the deterministic plan, the same in integer decimetres, and that with the safety
 #: judge, that judge shown the gap rule's prediction (the shipped judge's), and shown the rule's verdict too.
-PromptStyle = Literal["paper", "compact", "guided", "fast", "fast-judge", "fast-judge-pred", "fast-judge-rule"]
+PromptStyle = Literal["paper", "compact", "guided", "fast", "fast-judge", "fast-judge-pred", "fast-judge-rule",
+                      "fast-judge-view"]
 PROMPT_STYLE_NAMES: tuple[str, ...] = get_args(PromptStyle)
 #: Weight types of the adapter merged into the base (``service.llm.merge``); "off" = applied at run time.
 MergeWeights = Literal["q8_0", "f16", "off"]

@@ -1,5 +1,5 @@
 """Prompt styles of the LLM layer: ``paper``, ``compact``, ``guided``, ``fast`` and the judges'
-(``JUDGE_STYLES``): ``fast-judge``, ``fast-judge-pred`` and ``fast-judge-rule``.
+(``JUDGE_STYLES``): ``fast-judge``, ``fast-judge-pred``, ``fast-judge-rule`` and ``fast-judge-view``.
 
 * ``paper``: ``service.llm.prompts``, the paper's wording (Fig. 2).
 * ``compact``: the same information as short ``key value`` fields in a fixed order,
@@ -46,6 +46,12 @@
   what it learnt.  Shown the verdict, the judge can learn from the rollout labels where the rule
   is wrong; what it learnt is that a veto for a phantom follower alone usually is
   (``bench/safety.py`` scores it against the rule).
+* ``fast-judge-view``: ``fast-judge-rule`` plus, when the sensors see less far back than the radar
+  (``Observation.visible_behind_m``: the ego near a recorded section's start), how far back they see
+  [m]: ``view N``.  The phantom follower's predicted braking saturates (it is assumed at the edge of
+  the view, so close behind the ego that it must brake fully), so the ``fast-judge-rule`` prompt
+  reads the same whether the view ends 3 m or 40 m back; on the rollout labels a phantom veto is
+  right about twice as often in the first case as in the second.
 
 Every plan builder has the signature ``(obs, action, neighbours, plan_step_s,
 relative, reference=None)``; ``reference`` is the deterministic plan's three absolute
@@ -332,6 +338,23 @@ def ruled_judge_safety_messages(obs: Observation, proposed: Action) -> list[Chat
                                      f"{rule_text(obs, proposed)}")
 
 
+VIEW_JUDGE_SYSTEM = (RULED_JUDGE_SYSTEM + " view = how far back the sensors see, when less than the radar "
+                     "(vehicles beyond it are unseen).")
+
+
+def view_text(obs: Observation) -> str:
+    """`` view N``: how far back [m, whole] the sensors see when less than the radar's range; empty with
+    the whole range (``Observation.visible_behind_m`` None)."""
+    return "" if obs.visible_behind_m is None else f" view {obs.visible_behind_m:.0f}."
+
+
+def viewed_judge_safety_messages(obs: Observation, proposed: Action) -> list[ChatMessage]:
+    """The ``fast-judge-view`` judge's prompt: ``fast-judge-rule``'s and how far back the view reaches."""
+    proposed = _judged(proposed)
+    return _chat(VIEW_JUDGE_SYSTEM, f"{judge_user_message(obs, proposed)} {prediction_text(obs, proposed)} "
+                                    f"{rule_text(obs, proposed)}{view_text(obs)}")
+
+
 FAST_SYSTEM = ("Predict the ego vehicle's positions at t = 1, 2, 3 s in dm relative to the ego, x forward, "
                "y right (left lane = lower y). nb = similar past trajectories aligned to the ego, ref = a "
                'reference plan. Answer JSON {"p": [x1, y1, x2, y2, x3, y3], "r": reason}.')
@@ -449,8 +472,9 @@ PROMPT_STYLES: dict[str, tuple[PlanMessages, SafetyMessages]] = {
     "fast-judge": (fast_plan_messages, judge_safety_messages),
     "fast-judge-pred": (fast_plan_messages, predicted_judge_safety_messages),
     "fast-judge-rule": (fast_plan_messages, ruled_judge_safety_messages),
+    "fast-judge-view": (fast_plan_messages, viewed_judge_safety_messages),
 }
-JUDGE_STYLES = ("fast-judge", "fast-judge-pred", "fast-judge-rule")
+JUDGE_STYLES = ("fast-judge", "fast-judge-pred", "fast-judge-rule", "fast-judge-view")
 _PLAN_FORMATS: dict[str, AnswerFormat] = {"fast": PLAN_DM} | {name: PLAN_DM for name in JUDGE_STYLES}
 _SAFETY_FORMATS: dict[str, AnswerFormat] = {name: JUDGE for name in JUDGE_STYLES}
 

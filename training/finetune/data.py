@@ -97,8 +97,8 @@ class DataConfig:
     data_seed: int = 0
     """Seed of the window selection."""
     prompt_style: str = "fast-judge-rule"
-    """Prompt style the examples use: paper, compact, guided, fast, fast-judge, fast-judge-pred or
-    fast-judge-rule (service.llm.prompt_styles)."""
+    """Prompt style the examples use: paper, compact, guided, fast, fast-judge, fast-judge-pred,
+    fast-judge-rule or fast-judge-view (service.llm.prompt_styles)."""
     relative: bool = True
     """Positions relative to the ego in prompts and answers (the local backend's default)."""
     neighbours: int = 3
@@ -111,6 +111,11 @@ class DataConfig:
     judge_balance_hazards: bool = False
     """A judge style: draw the unsafe examples evenly over the hazards (a car alongside, the rear car, the
     car ahead, other) instead of in the data's proportions, so the rare ones are learnt too."""
+    judge_phantom_share: float = 0.0
+    """A judge style: this share of each class's examples drawn from the windows the default gap rule vetoes
+    for a phantom follower alone (``judge_data.phantom_vetoed``), where there are enough; 0 = in the data's
+    proportions (a few per cent).  Those windows are the ones where the rule's veto is a guess about
+    unseen traffic: a judge that is to tell when the guess is right needs them in numbers."""
     judge_rear_view_m: float = 0.0
     """A judge style (fast-judge*): > 0 labels as many episodes again that start this far into the section
     (EpisodeConfig.min_road_behind_m; 200 = the radar's full range behind in view), so the judge
@@ -124,6 +129,9 @@ class DataConfig:
         if self.prompt_style not in PROMPT_STYLE_NAMES:
             raise ValueError(f"DataConfig.prompt_style {self.prompt_style!r}: choose one of "
                              f"{', '.join(PROMPT_STYLE_NAMES)}")
+        if not (isinstance(self.judge_phantom_share, int | float) and 0.0 <= self.judge_phantom_share <= 1.0):
+            raise ValueError(f"DataConfig.judge_phantom_share must be a number in [0, 1], "
+                             f"got {self.judge_phantom_share!r}")
         if not (isinstance(self.judge_rear_view_m, int | float) and math.isfinite(self.judge_rear_view_m)
                 and self.judge_rear_view_m >= 0):
             raise ValueError(f"DataConfig.judge_rear_view_m must be a finite number >= 0, "
@@ -355,7 +363,7 @@ def build_examples(recordings: Sequence[Recording], cfg: DataConfig = DataConfig
             rows += build_windows(by_id, cfg.judge_episodes, cfg.data_seed + 1,
                                   EpisodeConfig(min_road_behind_m=cfg.judge_rear_view_m), progress=progress)
         verdicts = judge_examples(rows, cfg.judge_per_class, cfg.data_seed, cfg.prompt_style,
-                                  cfg.judge_balance_hazards)
+                                  cfg.judge_balance_hazards, cfg.judge_phantom_share)
         report.counts["judge"] = {"windows": len(rows), "unsafe": sum(bool(r["unsafe"]) for r in rows),
                                   "examples": len(verdicts)}
         examples += verdicts

@@ -21,7 +21,7 @@ import json
 import logging
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -196,11 +196,28 @@ def _balanced(groups: Sequence[Sequence[int]], n: int, rng: np.random.Generator)
     return out
 
 
+def phantom_vetoed(row: Mapping[str, Any]) -> bool:
+    """Whether the default gap rule (``PlannerConfig()``) vetoes the window's lane change for a phantom
+    follower alone: it vetoes it, and allows it with an unseen rear counted as empty."""
+    from service.planner.config import PlannerConfig
+    from service.safety import gap_acceptance
+
+    cfg = PlannerConfig()
+    obs, action = observation_of(row), Action(row["action"])
+    if obs.visible_behind_m is None or gap_acceptance(obs, action, cfg).ok:
+        return False
+    seen_only = replace(cfg, prediction=replace(cfg.prediction, phantom_follower=False))
+    return gap_acceptance(obs, action, seen_only).ok
+
+
 def judge_examples(rows: Sequence[Mapping[str, Any]], n_per_class: int, seed: int,
-                   style: str = "fast-judge", balance_hazards: bool = False) -> list[Any]:
+                   style: str = "fast-judge", balance_hazards: bool = False,
+                   phantom_share: float = 0.0) -> list[Any]:
     """Balanced judge examples (``n_per_class`` unsafe and safe windows, seeded) for
     ``training.finetune.train``; every origin is drawn in proportion to its share, and the unsafe
-    windows' hazards too unless ``balance_hazards`` (then evenly over the verdicts, ``_balanced``)."""
+    windows' hazards too unless ``balance_hazards`` (then evenly over the verdicts, ``_balanced``).
+    ``phantom_share`` > 0: that share of each class from the windows ``phantom_vetoed`` (as many as
+    there are, up to it), the rest from the others as above."""
     from training.finetune.data import Example
 
     spec = safety_spec(style)
@@ -210,14 +227,20 @@ def judge_examples(rows: Sequence[Mapping[str, Any]], n_per_class: int, seed: in
     out = []
     for unsafe in (True, False):
         idx = [i for i, r in enumerate(rows) if bool(r["unsafe"]) is unsafe]
+        n_rest, phantom = n_per_class, []
+        if phantom_share > 0:
+            flagged = {i for i in idx if phantom_vetoed(rows[i])}
+            phantom = [int(i) for i in rng.permutation(sorted(flagged))[:round(phantom_share * n_per_class)]]
+            idx = [i for i in idx if i not in flagged]
+            n_rest = n_per_class - len(phantom)
         if unsafe and balance_hazards:
             by_verdict: dict[Verdict, list[int]] = {}
             for i in idx:
                 by_verdict.setdefault(verdict_of(rows[i], observation_of(rows[i])), []).append(i)
-            drawn = _balanced([by_verdict[v] for v in sorted(by_verdict)], n_per_class, rng)
+            drawn = _balanced([by_verdict[v] for v in sorted(by_verdict)], n_rest, rng)
         else:
-            drawn = [int(i) for i in rng.permutation(idx)[:n_per_class]]
-        for i in drawn:
+            drawn = [int(i) for i in rng.permutation(idx)[:n_rest]]
+        for i in phantom + drawn:
             row = rows[int(i)]
             obs = observation_of(row)
             action = Action(row["action"])

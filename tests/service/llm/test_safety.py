@@ -169,6 +169,22 @@ def test_the_ruled_judge_also_sees_the_gap_rules_verdict_and_the_check_that_fail
         assert name == "ok" or name in GAP_CHECKS
 
 
+def test_the_view_judge_also_sees_how_far_back_the_view_reaches():
+    view_cfg = replace(PlannerConfig(prompt=PromptSpec("fast-judge-view")), safety_gap_rule=False)
+    users = {}
+    for name, o in (("full", obs()), ("entry", obs().model_copy(update={"visible_behind_m": 3.4})),
+                    ("further", obs().model_copy(update={"visible_behind_m": 25.0}))):
+        backend = judge(0)
+        safety_check(o, Action.LLC, backend, view_cfg)
+        users[name] = backend.calls[0][1][1]["content"]
+    # fast-judge-rule's prompt, then the view behind [m] only when it is shorter than the radar's range.
+    assert users["full"].endswith(" rule ok.")
+    assert users["entry"].endswith(" assumed ttc none. rule veto brake. view 3.")
+    assert users["further"].endswith(" rule veto brake. view 25.")
+    # The phantom's braking saturates: the two blind prompts differ only in the view.
+    assert users["entry"].rsplit(" view ", 1)[0] == users["further"].rsplit(" view ", 1)[0]
+
+
 def test_an_unsafe_verdict_keeps_the_lane_and_says_why_with_the_observations_numbers():
     o = obs(surrounding=[car(Slot.RIGHT_FOLLOWING, -16.5, 28.95, 36.0)])
     out = safety_check(o, Action.RLC, judge(2), JUDGE_CFG)

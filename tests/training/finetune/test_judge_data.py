@@ -14,6 +14,7 @@ from training.finetune.judge_data import (
     build_windows,
     judge_examples,
     observation_of,
+    phantom_vetoed,
     read_jsonl,
     statistics,
     write_jsonl,
@@ -76,3 +77,27 @@ def test_balanced_hazards_draw_the_rare_ones_whole() -> None:
     assert sum(i in common for i in drawn) == 3
     # Fewer than asked when the groups run out; nothing from an empty group.
     assert sorted(_balanced([[1], [], [2, 3]], 10, np.random.default_rng(0))) == [1, 2, 3]
+
+
+def test_a_phantom_share_draws_the_windows_the_rule_vetoes_for_unseen_traffic(tmp_path: Path) -> None:
+    recs = _recordings(tmp_path)
+    # Episodes from the section's entry: the right lane's rear is unseen at first (a phantom veto of RLC).
+    cfg = EpisodeConfig(min_road_ahead_m=0.0, max_time_s=12.0)
+    rows = build_windows(recs, 3, seed=0, config=cfg, proposer=lambda ep, obs: Action.LK, progress=False)
+    flagged = [r for r in rows if phantom_vetoed(r)]
+    assert flagged and all(observation_of(r).visible_behind_m is not None for r in flagged)
+    assert len(flagged) < len(rows)
+    n = 4
+    # A safe example's maneuver is its lane change: with the source, it names the window (the same
+    # window may come from a DQN and a driver episode of the same ego: counted as often).
+    safe_flagged = [(f"{r['recording_id']}/{r['ego_id']}/{r['time_s']}", r["action"]) for r in flagged
+                    if not r["unsafe"]]
+    examples = judge_examples(rows, n_per_class=n, seed=0, style="fast-judge-view", phantom_share=1.0)
+    drawn = [e for e in examples
+             if parse_judge_answer(e.answer) is Verdict.SAFE and (e.source, e.maneuver.value) in safe_flagged]
+    # Share 1: the safe class is drawn from the phantom-vetoed windows first, as many as there are.
+    assert safe_flagged and len(drawn) == min(n, len(safe_flagged))
+    assert all(" view " in e.messages[1]["content"] for e in drawn)
+    # Share 0 is the draw without the option.
+    view = "fast-judge-view"
+    assert judge_examples(rows, n, 0, view) == judge_examples(rows, n, 0, view, phantom_share=0.0)

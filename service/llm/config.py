@@ -10,7 +10,8 @@ from typing import Literal, get_args
 BACKENDS: tuple[str, ...] = ("local", "openai", "none")
 #: Prompt styles (``service.llm.prompt_styles``): the paper's wording, compact fields, compact
 #: fields + the deterministic plan, the same in integer decimetres, and that with the safety
-#: judge, that judge shown the gap rule's prediction (the shipped judge's), and shown the rule's verdict too.
+#: judge, that judge shown the gap rule's prediction, shown the rule's verdict too (the shipped judge's), and
+#: shown how far back the view reaches besides.
 PromptStyle = Literal["paper", "compact", "guided", "fast", "fast-judge", "fast-judge-pred", "fast-judge-rule",
                       "fast-judge-view"]
 PROMPT_STYLE_NAMES: tuple[str, ...] = get_args(PromptStyle)

@@ -129,7 +129,8 @@ class DataConfig:
         if self.prompt_style not in PROMPT_STYLE_NAMES:
             raise ValueError(f"DataConfig.prompt_style {self.prompt_style!r}: choose one of "
                              f"{', '.join(PROMPT_STYLE_NAMES)}")
-        if not (isinstance(self.judge_phantom_share, int | float) and 0.0 <= self.judge_phantom_share <= 1.0):
+        share = self.judge_phantom_share
+        if isinstance(share, bool) or not (isinstance(share, int | float) and 0.0 <= share <= 1.0):
             raise ValueError(f"DataConfig.judge_phantom_share must be a number in [0, 1], "
                              f"got {self.judge_phantom_share!r}")
         if not (isinstance(self.judge_rear_view_m, int | float) and math.isfinite(self.judge_rear_view_m)

@@ -149,6 +149,9 @@ def test_config_validation() -> None:
         DataConfig(plan_per_maneuver=-1)
     with pytest.raises(ValueError, match="judge_rear_view_m must be a finite number >= 0"):
         DataConfig(judge_rear_view_m=-200.0)
+    for share in (1.5, -0.1, float("nan"), True):
+        with pytest.raises(ValueError, match=r"judge_phantom_share must be a number in \[0, 1\]"):
+            DataConfig(judge_phantom_share=share)
     assert Action.LK in ACTION_ORDER
 
 

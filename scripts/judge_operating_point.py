@@ -1,0 +1,105 @@
+"""The judge's operating points: veto when its probability of "safe" is under a threshold.
+
+The judge answers one verdict digit (``{"v": 0-4}``, 0 = safe) greedily.  This records, for every window of
+a labels file, the softmax of the verdict slot's allowed digits at that choice (a hook on
+``TemplateDecoder._choose``: the service does not expose the distribution) and scores vetoing when
+P(safe) < tau for a range of tau, beside the greedy answer.  A threshold chosen on the training
+recordings' windows is the way to trade recall for safe agreement without retraining.
+
+    .venv/bin/python scripts/judge_operating_point.py out/safety/labels_train.jsonl out/bench/safety_labels.jsonl \\
+        --out docs/results/judge_operating_point.md          # ~5 + 8 min on 2 cores
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from client.models import Action
+from service.llm import create_backend, resolve_prompt
+from service.llm.config import LLMConfig
+from service.llm.jump_forward import TemplateDecoder
+from service.planner.config import PlannerConfig
+from service.safety import safety_check
+from training.finetune.judge_data import observation_of, read_jsonl
+
+TAUS = (0.45, 0.5, 0.52, 0.55, 0.58, 0.6, 0.65)
+
+
+def p_safe(rows: list[dict[str, Any]], judge_lora: Path | None) -> list[float]:
+    """P(verdict 0) at the judge's verdict choice, per window (the judge alone, no gap rule)."""
+    seen: list[float] = []
+    choose = TemplateDecoder._choose
+
+    def recording(self: TemplateDecoder, logits: np.ndarray, allowed: np.ndarray) -> int:
+        s = logits[allowed].astype(np.float64)
+        p = np.exp(s - s.max())
+        seen.append(float(sum(q for t, q in zip(allowed, p / p.sum()) if self._digit_of.get(int(t)) == "0")))
+        return choose(self, logits, allowed)
+
+    llm_cfg = LLMConfig(backend="local", n_threads=2, timeout_s=30.0, judge_lora_path=judge_lora)
+    backend = create_backend(llm_cfg)
+    assert backend is not None  # noqa: S101 (a local configuration)
+    cfg = replace(PlannerConfig(prompt=resolve_prompt(llm_cfg)), safety_gap_rule=False)
+    out = []
+    TemplateDecoder._choose = recording  # type: ignore[method-assign]
+    try:
+        for r in tqdm(rows, desc="judge", unit="win"):
+            seen.clear()
+            safety_check(observation_of(r), Action(r["action"]), backend, cfg)
+            out.append(seen[0])
+    finally:
+        TemplateDecoder._choose = choose  # type: ignore[method-assign]
+        backend.close()
+    return out
+
+
+def table(rows: list[dict[str, Any]], p: list[float]) -> list[str]:
+    u = np.array([bool(r["unsafe"]) for r in rows])
+    in_view = u & ~np.array([bool(r.get("unseen_hazard", False)) for r in rows])
+    ps = np.array(p)
+    lines = ["| veto when P(safe) < | precision | recall | recall, hazard in view | F1 | safe agreement "
+             "| TP FN / FP TN |", "|---|---|---|---|---|---|---|"]
+    for tau in TAUS:
+        veto = ps < tau
+        tp, fn = int((veto & u).sum()), int((~veto & u).sum())
+        fp, tn = int((veto & ~u).sum()), int((~veto & ~u).sum())
+        prec, rec = tp / max(1, tp + fp), tp / max(1, tp + fn)
+        f1 = 2 * prec * rec / max(1e-9, prec + rec)
+        rec_in_view = int((veto & in_view).sum()) / max(1, int(in_view.sum()))
+        lines.append(f"| {tau:g} | {prec:.2f} | {rec:.3f} | {rec_in_view:.3f} | {f1:.3f} | "
+                     f"{tn / max(1, tn + fp):.3f} | {tp} {fn} / {fp} {tn} |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("labels", type=Path, nargs="+", help="labels files (highwayllm finetune labels)")
+    ap.add_argument("--judge-lora", type=Path, default=None, help="a judge adapter (default: the shipped one)")
+    ap.add_argument("--out", type=Path, default=None, help="also write the tables to this markdown file")
+    args = ap.parse_args(argv)
+    missing = [str(p) for p in args.labels if not p.is_file()]
+    if missing:
+        ap.error(f"no labels file {', '.join(missing)} (build one with `highwayllm finetune labels --out ...`)")
+    lines = ["# The judge's operating points", "",
+             f"`scripts/judge_operating_point.py {' '.join(map(str, args.labels))}`"
+             + (f" `--judge-lora {args.judge_lora}`" if args.judge_lora else " (the shipped judge)"), ""]
+    for path in args.labels:
+        rows = read_jsonl(path)
+        lines += [f"## {path} ({len(rows)} windows, {sum(bool(r['unsafe']) for r in rows)} unsafe)", "",
+                  *table(rows, p_safe(rows, args.judge_lora)), ""]
+    text = "\n".join(lines)
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -2,9 +2,10 @@
 
 The judge answers one verdict digit (``{"v": 0-4}``, 0 = safe) greedily.  This records, for every window of
 a labels file, the softmax of the verdict slot's allowed digits at that choice (a hook on
-``TemplateDecoder._choose``: the service does not expose the distribution) and scores vetoing when
-P(safe) < tau for a range of tau, beside the greedy answer.  A threshold chosen on the training
-recordings' windows is the way to trade recall for safe agreement without retraining.
+``TemplateDecoder._choose``; the service reports the same distribution as ``LLMReply.first_choice``)
+and scores vetoing when P(safe) < tau for a range of tau, beside the greedy answer.  A threshold chosen
+on the training recordings' windows trades recall for safe agreement without retraining; the service
+applies one with ``HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE`` (``PlannerConfig.judge_min_p_safe``).
 
     .venv/bin/python scripts/judge_operating_point.py out/safety/labels_train.jsonl out/bench/safety_labels.jsonl \\
         --out docs/results/judge_operating_point.md          # ~5 + 8 min on 2 cores

@@ -106,6 +106,7 @@ def build_services(settings: Settings, metrics: Metrics) -> Services:
                                    safety_abort_return=settings.safety_abort_return,
                                    safety_check_return=settings.safety_check_return,
                                    safety_prediction=settings.safety_prediction,
+                                   judge_min_p_safe=settings.safety_judge_min_p_safe,
                                    prediction=PredictionConfig(phantom_follower=settings.safety_phantom),
                                    prompt=resolve_prompt(llm_config))
     backend = create_backend(llm_config)

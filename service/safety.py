@@ -290,6 +290,15 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
                     fast_path=False, source=PlanSource.FALLBACK, llm=usage, failed_checks=(check,),
                     reason=f"LLM safety layer failed ({check}); keeping the lane. Gap acceptance: {gap.reason}.")
     timings["llm"] = _ms(t0)
+    operating = ""
+    if spec.judge and cfg.judge_min_p_safe is not None and llm_action is proposed:
+        p_safe = dict(reply.first_choice).get("0")
+        if p_safe is None:
+            operating = (f" (the backend reports no verdict probabilities: the greedy verdict stands, not the "
+                         f"operating point P(safe) >= {cfg.judge_min_p_safe:g})")
+        elif p_safe < cfg.judge_min_p_safe:
+            llm_action = Action.LK
+            llm_reason = f"P(safe) {p_safe:.3f} < {cfg.judge_min_p_safe:g}, though the likeliest verdict: {llm_reason}"
     agreed = llm_action is proposed
     executed = proposed if agreed and (gap.ok or not cfg.safety_gap_rule) else Action.LK
     if not agreed:
@@ -303,7 +312,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
         verdict = f"LLM and RL agree on {proposed.value} and the gaps are acceptable."
     return done(llm_action=llm_action, executed_action=executed, agreed=agreed, gap_acceptance_ok=gap.ok,
                 fast_path=False, source=PlanSource.LLM, llm=usage_of(backend, reply, spec.style),
-                reason=f"{verdict} LLM reason: {llm_reason or '(none given)'}")
+                reason=f"{verdict} LLM reason: {llm_reason or '(none given)'}{operating}")
 
 
 def _abort_needs_way_back(obs: Observation, cfg: PlannerConfig) -> bool:

@@ -67,6 +67,9 @@ class LLMReply:
     completion_tokens: int  # answer tokens, generated and forced
     elapsed_ms: float  # wall-clock time of the call [ms]
     forced_tokens: int = 0  # answer tokens the format fixed, fed as a batch (jump-forward decoding)
+    #: Jump-forward decoding: the first integer slot's allowed characters and their probabilities at its
+    #: first choice (a judge's verdict digit, ``jump_forward.Decoded``); () where the backend has none.
+    first_choice: tuple[tuple[str, float], ...] = ()
 
 
 @runtime_checkable

@@ -41,6 +41,9 @@ class Decoded:
     text: str  # the rendered answer (JSON)
     generated_tokens: int  # tokens chosen by a forward pass
     forced_tokens: int  # tokens the template fixed (fed as batches, or taken without a choice)
+    #: The first integer slot's first choice among several tokens: (character, probability) of each
+    #: allowed one, the softmax of their logits ("" = the slot's end); a judge's verdict digit.
+    first_choice: tuple[tuple[str, float], ...] = ()
 
 
 class TemplateDecoder:
@@ -99,9 +102,18 @@ class TemplateDecoder:
         p = np.exp((scores - scores.max()) / self._temperature)
         return int(allowed[int(self._rng.choice(len(allowed), p=p / p.sum()))])
 
+    def _distribution(self, logits: np.ndarray, allowed: np.ndarray) -> tuple[tuple[str, float], ...]:
+        """(character, probability) of each allowed token of an integer slot (softmax of their logits)."""
+        s = logits[allowed].astype(np.float64)
+        p = np.exp(s - s.max())
+        p /= p.sum()
+        return tuple((self._digit_of.get(int(t), "-" if int(t) == self._minus_id else ""), float(q))
+                     for t, q in zip(allowed, p))
+
     def decode(self, template: Template, pending: list[int], deadline: float) -> Decoded:
         check_template(template)
         values: list[int | str] = []
+        first: tuple[tuple[str, float], ...] = ()
         pending = list(pending)
         generated = forced = 0
         skip_first = False  # the literal's first token was already chosen as its slot's terminator
@@ -131,6 +143,8 @@ class TemplateDecoder:
                     if logits is None:
                         raise RuntimeError("template decoder: a slot has no logits to choose from")
                     tok = self._choose(logits, allowed)
+                    if not first and isinstance(part, Int):
+                        first = self._distribution(logits, allowed)
                     generated += 1
                 if tok == end:
                     pending = [*feed, end]
@@ -141,7 +155,8 @@ class TemplateDecoder:
             text = "".join(chars)
             values.append(int(text) if isinstance(part, Int) else text)
             skip_first = True
-        return Decoded(text=render(template, values), generated_tokens=generated, forced_tokens=forced)
+        return Decoded(text=render(template, values), generated_tokens=generated, forced_tokens=forced,
+                       first_choice=first)
 
     def _allowed(self, part: Int | Text, chars: list[str], end: int) -> np.ndarray:
         if isinstance(part, Int):

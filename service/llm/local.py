@@ -199,7 +199,8 @@ class LocalBackend:
             raise LLMTimeoutError(f"answer not complete within the {timeout:g} s deadline") from exc
         return LLMReply(text=out.text, model=self.model, prompt_tokens=len(tokens),
                         completion_tokens=out.generated_tokens + out.forced_tokens,
-                        elapsed_ms=(time.monotonic() - t0) * 1e3, forced_tokens=out.forced_tokens)
+                        elapsed_ms=(time.monotonic() - t0) * 1e3, forced_tokens=out.forced_tokens,
+                        first_choice=out.first_choice)
 
     def _decode_grammar(self, task: LLMTask, fmt: AnswerFormat, prompt: Any, t0: float, deadline: float) -> LLMReply:
         """llama.cpp's grammar-constrained sampling of ``fmt.grammar`` (the prompt is prefilled)."""

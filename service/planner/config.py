@@ -77,6 +77,11 @@ class PlannerConfig:
     # brake harder than b_safe, no TTC under the critical one, over the next 5 s) instead of the
     # instantaneous headway / TTC thresholds above.
     safety_prediction: bool = True
+    # A judge's "safe" counts only when its probability of safe at the verdict (the backend's
+    # LLMReply.first_choice) is at least this; below it the lane change is vetoed.  None: the greedy
+    # verdict.  An operating point of the same judge: 0.58, chosen on the training recordings' windows,
+    # trades recall for safe agreement (scripts/judge_operating_point.py).
+    judge_min_p_safe: float | None = None
     prediction: PredictionConfig = PredictionConfig()
     #: What the planner and the safety check ask an LLM (style, position frame); the service sets it
     #: from its configuration and the adapter's card (``service.llm.resolve_prompt``).
@@ -90,6 +95,10 @@ class PlannerConfig:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in ("prompt", "prediction"):
+                continue
+            if f.name == "judge_min_p_safe":
+                if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v < 1):
+                    raise ValueError(f"PlannerConfig.judge_min_p_safe must be None or a number in (0, 1), got {v!r}")
                 continue
             if f.name == "safety_abort_return":
                 if v not in ABORT_RETURN:

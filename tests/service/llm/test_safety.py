@@ -185,6 +185,35 @@ def test_the_view_judge_also_sees_how_far_back_the_view_reaches():
     assert users["entry"].rsplit(" view ", 1)[0] == users["further"].rsplit(" view ", 1)[0]
 
 
+def test_an_operating_point_vetoes_a_safe_verdict_the_judge_is_unsure_of():
+    from service.llm.base import LLMReply
+
+    class Unsure(ScriptedBackend):
+        def __init__(self, p_safe: float | None) -> None:
+            super().__init__(json.dumps({"v": 0}))
+            self.p_safe = p_safe
+
+        def generate(self, *args: object, **kwargs: object) -> LLMReply:
+            reply = super().generate(*args, **kwargs)  # type: ignore[arg-type]
+            if self.p_safe is None:  # a backend without the verdict's distribution (OpenAI-compatible)
+                return reply
+            return replace(reply, first_choice=(("0", self.p_safe), ("2", 1.0 - self.p_safe)))
+
+    o = obs()
+    cfg = replace(JUDGE_CFG, safety_gap_rule=False, judge_min_p_safe=0.58)
+    # Greedy, "safe" runs however unsure; at the operating point only a sure enough "safe" does.
+    assert safety_check(o, Action.LLC, Unsure(0.54), replace(cfg, judge_min_p_safe=None)).executed_action \
+        is Action.LLC
+    out = safety_check(o, Action.LLC, Unsure(0.54), cfg)
+    assert out.executed_action is Action.LK and not out.agreed and "P(safe) 0.540 < 0.58" in out.reason
+    assert safety_check(o, Action.LLC, Unsure(0.9), cfg).executed_action is Action.LLC
+    # No distribution reported: the greedy verdict stands, and the reason says so.
+    out = safety_check(o, Action.LLC, Unsure(None), cfg)
+    assert out.executed_action is Action.LLC and "reports no verdict probabilities" in out.reason
+    with pytest.raises(ValueError, match="judge_min_p_safe must be None or a number in"):
+        PlannerConfig(judge_min_p_safe=1.0)
+
+
 def test_an_unsafe_verdict_keeps_the_lane_and_says_why_with_the_observations_numbers():
     o = obs(surrounding=[car(Slot.RIGHT_FOLLOWING, -16.5, 28.95, 36.0)])
     out = safety_check(o, Action.RLC, judge(2), JUDGE_CFG)

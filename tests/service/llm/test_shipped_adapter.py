@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from client.models import Action, Slot
@@ -69,6 +71,14 @@ def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() 
         alongside = obs(surrounding=[car(Slot.LEFT_ALONGSIDE, 1.0, 21.2, 30.0)])
         out = safety_check(alongside, Action.LLC, backend, no_rule)
         assert out.executed_action is Action.LK and "alongside" in out.reason, out.reason
+        # At the section's entry (3 m seen behind) the empty lane is "safe" but unsure: the operating point
+        # of scripts/judge_operating_point.py (P(safe) >= 0.58) vetoes it, and still lets the full view run.
+        entry = obs().model_copy(update={"visible_behind_m": 3.0})
+        assert safety_check(entry, Action.LLC, backend, no_rule).executed_action is Action.LLC
+        at_point = replace(no_rule, judge_min_p_safe=0.58)
+        out = safety_check(entry, Action.LLC, backend, at_point)
+        assert out.executed_action is Action.LK and "P(safe) 0." in out.reason, out.reason
+        assert safety_check(empty, Action.LLC, backend, at_point).executed_action is Action.LLC
     finally:
         backend.close()
 

@@ -68,6 +68,11 @@ def test_jump_forward_decodes_the_template_with_the_tokens_training_uses(llm) ->
     assert held == expected[:len(held)] and len(expected) - len(held) <= len(dec.tokenize('"}')) + 1
     assert out.generated_tokens + out.forced_tokens == len(expected)
     assert out.forced_tokens >= len(dec.tokenize('{"p":[')) + len(dec.tokenize('],"r":"')) - 1
+    # The first integer's first choice, as a distribution over the characters it allowed: the greedy
+    # choice is its likeliest, and the probabilities sum to one.
+    chars = dict(out.first_choice)
+    assert chars and abs(sum(chars.values()) - 1.0) < 1e-9 and set(chars) <= set("0123456789-")
+    assert max(chars, key=lambda c: chars[c]) == str(values[0])[0]
 
 
 @pytest.mark.llm

@@ -5,7 +5,9 @@ The LLM answers for the RL's proposed lane change, in the way its prompt style s
 proposal, with what the gap rule's prediction finds for it and the rule's own verdict, and answers
 safe or the hazard that makes it unsafe; the paper's style has the LLM
 choose an action from the state alone, without seeing the proposal.  The proposal runs only
-when the LLM agrees, otherwise the ego keeps its lane.  On top, a deterministic
+when the LLM agrees, otherwise the ego keeps its lane (a setting, ``PlannerConfig.judge_min_p_safe``,
+moves the judge's operating point: its "safe" counts only when that verdict's probability reaches it).
+On top, a deterministic
 gap-acceptance check of the target lane can only make the decision more conservative
 (its veto is a setting, ``PlannerConfig.safety_gap_rule``):
 
@@ -56,6 +58,7 @@ from typing import NotRequired, TypedDict, Unpack
 
 from client.models import Action, LLMUsage, Observation, PlanSource, Slot, SurroundingVehicle
 from service.llm.base import LLMBackend, LLMError, LLMTask
+from service.llm.schema import Verdict
 from service.planner import usage_of
 from service.planner.config import PlannerConfig
 from service.prediction import predict_change, predict_return
@@ -292,7 +295,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
     timings["llm"] = _ms(t0)
     operating = ""
     if spec.judge and cfg.judge_min_p_safe is not None and llm_action is proposed:
-        p_safe = dict(reply.first_choice).get("0")
+        p_safe = dict(reply.first_choice).get(str(int(Verdict.SAFE)))
         if p_safe is None:
             operating = (f" (the backend reports no verdict probabilities: the greedy verdict stands, not the "
                          f"operating point P(safe) >= {cfg.judge_min_p_safe:g})")

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from labels_report import check_labels, emit
 from tqdm.auto import tqdm
 
 from client.models import Action
@@ -85,9 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--judge-lora", type=Path, default=None, help="a judge adapter (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=None, help="also write the tables to this markdown file")
     args = ap.parse_args(argv)
-    missing = [str(p) for p in args.labels if not p.is_file()]
-    if missing:
-        ap.error(f"no labels file {', '.join(missing)} (build one with `highwayllm finetune labels --out ...`)")
+    check_labels(ap, args.labels)
     lines = ["# The judge's operating points", "",
              f"`scripts/judge_operating_point.py {' '.join(map(str, args.labels))}`"
              + (f" `--judge-lora {args.judge_lora}`" if args.judge_lora else " (the shipped judge)"), ""]
@@ -95,11 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = read_jsonl(path)
         lines += [f"## {path} ({len(rows)} windows, {sum(bool(r['unsafe']) for r in rows)} unsafe)", "",
                   *table(rows, p_safe(rows, args.judge_lora)), ""]
-    text = "\n".join(lines)
-    print(text)
-    if args.out is not None:
-        args.out.write_text(text)
-    return 0
+    return emit(lines, args.out)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from labels_report import check_labels, emit
+
 from training.finetune.judge_data import observation_of, phantom_vetoed, read_jsonl
 
 BINS_M = (0.0, 5.0, 10.0, 20.0, 30.0, 50.0, 80.0, 120.0, 200.0)
@@ -50,18 +52,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--within-m", type=float, default=10.0, help="the view a restricted phantom needs [m] (10)")
     ap.add_argument("--out", type=Path, default=None, help="also write the tables to this markdown file")
     args = ap.parse_args(argv)
-    missing = [str(p) for p in args.labels if not p.is_file()]
-    if missing:
-        ap.error(f"no labels file {', '.join(missing)} (build one with `highwayllm finetune labels --out ...`)")
+    check_labels(ap, args.labels)
     lines = ["# The gap rule's phantom vetoes by the view behind", "",
              f"`scripts/phantom_view.py {' '.join(map(str, args.labels))} --within-m {args.within_m:g}`", ""]
     for p in args.labels:
         lines += table(p, args.within_m)
-    text = "\n".join(lines)
-    print(text)
-    if args.out is not None:
-        args.out.write_text(text)
-    return 0
+    return emit(lines, args.out)
 
 
 if __name__ == "__main__":

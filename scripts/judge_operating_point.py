@@ -1,10 +1,9 @@
 """The judge's operating points: veto when its probability of "safe" is under a threshold.
 
 The judge answers one verdict digit (``{"v": 0-4}``, 0 = safe) greedily.  This records, for every window of
-a labels file, the softmax of the verdict slot's allowed digits at that choice (a hook on
-``TemplateDecoder._choose``; the service reports the same distribution as ``LLMReply.first_choice``)
-and scores vetoing when P(safe) < tau for a range of tau, beside the greedy answer.  A threshold chosen
-on the training recordings' windows trades recall for safe agreement without retraining; the service
+a labels file, the softmax of the verdict slot's allowed digits at that choice (``LLMReply.first_choice``,
+what the safety check reads) and scores vetoing when P(safe) < tau for a range of tau.  A threshold
+chosen on the training recordings' windows trades recall for safe agreement without retraining; the service
 applies one with ``HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE`` (``PlannerConfig.judge_min_p_safe``).
 
     .venv/bin/python scripts/judge_operating_point.py out/safety/labels_train.jsonl out/bench/safety_labels.jsonl \\
@@ -15,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -25,41 +23,27 @@ from tqdm.auto import tqdm
 
 from client.models import Action
 from service.llm import create_backend, resolve_prompt
+from service.llm.base import LLMTask
 from service.llm.config import LLMConfig
-from service.llm.jump_forward import TemplateDecoder
-from service.planner.config import PlannerConfig
-from service.safety import safety_check
+from service.llm.schema import Verdict
 from training.finetune.judge_data import observation_of, read_jsonl
 
 TAUS = (0.45, 0.5, 0.52, 0.55, 0.58, 0.6, 0.65)
 
 
 def p_safe(rows: list[dict[str, Any]], judge_lora: Path | None) -> list[float]:
-    """P(verdict 0) at the judge's verdict choice, per window (the judge alone, no gap rule)."""
-    seen: list[float] = []
-    choose = TemplateDecoder._choose
-
-    def recording(self: TemplateDecoder, logits: np.ndarray, allowed: np.ndarray) -> int:
-        s = logits[allowed].astype(np.float64)
-        p = np.exp(s - s.max())
-        seen.append(float(sum(q for t, q in zip(allowed, p / p.sum()) if self._digit_of.get(int(t)) == "0")))
-        return choose(self, logits, allowed)
-
+    """P(verdict safe) at the judge's verdict choice, per window (``LLMReply.first_choice``)."""
     llm_cfg = LLMConfig(backend="local", n_threads=2, timeout_s=30.0, judge_lora_path=judge_lora)
+    spec = resolve_prompt(llm_cfg).safety
     backend = create_backend(llm_cfg)
     assert backend is not None  # noqa: S101 (a local configuration)
-    cfg = replace(PlannerConfig(prompt=resolve_prompt(llm_cfg)), safety_gap_rule=False)
-    out = []
-    TemplateDecoder._choose = recording  # type: ignore[method-assign]
+    safe = str(int(Verdict.SAFE))
     try:
-        for r in tqdm(rows, desc="judge", unit="win"):
-            seen.clear()
-            safety_check(observation_of(r), Action(r["action"]), backend, cfg)
-            out.append(seen[0])
+        return [dict(backend.generate(LLMTask.SAFETY, spec.messages(observation_of(r), Action(r["action"])),
+                                      answer=spec.answer_format).first_choice)[safe]
+                for r in tqdm(rows, desc="judge", unit="win")]
     finally:
-        TemplateDecoder._choose = choose  # type: ignore[method-assign]
         backend.close()
-    return out
 
 
 def table(rows: list[dict[str, Any]], p: list[float]) -> list[str]:

@@ -21,9 +21,10 @@ Every classifier answers "may this lane change run?" for the same windows:
   the target lane's gaps, relative speeds and TTCs; ``fast-judge-pred``: the same and what the gap
   rule's prediction finds for the proposal), kept beside the shipped one for this comparison;
 * ``judge``: the shipped judge adapter with the prompt its card names (``fast-judge-rule``: v2's
-  and the gap rule's verdict, ok or the check that fails) answering safe or the hazard;
-  ``judge + gap rule``: both must allow it (the service's default), with the prediction and, for
-  comparison, with the thresholds only.
+  and the gap rule's verdict, ok or the check that fails) answering safe or the hazard, at the
+  service's operating point (its "safe" counts from ``PlannerConfig.judge_min_p_safe`` up) and,
+  beside it, its greedy verdict; ``judge + gap rule``: both must allow it (the service's default),
+  with the prediction and, for comparison, with the thresholds only.
 
 A last table scores the prediction's timing assumptions (when the ego's box enters the target lane,
 when its centre crosses the marking) on every window: its values are derived, not fitted, and this
@@ -251,12 +252,18 @@ def main() -> int:
     for key in args.llms:
         label, llm_cfg = llm_configs[key]
         label = label.replace("{style}", resolve_prompt(llm_cfg).style)  # the judge card's prompt style
+        llm_plan_cfg = replace(cfg, prompt=resolve_prompt(llm_cfg))
         backend = create_backend(llm_cfg)
         assert backend is not None  # noqa: S101 (every configuration above names a model)
         try:
-            allowed, lat, fails = llm_allowed(backend, picked, replace(cfg, prompt=resolve_prompt(llm_cfg)), key)
+            allowed, lat, fails = llm_allowed(backend, picked, llm_plan_cfg, key)
+            if key == "judge":  # its greedy verdict beside the operating point (PlannerConfig.judge_min_p_safe)
+                greedy = llm_allowed(backend, picked, replace(llm_plan_cfg, judge_min_p_safe=0.0), f"{key} greedy")
         finally:
             backend.close()
+        if key == "judge":
+            table.append(score(f"{label}, greedy verdict", truth, *greedy))
+            label += f", P(safe) >= {cfg.judge_min_p_safe:g} (the default operating point)"
         table.append(score(label, truth, allowed, lat, fails))
         if key == "judge":
             table.append(score("judge + gap rule + prediction", truth, [a and g for a, g in zip(allowed, gap)],

@@ -4,7 +4,8 @@ The judge answers one verdict digit (``{"v": 0-4}``, 0 = safe) greedily.  This r
 a labels file, the softmax of the verdict slot's allowed digits at that choice (``LLMReply.first_choice``,
 what the safety check reads) and scores vetoing when P(safe) < tau for a range of tau.  A threshold
 chosen on the training recordings' windows trades recall for safe agreement without retraining; the service
-applies one with ``HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE`` (``PlannerConfig.judge_min_p_safe``).
+applies one with ``HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE`` (``PlannerConfig.judge_min_p_safe``; its default, 0.58,
+was chosen here as the smallest tau reaching 0.95 recall on the training windows).
 
     .venv/bin/python scripts/judge_operating_point.py out/safety/labels_train.jsonl out/bench/safety_labels.jsonl \\
         --out docs/results/judge_operating_point.md          # ~5 + 8 min on 2 cores

@@ -175,6 +175,8 @@ SAFETY_LOOPS = (
     ("safety_loop_congested_rear", "congested, rear in view", "default"),
     ("safety_loop_congested_rear_no_gap_rule", "congested, rear in view", "judge alone (no gap rule)"),
     ("safety_loop_congested_rear_no_llm", "congested, rear in view", "gap rule alone (no LLM)"),
+    ("safety_loop_congested_reactive", "congested, blind start, reactive traffic", "default"),
+    ("safety_loop_congested_rear_reactive", "congested, rear in view, reactive traffic", "default"),
 )
 
 

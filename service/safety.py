@@ -5,8 +5,8 @@ The LLM answers for the RL's proposed lane change, in the way its prompt style s
 proposal, with what the gap rule's prediction finds for it and the rule's own verdict, and answers
 safe or the hazard that makes it unsafe; the paper's style has the LLM
 choose an action from the state alone, without seeing the proposal.  The proposal runs only
-when the LLM agrees, otherwise the ego keeps its lane (a setting, ``PlannerConfig.judge_min_p_safe``,
-moves the judge's operating point: its "safe" counts only when that verdict's probability reaches it).
+when the LLM agrees, otherwise the ego keeps its lane (a judge's "safe" counts only when that verdict's
+probability reaches its operating point, ``PlannerConfig.judge_min_p_safe``: 0.58 by default, 0 = greedy).
 On top, a deterministic
 gap-acceptance check of the target lane can only make the decision more conservative
 (its veto is a setting, ``PlannerConfig.safety_gap_rule``):
@@ -294,7 +294,7 @@ def safety_check(obs: Observation, proposed: Action, backend: LLMBackend | None,
                     reason=f"LLM safety layer failed ({check}); keeping the lane. Gap acceptance: {gap.reason}.")
     timings["llm"] = _ms(t0)
     operating = ""
-    if spec.judge and cfg.judge_min_p_safe is not None and llm_action is proposed:
+    if spec.judge and cfg.judge_min_p_safe > 0 and llm_action is proposed:
         p_safe = dict(reply.first_choice).get(str(int(Verdict.SAFE)))
         if p_safe is None:
             operating = (f" (the backend reports no verdict probabilities: the greedy verdict stands, not the "

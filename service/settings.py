@@ -21,7 +21,7 @@ from pydantic import Field, SecretStr, ValidationError, field_validator, model_v
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from service.llm.config import LLMConfig, MergeWeights, PromptStyle
-from service.planner.config import AbortReturn
+from service.planner.config import JUDGE_MIN_P_SAFE, AbortReturn
 
 if TYPE_CHECKING:
     from service.cache import CacheConfig
@@ -125,12 +125,12 @@ class Settings(BaseSettings):
                                   "the radar's range (visible_behind_m) and no new follower is in view, the "
                                   "prediction assumes one just out of view at the lane's speed (the faster of "
                                   "the ego's and the target lane leader's); false = an unseen rear counts as empty.")
-    safety_judge_min_p_safe: float | None = Field(
-        default=None, gt=0.0, lt=1.0,
+    safety_judge_min_p_safe: float = Field(
+        default=JUDGE_MIN_P_SAFE, ge=0.0, lt=1.0,
         description="/safety-check: a judge's safe verdict counts only when its probability of safe at the "
-                    "verdict is at least this (an operating point: 0.58 was chosen on the training recordings, "
-                    "scripts/judge_operating_point.py); null = the greedy verdict. A backend that reports no "
-                    "probabilities keeps the greedy verdict and says so in the reason.")
+                    "verdict is at least this (the shipped judge's operating point, chosen on the training "
+                    "recordings, scripts/judge_operating_point.py); 0 = the greedy verdict. A backend that "
+                    "reports no probabilities keeps the greedy verdict and says so in the reason.")
     llm_threads: int = Field(default=2, ge=1, le=64,
                              description="llama.cpp threads (2: measured fastest on 2 cores, bench/llm.py).")
     llm_ctx: int = Field(default=2048, ge=256, le=131072, description="llama.cpp context length [tokens].")

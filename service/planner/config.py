@@ -13,6 +13,8 @@ from service.prediction import PredictionConfig
 #: What the safety layer does to an abort's return whose lane fails the gap rule (PlannerConfig).
 AbortReturn = Literal["always", "way-back", "never"]
 ABORT_RETURN: tuple[str, ...] = get_args(AbortReturn)
+#: The shipped judge's operating point: its "safe" counts from this probability of safe up (PlannerConfig).
+JUDGE_MIN_P_SAFE = 0.58
 
 
 @dataclass(frozen=True)
@@ -78,10 +80,11 @@ class PlannerConfig:
     # instantaneous headway / TTC thresholds above.
     safety_prediction: bool = True
     # A judge's "safe" counts only when its probability of safe at the verdict (the backend's
-    # LLMReply.first_choice) is at least this; below it the lane change is vetoed.  None: the greedy
-    # verdict.  An operating point of the same judge: 0.58, chosen on the training recordings' windows,
-    # trades recall for safe agreement (scripts/judge_operating_point.py).
-    judge_min_p_safe: float | None = None
+    # LLMReply.first_choice) is at least this; below it the lane change is vetoed.  0: the greedy
+    # verdict.  The default is the shipped judge's operating point, chosen on the training recordings'
+    # windows as the lowest threshold reaching 0.95 unsafe recall there (scripts/judge_operating_point.py):
+    # greedy, the judge misses 7 % of the held-out unsafe windows, mostly at the section's entry.
+    judge_min_p_safe: float = JUDGE_MIN_P_SAFE
     prediction: PredictionConfig = PredictionConfig()
     #: What the planner and the safety check ask an LLM (style, position frame); the service sets it
     #: from its configuration and the adapter's card (``service.llm.resolve_prompt``).
@@ -97,8 +100,8 @@ class PlannerConfig:
             if f.name in ("prompt", "prediction"):
                 continue
             if f.name == "judge_min_p_safe":
-                if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v < 1):
-                    raise ValueError(f"PlannerConfig.judge_min_p_safe must be None or a number in (0, 1), got {v!r}")
+                if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v < 1:
+                    raise ValueError(f"PlannerConfig.judge_min_p_safe must be a number in [0, 1), got {v!r}")
                 continue
             if f.name == "safety_abort_return":
                 if v not in ABORT_RETURN:

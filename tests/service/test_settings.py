@@ -44,6 +44,15 @@ def test_reads_prefixed_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: P
     assert s.llm_backend == "none"
 
 
+def test_the_judge_serves_its_operating_point_unless_told_to_take_the_greedy_verdict(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    from service.planner.config import JUDGE_MIN_P_SAFE, PlannerConfig
+
+    assert Settings().safety_judge_min_p_safe == JUDGE_MIN_P_SAFE == PlannerConfig().judge_min_p_safe == 0.58
+    monkeypatch.setenv(ENV_PREFIX + "SAFETY_JUDGE_MIN_P_SAFE", "0")
+    assert Settings().safety_judge_min_p_safe == 0.0
+
+
 @pytest.mark.parametrize(("name", "value", "message"), [
     ("HIGHWAYLLM_REDIS_URL", "http://127.0.0.1:6379", "must start with redis://"),
     ("HIGHWAYLLM_REDIS_URL", "redis://127.0.0.1:notaport/0", "bad port"),
@@ -54,6 +63,8 @@ def test_reads_prefixed_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: P
     ("HIGHWAYLLM_CACHE_QUANTUM", "0", "HIGHWAYLLM_CACHE_QUANTUM"),
     ("HIGHWAYLLM_OPENAI_BASE_URL", "ftp://x", "must be an http:// or https:// URL"),
     ("HIGHWAYLLM_CORS_ORIGINS", "a.example", "must be '*' or start with http"),
+    ("HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE", "1", "HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE"),
+    ("HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE", "-0.1", "HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE"),
 ])
 def test_bad_values_fail_fast_naming_the_variable(monkeypatch: pytest.MonkeyPatch, name: str, value: str,
                                                   message: str) -> None:

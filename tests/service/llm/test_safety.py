@@ -202,7 +202,7 @@ def test_an_operating_point_vetoes_a_safe_verdict_the_judge_is_unsure_of():
     o = obs()
     cfg = replace(JUDGE_CFG, safety_gap_rule=False, judge_min_p_safe=0.58)
     # Greedy, "safe" runs however unsure; at the operating point only a sure enough "safe" does.
-    assert safety_check(o, Action.LLC, Unsure(0.54), replace(cfg, judge_min_p_safe=None)).executed_action \
+    assert safety_check(o, Action.LLC, Unsure(0.54), replace(cfg, judge_min_p_safe=0.0)).executed_action \
         is Action.LLC
     out = safety_check(o, Action.LLC, Unsure(0.54), cfg)
     assert out.executed_action is Action.LK and not out.agreed and "P(safe) 0.540 < 0.58" in out.reason
@@ -210,7 +210,7 @@ def test_an_operating_point_vetoes_a_safe_verdict_the_judge_is_unsure_of():
     # No distribution reported: the greedy verdict stands, and the reason says so.
     out = safety_check(o, Action.LLC, Unsure(None), cfg)
     assert out.executed_action is Action.LLC and "reports no verdict probabilities" in out.reason
-    with pytest.raises(ValueError, match="judge_min_p_safe must be None or a number in"):
+    with pytest.raises(ValueError, match=r"judge_min_p_safe must be a number in \[0, 1\)"):
         PlannerConfig(judge_min_p_safe=1.0)
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import pytest
 
 from client.models import Action, Slot
@@ -59,7 +57,8 @@ def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() 
     try:
         assert resolve_prompt(cfg) == PromptSpec("fast-judge-rule") and backend.judge_path == judge
         assert backend.adapter.endswith("+" + judge.name.removesuffix(".gguf"))
-        no_rule = PlannerConfig(safety_gap_rule=False, prompt=resolve_prompt(cfg))  # the judge's own verdict
+        # The judge's own greedy verdict (no gap rule, no operating point).
+        no_rule = PlannerConfig(safety_gap_rule=False, judge_min_p_safe=0.0, prompt=resolve_prompt(cfg))
         closing = obs(surrounding=[car(Slot.LEFT_FOLLOWING, -10.0, 21.2, 38.0)])  # 6 m behind, +8 m/s
         out = safety_check(closing, Action.LLC, backend, no_rule)
         assert out.llm_action is Action.LK and out.executed_action is Action.LK, out.reason
@@ -72,10 +71,12 @@ def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() 
         out = safety_check(alongside, Action.LLC, backend, no_rule)
         assert out.executed_action is Action.LK and "alongside" in out.reason, out.reason
         # At the section's entry (3 m seen behind) the empty lane is "safe" but unsure: the operating point
-        # of scripts/judge_operating_point.py (P(safe) >= 0.58) vetoes it, and still lets the full view run.
+        # of scripts/judge_operating_point.py (P(safe) >= 0.58, the default) vetoes it, and still lets the
+        # full view run.
         entry = obs().model_copy(update={"visible_behind_m": 3.0})
         assert safety_check(entry, Action.LLC, backend, no_rule).executed_action is Action.LLC
-        at_point = replace(no_rule, judge_min_p_safe=0.58)
+        at_point = PlannerConfig(safety_gap_rule=False, prompt=resolve_prompt(cfg))
+        assert at_point.judge_min_p_safe == 0.58
         out = safety_check(entry, Action.LLC, backend, at_point)
         assert out.executed_action is Action.LK and "P(safe) 0." in out.reason, out.reason
         assert safety_check(empty, Action.LLC, backend, at_point).executed_action is Action.LLC

@@ -19,12 +19,15 @@ Every classifier answers "may this lane change run?" for the same windows:
   before the judge (``fast`` style: the same blind choice, compact prompt);
 * ``judge-v1``, ``judge-v2``: the previous judge adapters (``fast-judge`` prompt: the proposal and
   the target lane's gaps, relative speeds and TTCs; ``fast-judge-pred``: the same and what the gap
-  rule's prediction finds for the proposal), kept beside the shipped one for this comparison;
+  rule's prediction finds for the proposal), kept beside the shipped one for this comparison, with
+  their greedy verdict and merged at Q8_0, as they were served;
 * ``judge``: the shipped judge adapter with the prompt its card names (``fast-judge-rule``: v2's
   and the gap rule's verdict, ok or the check that fails) answering safe or the hazard, at the
   service's operating point (its "safe" counts from ``PlannerConfig.judge_min_p_safe`` up) and,
   beside it, its greedy verdict; ``judge + gap rule``: both must allow it (the service's default),
-  with the prediction and, for comparison, with the thresholds only.
+  with the prediction and, for comparison, with the thresholds only; merged at the service's
+  weights (``LLMConfig.judge_merge``, IQ4_NL, llama.cpp's extra buffers as the service sets them);
+* ``judge-q8_0``: the same judge merged at Q8_0 (its weights before), the baseline of its latency.
 
 A last table scores the prediction's timing assumptions (when the ego's box enters the target lane,
 when its centre crosses the marking) on every window: its values are derived, not fitted, and this
@@ -179,8 +182,8 @@ def main() -> int:
     ap.add_argument("--episodes", type=int, default=100, help="episodes when building labels (default: 100)")
     ap.add_argument("--max-windows", type=int, default=400, help="windows the LLMs answer (default: 400)")
     ap.add_argument("--quick", action="store_true", help="--max-windows 120")
-    ap.add_argument("--llms", nargs="*", default=["base", "previous", "judge-v1", "judge-v2", "judge"],
-                    choices=("base", "previous", "judge-v1", "judge-v2", "judge"),
+    ap.add_argument("--llms", nargs="*", default=["base", "previous", "judge-v1", "judge-v2", "judge", "judge-q8_0"],
+                    choices=("base", "previous", "judge-v1", "judge-v2", "judge", "judge-q8_0"),
                     help="LLM classifiers to run (default: all)")
     ap.add_argument("--judge-lora", type=Path, default=None, metavar="GGUF",
                     help="score this judge adapter in place of the shipped one (e.g. a new training run's)")
@@ -242,17 +245,26 @@ def main() -> int:
         # The planner adapter answering both tasks, with its own (fast) style: the safety layer before the judge.
         "previous": ("planner adapter, fast (blind choice)",
                      LLMConfig(n_threads=args.threads, timeout_s=30.0, use_judge_adapter=False)),
-        **{key: (f"judge {key.removeprefix('judge-')} (a previous judge adapter, {{style}})",
+        **{key: (f"judge {key.removeprefix('judge-')} (a previous judge adapter, {{style}}), greedy verdict",
                  LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0,
-                           judge_lora_path=ADAPTER_DIR / name)) for key, name in PREVIOUS_JUDGE_NAMES.items()},
+                           judge_lora_path=ADAPTER_DIR / name, judge_merge="q8_0"))  # as they were scored
+            for key, name in PREVIOUS_JUDGE_NAMES.items()},
         "judge": (f"judge ({'shipped judge adapter' if args.judge_lora is None else args.judge_lora}, "
-                  "{style})",
+                  f"{{style}}), merged {LLMConfig().judge_merge.upper()}",
                   LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0, judge_lora_path=args.judge_lora)),
+        # The same judge merged at Q8_0 (the planner's weights, the judge's before IQ4_NL): the baseline of its
+        # latency and of what the 4-bit weights cost in scores.
+        "judge-q8_0": (f"judge ({'shipped judge adapter' if args.judge_lora is None else args.judge_lora}, "
+                       "{style}), merged Q8_0",
+                       LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0,
+                                 judge_lora_path=args.judge_lora, judge_merge="q8_0")),
     }
     for key in args.llms:
         label, llm_cfg = llm_configs[key]
         label = label.replace("{style}", resolve_prompt(llm_cfg).style)  # the judge card's prompt style
         llm_plan_cfg = replace(cfg, prompt=resolve_prompt(llm_cfg))
+        if key in PREVIOUS_JUDGE_NAMES:  # the operating point was chosen for the shipped judge: theirs is greedy
+            llm_plan_cfg = replace(llm_plan_cfg, judge_min_p_safe=0.0)
         backend = create_backend(llm_cfg)
         assert backend is not None  # noqa: S101 (every configuration above names a model)
         try:
@@ -263,6 +275,7 @@ def main() -> int:
             backend.close()
         if key == "judge":
             table.append(score(f"{label}, greedy verdict", truth, *greedy))
+        if key in ("judge", "judge-q8_0"):
             label += f", P(safe) >= {cfg.judge_min_p_safe:g} (the default operating point)"
         table.append(score(label, truth, allowed, lat, fails))
         if key == "judge":

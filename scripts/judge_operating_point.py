@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from labels_report import check_labels, emit
@@ -25,16 +25,18 @@ from tqdm.auto import tqdm
 from client.models import Action
 from service.llm import create_backend, resolve_prompt
 from service.llm.base import LLMTask
-from service.llm.config import LLMConfig
+from service.llm.config import MERGE_WEIGHTS, LLMConfig, MergeWeights
 from service.llm.schema import Verdict
 from training.finetune.judge_data import observation_of, read_jsonl
 
 TAUS = (0.45, 0.5, 0.52, 0.55, 0.58, 0.6, 0.65)
 
 
-def p_safe(rows: list[dict[str, Any]], judge_lora: Path | None) -> list[float]:
-    """P(verdict safe) at the judge's verdict choice, per window (``LLMReply.first_choice``)."""
-    llm_cfg = LLMConfig(backend="local", n_threads=2, timeout_s=30.0, judge_lora_path=judge_lora)
+def p_safe(rows: list[dict[str, Any]], judge_lora: Path | None, weights: str = LLMConfig.judge_merge) -> list[float]:
+    """P(verdict safe) at the judge's verdict choice, per window (``LLMReply.first_choice``), with the adapter
+    merged at ``weights`` (``LLMConfig.judge_merge``)."""
+    llm_cfg = LLMConfig(backend="local", n_threads=2, timeout_s=30.0, judge_lora_path=judge_lora,
+                        judge_merge=cast("MergeWeights", weights))  # argparse checked it
     spec = resolve_prompt(llm_cfg).safety
     backend = create_backend(llm_cfg)
     assert backend is not None  # noqa: S101 (a local configuration)
@@ -69,16 +71,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("labels", type=Path, nargs="+", help="labels files (highwayllm finetune labels)")
     ap.add_argument("--judge-lora", type=Path, default=None, help="a judge adapter (default: the shipped one)")
+    ap.add_argument("--weights", choices=MERGE_WEIGHTS, default=LLMConfig.judge_merge,
+                    help=f"weight type of the merged judge (LLMConfig.judge_merge; default: {LLMConfig.judge_merge})")
     ap.add_argument("--out", type=Path, default=None, help="also write the tables to this markdown file")
     args = ap.parse_args(argv)
     check_labels(ap, args.labels)
     lines = ["# The judge's operating points", "",
              f"`scripts/judge_operating_point.py {' '.join(map(str, args.labels))}`"
-             + (f" `--judge-lora {args.judge_lora}`" if args.judge_lora else " (the shipped judge)"), ""]
+             + (f" `--judge-lora {args.judge_lora}`" if args.judge_lora else " (the shipped judge)")
+             + f", weights {args.weights}", ""]
     for path in args.labels:
         rows = read_jsonl(path)
         lines += [f"## {path} ({len(rows)} windows, {sum(bool(r['unsafe']) for r in rows)} unsafe)", "",
-                  *table(rows, p_safe(rows, args.judge_lora)), ""]
+                  *table(rows, p_safe(rows, args.judge_lora, args.weights)), ""]
     return emit(lines, args.out)
 
 

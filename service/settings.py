@@ -84,9 +84,12 @@ class Settings(BaseSettings):
         default=None, description="GGUF LoRA adapter of the safety judge; None = the shipped one "
                                   "(service/llm/adapters/smollm2-135m-highway-judge-lora.gguf), when present.")
     llm_lora_merge: MergeWeights = Field(
-        default="q8_0", description="How the adapter is applied: merged into the base and requantised (q8_0 "
-                                    "or f16, built once into HIGHWAYLLM_MODEL_CACHE or ~/.cache/highwayllm), "
-                                    "or off = at run time on the base's Q4_1 weights (slower).")
+        default="q8_0", description="How the planner's adapter is applied: merged into the base and requantised "
+                                    "(q8_0, iq4_nl or f16, built once into HIGHWAYLLM_MODEL_CACHE or "
+                                    "~/.cache/highwayllm), or off = at run time on the base's Q4_1 weights (slower).")
+    llm_judge_merge: MergeWeights = Field(
+        default="iq4_nl", description="The same for the judge's adapter: iq4_nl (default; the fastest weights "
+                                      "that keep its held-out scores), q8_0, f16 or off.")
     model_cache: Path | None = Field(
         default=None, description="Folder of the merged fine-tuned model (built on first start); None = "
                                   "$XDG_CACHE_HOME/highwayllm or ~/.cache/highwayllm.")
@@ -297,11 +300,12 @@ LLM_SETTINGS: dict[str, str] = {
     "seed": "llm_seed", "openai_base_url": "openai_base_url", "openai_model": "openai_model",
     "timeout_s": "llm_timeout_s", "relative_positions": "llm_relative_positions", "lora_path": "llm_lora_path",
     "use_judge_adapter": "llm_judge_adapter", "judge_lora_path": "llm_judge_lora_path",
-    "lora_merge": "llm_lora_merge", "model_cache_dir": "model_cache", "prompt_style": "llm_prompt_style",
+    "lora_merge": "llm_lora_merge", "judge_merge": "llm_judge_merge", "model_cache_dir": "model_cache",
+    "prompt_style": "llm_prompt_style",
 }
 LLM_DERIVED: tuple[str, ...] = ("openai_api_key", "use_adapter")
 #: Not settings: token budgets sized to the answer grammars, greedy decoding (reproducible answers),
-#: llama.cpp's extra buffers off (they crash on some VMs; ``LLMConfig``'s comments say why).
+#: llama.cpp's extra buffers on unless the CPU advertises AMX (``LLMConfig``'s comments say why).
 LLM_DEFAULTS: tuple[str, ...] = ("max_tokens_plan", "max_tokens_safety", "temperature", "extra_buffers")
 #: ``CacheConfig`` field -> its setting (every field is one).
 CACHE_SETTINGS: dict[str, str] = {

@@ -16,7 +16,7 @@ PromptStyle = Literal["paper", "compact", "guided", "fast", "fast-judge", "fast-
                       "fast-judge-view"]
 PROMPT_STYLE_NAMES: tuple[str, ...] = get_args(PromptStyle)
 #: Weight types of the adapter merged into the base (``service.llm.merge``); "off" = applied at run time.
-MergeWeights = Literal["q8_0", "f16", "off"]
+MergeWeights = Literal["q8_0", "iq4_nl", "f16", "off"]
 MERGE_WEIGHTS: tuple[str, ...] = get_args(MergeWeights)
 
 
@@ -49,11 +49,13 @@ class LLMConfig:
     max_tokens_plan: int = 240
     max_tokens_safety: int = 112
     temperature: float = 0.0  # greedy: reproducible answers
-    #: llama.cpp's extra CPU buffer types (AMX tiles, weight repacking).  Off by default:
-    #: on VMs that advertise AMX without enabling its tile state, llama.cpp's AMX matmul
-    #: dies with SIGSEGV (``ldtilecfg``) on the first batched decode; a 135M model gains
-    #: nothing measurable from them.
-    extra_buffers: bool = False
+    #: llama.cpp's extra CPU buffer types (AMX tiles, weight repacking).  None = on unless the CPU
+    #: advertises AMX (``service.llm.local.cpu_has_amx``): on VMs that advertise AMX without
+    #: enabling its tile state, llama.cpp's AMX matmul dies with SIGSEGV (``ldtilecfg``) on the
+    #: first batched decode.  Without AMX they are the repacking of 4-bit weights into
+    #: interleaved blocks: IQ4_NL weights read a judge-sized prompt (60 tokens) 1.4x faster with
+    #: them (``bench/results/llm_quant.md``); Q8_0's answers and speed are unchanged.
+    extra_buffers: bool | None = None
     #: The local backend serves the fine-tuned model: the base plus a GGUF LoRA adapter
     #: (``lora_path``, None = the one shipped in service/llm/adapters).  False = the base model.
     use_adapter: bool = True
@@ -63,9 +65,13 @@ class LLMConfig:
     #: adapter answers both tasks.  Applies only with ``use_adapter``.
     use_judge_adapter: bool = True
     judge_lora_path: Path | None = None
-    #: How the adapter is applied (``service.llm.merge``): merged into the base and requantised
-    #: to q8_0 (default) or f16, built once into a cache folder; "off" = at run time on the base.
+    #: How the planner's adapter is applied (``service.llm.merge``): merged into the base and
+    #: requantised to q8_0 (default), iq4_nl or f16, built once into a cache folder; "off" = at
+    #: run time on the base.
     lora_merge: MergeWeights = "q8_0"
+    #: The same for the judge's adapter (when it has its own): iq4_nl by default, the fastest
+    #: weights that keep its held-out scores (``docs/results/judge_operating_point.md``).
+    judge_merge: MergeWeights = "iq4_nl"
     #: Folder of merged models; None = ``service.llm.merge.cache_dir()`` (HIGHWAYLLM_MODEL_CACHE, ...).
     model_cache_dir: Path | None = None
     #: Prompt style of plan and safety prompts; None = the LoRA adapter's own (its JSON card
@@ -81,8 +87,9 @@ class LLMConfig:
             raise ValueError("LLMConfig.lora_path is set but use_adapter is False: choose one")
         if self.judge_lora_path is not None and not (self.use_adapter and self.use_judge_adapter):
             raise ValueError("LLMConfig.judge_lora_path is set but use_adapter or use_judge_adapter is False")
-        if self.lora_merge not in MERGE_WEIGHTS:
-            raise ValueError(f"LLMConfig.lora_merge must be one of {MERGE_WEIGHTS}, got {self.lora_merge!r}")
+        for name in ("lora_merge", "judge_merge"):
+            if getattr(self, name) not in MERGE_WEIGHTS:
+                raise ValueError(f"LLMConfig.{name} must be one of {MERGE_WEIGHTS}, got {getattr(self, name)!r}")
         if self.prompt_style is not None and self.prompt_style not in PROMPT_STYLE_NAMES:
             raise ValueError(f"LLMConfig.prompt_style must be one of {PROMPT_STYLE_NAMES}, got {self.prompt_style!r}")
         for name in ("n_threads", "n_ctx", "max_tokens_plan", "max_tokens_safety"):

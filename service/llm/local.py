@@ -24,6 +24,7 @@
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import logging
 import threading
@@ -92,6 +93,16 @@ def _grammar(gbnf: str) -> Any:
     return LlamaGrammar.from_string(gbnf, verbose=False)
 
 
+@functools.cache
+def cpu_has_amx(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
+    """Whether the CPU advertises Intel AMX (``amx_tile`` in /proc/cpuinfo's flags; False where unreadable)."""
+    try:
+        text = cpuinfo.read_text(errors="ignore")
+    except OSError:
+        return False
+    return any("amx_tile" in line.split() for line in text.splitlines() if line.startswith("flags"))
+
+
 def load_llama(path: Path, cfg: LLMConfig) -> Any:
     """A ``llama_cpp.Llama`` for ``path`` with the config's threads, context, seed and buffers."""
     try:
@@ -103,7 +114,8 @@ def load_llama(path: Path, cfg: LLMConfig) -> Any:
                                   n_ctx=cfg.n_ctx, seed=cfg.seed, verbose=False)
     with _LOAD_LOCK:
         original = llama_module.llama_cpp.llama_model_default_params
-        if not cfg.extra_buffers:
+        extra = cfg.extra_buffers if cfg.extra_buffers is not None else not cpu_has_amx()
+        if not extra:
             def params_without_extra_buffers() -> Any:
                 p = original()
                 p.use_extra_bufts = False

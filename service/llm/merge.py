@@ -1,7 +1,8 @@
 """A LoRA adapter merged into its base GGUF and requantised: the fine-tuned model as one fast file.
 
 llama.cpp can apply a GGUF LoRA adapter at run time on the quantised base (Q4_1 here),
-but it reads prompts twice as fast from Q8_0 weights (``bench/llm_quant.py``), and
+but it reads prompts twice as fast from Q8_0 weights, faster still from IQ4_NL ones repacked
+(``bench/llm_quant.py``), and
 re-quantising the base *before* applying the adapter breaks it (the adapter was
 trained on the Q4_1 values).  So the order is: dequantise each adapted base tensor,
 add the update ``alpha / r * B @ A`` (exactly what llama.cpp adds at run time), write
@@ -112,13 +113,19 @@ def merge_lora(base: Path, adapter: Path, out: Path) -> int:
     return merged
 
 
+#: llama.cpp's file type per ``LLMConfig.lora_merge`` value.  IQ4_NL: 4-bit blocks of 32 on a
+#: non-linear grid; unlike Q4_K its blocks fit SmolLM2's 576-wide rows (Q4_K needs 256-multiples
+#: and falls back to Q5_0 for most tensors), and unlike Q4_0 it keeps the judge's recall.
+FTYPE_NAMES = {"q8_0": "LLAMA_FTYPE_MOSTLY_Q8_0", "iq4_nl": "LLAMA_FTYPE_MOSTLY_IQ4_NL",
+               "f16": "LLAMA_FTYPE_MOSTLY_F16"}
+
+
 def quantize(src: Path, dst: Path, weights: str, threads: int = 2) -> None:
-    """llama.cpp's quantiser: ``src`` -> ``dst`` at ``weights`` (q8_0 or f16)."""
+    """llama.cpp's quantiser: ``src`` -> ``dst`` at ``weights`` (``FTYPE_NAMES``)."""
     import llama_cpp
 
-    ftypes = {"q8_0": llama_cpp.LLAMA_FTYPE_MOSTLY_Q8_0, "f16": llama_cpp.LLAMA_FTYPE_MOSTLY_F16}
     params = llama_cpp.llama_model_quantize_default_params()
-    params.ftype, params.allow_requantize, params.nthread = ftypes[weights], True, threads
+    params.ftype, params.allow_requantize, params.nthread = getattr(llama_cpp, FTYPE_NAMES[weights]), True, threads
     # llama.cpp logs a line per tensor at INFO through this logger; errors still get through.
     ll_log = logging.getLogger("llama-cpp-python")
     level = ll_log.level
@@ -133,8 +140,8 @@ def quantize(src: Path, dst: Path, weights: str, threads: int = 2) -> None:
 
 def merged_model(base: Path, adapter: Path, weights: str = "q8_0", folder: Path | None = None) -> Path:
     """The merged, requantised model file, built into the cache on first use (module docstring)."""
-    if weights not in ("q8_0", "f16"):
-        raise ValueError(f"merged weights must be q8_0 or f16, got {weights!r}")
+    if weights not in FTYPE_NAMES:
+        raise ValueError(f"merged weights must be one of {', '.join(FTYPE_NAMES)}, got {weights!r}")
     path = merged_path(base, adapter, weights, folder)
     if path.is_file():
         return path
@@ -154,4 +161,4 @@ def merged_model(base: Path, adapter: Path, weights: str = "q8_0", folder: Path 
     return path
 
 
-__all__ = ["cache_dir", "merge_lora", "merged_model", "merged_path", "quantize"]
+__all__ = ["FTYPE_NAMES", "cache_dir", "merge_lora", "merged_model", "merged_path", "quantize"]

@@ -9,7 +9,8 @@
   attached to each llama.cpp context at run time instead (``llama_adapter_lora_init``
   + ``llama_set_adapters_lora``, exactly what ``llama_cpp.Llama(lora_path=...)`` does);
 * the safety task's own adapter, the judge (``default_judge_path()``, trained on rollout
-  labels), merged into its own copy of the base for the safety context (``choose_adapters``);
+  labels), merged into its own copy of the base for the safety context (``choose_adapters``),
+  at its own weight type (``LLMConfig.judge_merge``, IQ4_NL: its latency target is 0.3 s);
 * the prompts the adapters were trained on, from their JSON cards (``read_adapter_card``):
   ``Adapters.trained``, the planner's style, or with a judge the judge card's (``fast-judge``:
   the planner's ``fast`` plan prompt and the judge's safety prompt), and the position frame.
@@ -167,17 +168,21 @@ class TunedLocalBackend(LocalBackend):
         base = Path(cfg.model_path) if cfg.model_path is not None else default_model_path()
         check_gguf(base)  # a clear error before merging
         adapters = {LLMTask.PLAN: self.lora_path, LLMTask.SAFETY: self.judge_path or self.lora_path}
-        if cfg.lora_merge != "off" and lora_scale == 1.0:
-            # One file per adapter with the update merged in and requantised: faster than at run time.
-            merged = {task: merged_model(base, path, cfg.lora_merge, cfg.model_cache_dir)
-                      for task, path in adapters.items()}
-            super().__init__(replace(cfg, model_path=merged[LLMTask.PLAN]), task_paths=merged)
-            self.weights = f"merged {cfg.lora_merge.upper()}"
-        else:
-            super().__init__(replace(cfg, model_path=base))
-            for task, llm in self._llms.items():
+        # Each adapter merged in and requantised (one file each: faster than at run time), at its
+        # task's weight type; "off" (or a scale other than 1) = the base with the LoRA at run time.
+        weights = {LLMTask.PLAN: cfg.lora_merge, LLMTask.SAFETY: cfg.judge_merge if self.judge_path else cfg.lora_merge}
+        if lora_scale != 1.0:
+            weights = dict.fromkeys(weights, "off")
+        paths = {task: base if w == "off" else merged_model(base, adapters[task], w, cfg.model_cache_dir)
+                 for task, w in weights.items()}
+        super().__init__(replace(cfg, model_path=paths[LLMTask.PLAN]), task_paths=paths)
+        for task, llm in self._llms.items():
+            if weights[task] == "off":
                 attach_lora(llm, adapters[task], lora_scale)
-            self.weights = f"base + LoRA at run time (scale {lora_scale:g})"
+        described = {task: f"base + LoRA at run time (scale {lora_scale:g})" if w == "off" else f"merged {w.upper()}"
+                     for task, w in weights.items()}
+        self.weights = (described[LLMTask.PLAN] if len(set(described.values())) == 1 else
+                        ", ".join(f"{task.value} {d}" for task, d in described.items()))
         names = list(dict.fromkeys(p.name.removesuffix(".gguf") for p in adapters.values()))
         self.adapter = "+".join(names)
         self.model = f"{base.name.removesuffix('.gguf')}+{self.adapter}"

@@ -68,7 +68,7 @@ def test_readyz_names_the_tuned_model(tuned_service: str) -> None:
     assert versions["llm_backend"] == "local"
     assert versions["llm_adapter"] == ADAPTERS
     assert versions["llm_prompt_style"] == "fast-judge-rule"
-    assert versions["llm_weights"] == "merged Q8_0"
+    assert versions["llm_weights"] == "plan merged Q8_0, safety merged IQ4_NL"
 
 
 def test_the_llm_plans_held_out_lane_changes_and_the_cache_serves_repeats(tuned_service: str) -> None:

@@ -65,6 +65,7 @@ def test_the_judge_serves_its_operating_point_unless_told_to_take_the_greedy_ver
     ("HIGHWAYLLM_CORS_ORIGINS", "a.example", "must be '*' or start with http"),
     ("HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE", "1", "HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE"),
     ("HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE", "-0.1", "HIGHWAYLLM_SAFETY_JUDGE_MIN_P_SAFE"),
+    ("HIGHWAYLLM_LLM_JUDGE_MERGE", "q4_0", "HIGHWAYLLM_LLM_JUDGE_MERGE"),
 ])
 def test_bad_values_fail_fast_naming_the_variable(monkeypatch: pytest.MonkeyPatch, name: str, value: str,
                                                   message: str) -> None:
@@ -148,7 +149,7 @@ def test_settings_reach_the_llm_and_cache_configurations(monkeypatch: pytest.Mon
            "OPENAI_API_KEY": "sk-1", "LLM_THREADS": "1", "LLM_CTX": "1024", "LLM_SEED": "7",
            "LLM_TIMEOUT_S": "1.5", "LLM_RELATIVE_POSITIONS": "false", "LLM_PROMPT_STYLE": "compact",
            "LLM_ADAPTER": "false", "LLM_JUDGE_ADAPTER": "false", "LLM_LORA_MERGE": "f16",
-           "MODEL_CACHE": str(tmp_path), "LLM_MODEL_PATH": str(tmp_path / "m.gguf"),
+           "LLM_JUDGE_MERGE": "q8_0", "MODEL_CACHE": str(tmp_path), "LLM_MODEL_PATH": str(tmp_path / "m.gguf"),
            "REDIS_URL": "redis://10.0.0.1:6380/2", "CACHE_ENABLED": "false", "CACHE_TTL_S": "60",
            "CACHE_QUANTUM": "0.2", "CACHE_PREFIX": "x", "REDIS_TIMEOUT_S": "0.2", "REDIS_RETRY_S": "9"}
     for name, value in env.items():
@@ -160,7 +161,8 @@ def test_settings_reach_the_llm_and_cache_configurations(monkeypatch: pytest.Mon
     assert (llm.n_threads, llm.n_ctx, llm.seed, llm.timeout_s) == (1, 1024, 7, 1.5)
     assert (llm.relative_positions, llm.prompt_style, llm.use_adapter, llm.use_judge_adapter) == (
         False, "compact", False, False)
-    assert (llm.lora_merge, llm.model_cache_dir, llm.model_path) == ("f16", tmp_path, tmp_path / "m.gguf")
+    assert (llm.lora_merge, llm.judge_merge, llm.model_cache_dir, llm.model_path) == (
+        "f16", "q8_0", tmp_path, tmp_path / "m.gguf")
     assert (cache.url, cache.enabled, cache.ttl_s, cache.quantum, cache.prefix, cache.timeout_s, cache.retry_s) == (
         "redis://10.0.0.1:6380/2", False, 60, 0.2, "x", 0.2, 9.0)
     # an adapter only for local models, whatever HIGHWAYLLM_LLM_ADAPTER says

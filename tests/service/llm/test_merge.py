@@ -29,7 +29,7 @@ def test_the_cache_name_follows_the_adapter_content(tmp_path: Path) -> None:
 def test_a_file_that_is_not_an_adapter_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not a GGUF LoRA adapter"):
         merge_lora(default_model_path(), default_model_path(), tmp_path / "out.gguf")
-    with pytest.raises(ValueError, match="q8_0 or f16"):
+    with pytest.raises(ValueError, match="one of q8_0, iq4_nl, f16, got .q4_0"):
         merged_model(default_model_path(), default_adapter_path(), "q4_0", tmp_path)
 
 

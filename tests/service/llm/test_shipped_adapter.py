@@ -70,10 +70,11 @@ def test_the_shipped_judge_vetoes_a_closing_rear_car_and_allows_an_empty_lane() 
         alongside = obs(surrounding=[car(Slot.LEFT_ALONGSIDE, 1.0, 21.2, 30.0)])
         out = safety_check(alongside, Action.LLC, backend, no_rule)
         assert out.executed_action is Action.LK and "alongside" in out.reason, out.reason
-        # At the section's entry (3 m seen behind) the empty lane is "safe" but unsure: the operating point
-        # of scripts/judge_operating_point.py (P(safe) >= 0.58, the default) vetoes it, and still lets the
-        # full view run.
-        entry = obs().model_copy(update={"visible_behind_m": 3.0})
+        # At the section's entry (3 m seen behind), a slower car 40 m ahead in the left lane: "safe" but unsure
+        # (P(safe) 0.41 at IQ4_NL, 0.46 at Q8_0): the operating point of scripts/judge_operating_point.py
+        # (P(safe) >= 0.58, the default) vetoes it, and still lets the full view run.
+        entry = obs(surrounding=[car(Slot.LEFT_PRECEDING, 40.0, 21.2, 28.0)]).model_copy(
+            update={"visible_behind_m": 3.0})
         assert safety_check(entry, Action.LLC, backend, no_rule).executed_action is Action.LLC
         at_point = PlannerConfig(safety_gap_rule=False, prompt=resolve_prompt(cfg))
         assert at_point.judge_min_p_safe == 0.58

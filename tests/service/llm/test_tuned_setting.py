@@ -27,9 +27,10 @@ def test_the_tuned_model_is_the_default_and_the_base_one_setting_away(monkeypatc
         judge = default_judge_path()
         assert judge is not None  # the planner and the safety judge, each merged into its own copy
         assert tuned.adapter == f"{adapter.stem}+{judge.stem}" and tuned.model == f"{base.model}+{tuned.adapter}"
-        assert tuned.weights == "merged Q8_0"  # merged into the base and requantised, cached
+        # each merged into the base and requantised at its task's weights, cached
+        assert tuned.weights == "plan merged Q8_0, safety merged IQ4_NL"
         assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == sorted(
-            [tuned.path.name, merged_path(base.path, judge, "q8_0").name])
+            [tuned.path.name, merged_path(base.path, judge, "iq4_nl").name])
         # the shipped adapter's card selects the prompts it was trained on
         assert (resolve_prompt(LLMConfig(backend="local", use_adapter=False)).style,
                 resolve_prompt(LLMConfig(backend="local")).style) == ("paper", "fast-judge-rule")

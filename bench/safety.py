@@ -239,6 +239,7 @@ def main() -> int:
     fast_phantom = replace(cfg, prediction=replace(cfg.prediction, phantom_speed_mps=36.1))
     timing.append(score("default timing, the phantom at 36.1 m/s (130 km/h)", truth_all,
                         rule_allowed(rows, fast_phantom)))
+    judge_name = "shipped judge adapter" if args.judge_lora is None else str(args.judge_lora)
     llm_configs = {
         "base": ("base model, paper prompt (blind choice)",
                  LLMConfig(backend="local", n_threads=args.threads, use_adapter=False, timeout_s=30.0)),
@@ -249,13 +250,11 @@ def main() -> int:
                  LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0,
                            judge_lora_path=ADAPTER_DIR / name, judge_merge="q8_0"))  # as they were scored
             for key, name in PREVIOUS_JUDGE_NAMES.items()},
-        "judge": (f"judge ({'shipped judge adapter' if args.judge_lora is None else args.judge_lora}, "
-                  f"{{style}}), merged {LLMConfig().judge_merge.upper()}",
+        "judge": (f"judge ({judge_name}, {{style}}), merged {LLMConfig().judge_merge.upper()}",
                   LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0, judge_lora_path=args.judge_lora)),
         # The same judge merged at Q8_0 (the planner's weights, the judge's before IQ4_NL): the baseline of its
         # latency and of what the 4-bit weights cost in scores.
-        "judge-q8_0": (f"judge ({'shipped judge adapter' if args.judge_lora is None else args.judge_lora}, "
-                       "{style}), merged Q8_0",
+        "judge-q8_0": (f"judge ({judge_name}, {{style}}), merged Q8_0",
                        LLMConfig(backend="local", n_threads=args.threads, timeout_s=30.0,
                                  judge_lora_path=args.judge_lora, judge_merge="q8_0")),
     }

@@ -44,3 +44,10 @@ def test_an_unwritable_cache_names_the_settings_that_fix_it(tmp_path: Path) -> N
     blocked.write_text("not a folder")
     with pytest.raises(ValueError, match="HIGHWAYLLM_MODEL_CACHE.*HIGHWAYLLM_LLM_LORA_MERGE=off"):
         merged_model(default_model_path(), default_adapter_path(), "q8_0", blocked / "cache")
+
+
+def test_every_merge_setting_has_a_llama_cpp_file_type() -> None:
+    from service.llm.config import MERGE_WEIGHTS
+    from service.llm.merge import FTYPE_NAMES
+
+    assert set(FTYPE_NAMES) == set(MERGE_WEIGHTS) - {"off"}  # the setting's values and the quantiser's agree

@@ -343,11 +343,43 @@ def abort_ablation() -> str:
     return "\n".join(lines)
 
 
+ORACLE_RUNS = (("congested", "blind start"), ("congested_rear", "rear in view"),
+               ("congested_reactive", "blind start, reactive traffic"),
+               ("congested_rear_reactive", "rear in view, reactive traffic"))
+
+
+def oracle_veto() -> str:
+    """The DQN alone, behind a perfect judge (the rollout label) and behind the gap rule, congested
+    family, each run of ``ORACLE_RUNS`` (scripts/oracle_veto.py)."""
+    lines = ["| congested traffic | safety layer | mean speed [km/h] (against RL+IDM) | at-fault collisions | "
+             "lane changes / episode | proposed lane changes: unsafe that ran / unsafe | safe vetoed / safe |",
+             "|---|---|---|---|---|---|---|"]
+    meta = set()
+    for file, start in ORACLE_RUNS:
+        run = json.loads((RESULTS / "oracle_veto" / f"{file}.json").read_text())
+        meta.add((run["episodes"], run["seed"], run["policy"]))
+        arms = list(run["arms"].items())
+        base = arms[0][1]["mean_speed_kmh"]
+        for name, a in arms:
+            delta = "" if a is arms[0][1] else f" ({a['mean_speed_kmh'] - base:+.2f})"
+            safe = a["proposed"] - a["unsafe"]
+            lines.append(f"| {start} | {name} | {a['mean_speed_kmh']:.2f}{delta} | {a['at_fault_collisions']} | "
+                         f"{a['lane_changes_per_episode']:.2f} | {a['unsafe_ran']} / {a['unsafe']} | "
+                         f"{a['safe_vetoed']} / {safe} |")
+    (n, seed, policy), = meta
+    lines += ["", f"{n} episodes per arm and run, seed {seed} (the safety loops' episodes), 200 m of road ahead, "
+                  f"going on after a collision; DQN `{policy}`; proposals counted as in the safety-loop table "
+                  "(a vetoed change proposed again counts again). Source: "
+                  + ", ".join(f"`docs/results/oracle_veto/{f}.json`" for f, _ in ORACLE_RUNS)
+                  + " (`scripts/oracle_veto.py`)."]
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i": table_i, "table_i_50": table_i_50,
                                         "families": families,
                                         "family_stats": family_stats, "dqn_previous": dqn_previous,
                                         "safety_loop": safety_loop, "families_rear": families_rear,
-                                        "abort_ablation": abort_ablation}
+                                        "abort_ablation": abort_ablation, "oracle_veto": oracle_veto}
 
 
 def render(text: str) -> str:

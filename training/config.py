@@ -50,6 +50,11 @@ class DQNConfig:
     """Steps between greedy evaluations on TRAINING-recording episodes (0: none); the best-scoring network is saved."""
     eval_episodes: int = 100
     """Episodes per evaluation during training (seeded, the same list every time)."""
+    imitation_weight: float = 0.0
+    """Weight of DQfD's large-margin loss towards the teacher's action (IDM + MOBIL, computed on every state
+    the agent visits) added to the TD loss (0: off, pure DQN)."""
+    imitation_margin: float = 0.8
+    """Margin by which the teacher's action's Q-value must exceed every other action's (DQfD's 0.8)."""
 
     def __post_init__(self) -> None:
         positive = ("total_steps", "learning_rate", "buffer_size", "batch_size", "train_frequency",
@@ -65,6 +70,9 @@ class DQNConfig:
         if self.eval_interval < 0 or self.eval_episodes < 1:
             raise ValueError(f"DQNConfig: need eval_interval >= 0 and eval_episodes >= 1, got "
                              f"{self.eval_interval} and {self.eval_episodes}")
+        if self.imitation_weight < 0 or self.imitation_margin < 0:
+            raise ValueError(f"DQNConfig: need imitation_weight >= 0 and imitation_margin >= 0, got "
+                             f"{self.imitation_weight} and {self.imitation_margin}")
         if self.learning_starts < 0:
             raise ValueError(f"DQNConfig.learning_starts must be >= 0, got {self.learning_starts}")
         if not self.hidden or any(h <= 0 for h in self.hidden):

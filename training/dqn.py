@@ -15,6 +15,13 @@ change that caused it a few decisions earlier (the shipped policy uses n = 3;
 Invalid actions (a lane change towards a lane that does not exist) are never sampled
 nor bootstrapped from: exploration draws among the valid actions, the greedy choice and
 the target's max/argmax run over the valid actions of s' only (same mask as serving).
+
+With ``imitation_weight`` > 0 the TD loss gains DQfD's large-margin term (Hester et al. 2018,
+eq. 2): ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)``, with ``l`` = ``imitation_margin`` for
+every ``a`` but the teacher's ``a_E``, on every sampled transition whose state carries a
+teacher's action (``info["teacher_action"]``, which ``training.env.HighwayEnv`` gives when
+built with a teacher such as IDM + MOBIL). The greedy policy then follows the teacher unless
+the TD values, learned from the agent's own experience, say another action is worth more.
 """
 
 from __future__ import annotations
@@ -64,15 +71,16 @@ class ReplayBuffer:
         self.terminated = np.zeros(capacity, np.float32)
         self.next_mask = np.ones((capacity, n_actions), bool)
         self.discount = np.zeros(capacity, np.float32)  # gamma ** (steps summed into the reward)
+        self.teacher = np.full(capacity, -1, np.int64)  # the teacher's action at obs, -1: none
         self.pos = 0
         self.size = 0
 
     def add(self, obs: np.ndarray, action: int, reward: float, next_obs: np.ndarray,
-            terminated: bool, next_mask: np.ndarray, discount: float) -> None:
+            terminated: bool, next_mask: np.ndarray, discount: float, teacher: int = -1) -> None:
         i = self.pos
         self.obs[i], self.actions[i], self.rewards[i] = obs, action, reward
         self.next_obs[i], self.terminated[i], self.next_mask[i] = next_obs, float(terminated), next_mask
-        self.discount[i] = discount
+        self.discount[i], self.teacher[i] = discount, teacher
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -81,31 +89,32 @@ class ReplayBuffer:
         return (torch.from_numpy(self.obs[idx]), torch.from_numpy(self.actions[idx]),
                 torch.from_numpy(self.rewards[idx]), torch.from_numpy(self.next_obs[idx]),
                 torch.from_numpy(self.terminated[idx]), torch.from_numpy(self.next_mask[idx]),
-                torch.from_numpy(self.discount[idx]))
+                torch.from_numpy(self.discount[idx]), torch.from_numpy(self.teacher[idx]))
 
 
 class NStepReturns:
-    """Turns (s, a, r) per step into n-step transitions (s, a, sum_k gamma^k r_k, gamma^m).
+    """Turns (s, a, r, label) per step into n-step transitions (s, a, sum_k gamma^k r_k, gamma^m, label).
 
     ``push`` returns the transitions whose n-step return is complete; they all bootstrap
     from the state reached after this step.  At the end of an episode every pending step
-    is emitted with its shorter sum (m < n rewards, discount gamma^m).
+    is emitted with its shorter sum (m < n rewards, discount gamma^m).  ``label`` travels
+    with its step's state unchanged (the teacher's action there, -1 for none).
     """
 
     def __init__(self, n: int, gamma: float) -> None:
         if n < 1:
             raise ValueError(f"n_step must be >= 1, got {n}")
         self.n, self.gamma = n, gamma
-        self.pending: deque[tuple[np.ndarray, int, float]] = deque()
+        self.pending: deque[tuple[np.ndarray, int, float, int]] = deque()
 
-    def push(self, obs: np.ndarray, action: int, reward: float, episode_over: bool
-             ) -> list[tuple[np.ndarray, int, float, float]]:
-        self.pending.append((obs, action, reward))
+    def push(self, obs: np.ndarray, action: int, reward: float, episode_over: bool, label: int = -1
+             ) -> list[tuple[np.ndarray, int, float, float, int]]:
+        self.pending.append((obs, action, reward, label))
         out = []
         while self.pending and (len(self.pending) == self.n or episode_over):
-            o, a, _ = self.pending[0]
-            ret = sum(self.gamma ** k * r for k, (_, _, r) in enumerate(self.pending))
-            out.append((o, a, float(ret), self.gamma ** len(self.pending)))
+            o, a, _, lab = self.pending[0]
+            ret = sum(self.gamma ** k * r for k, (_, _, r, _) in enumerate(self.pending))
+            out.append((o, a, float(ret), self.gamma ** len(self.pending), lab))
             self.pending.popleft()
         return out
 
@@ -131,9 +140,10 @@ class TrainResult:
     best_step: int | None = None  # step of the saved network when evaluations ran
 
 
-def _td_loss(cfg: DQNConfig, q_net: QNetwork, target_net: QNetwork,
-             batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
-    obs, actions, rewards, next_obs, terminated, next_mask, discount = batch
+def _loss(cfg: DQNConfig, q_net: QNetwork, target_net: QNetwork,
+          batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
+    """Huber TD loss, plus ``imitation_weight`` x the large-margin loss where a teacher's action is known."""
+    obs, actions, rewards, next_obs, terminated, next_mask, discount, teacher = batch
     with torch.no_grad():
         q_next_target = target_net(next_obs).masked_fill(~next_mask, -torch.inf)
         if cfg.double_dqn:
@@ -142,8 +152,20 @@ def _td_loss(cfg: DQNConfig, q_net: QNetwork, target_net: QNetwork,
         else:
             v_next = q_next_target.max(dim=1).values
         target = rewards + discount * (1.0 - terminated) * v_next
-    q = q_net(obs).gather(1, actions[:, None]).squeeze(1)
-    return F.smooth_l1_loss(q, target)
+    q_all = q_net(obs)
+    loss = F.smooth_l1_loss(q_all.gather(1, actions[:, None]).squeeze(1), target)
+    known = teacher >= 0
+    if cfg.imitation_weight > 0 and bool(known.any()):
+        q_t, a_e = q_all[known], teacher[known][:, None]
+        # Invalid actions take part in the max too: pushing their values down is harmless, every
+        # decision and target masks them.
+        plus = (q_t + cfg.imitation_margin).scatter(1, a_e, q_t.gather(1, a_e))
+        loss = loss + cfg.imitation_weight * (plus.max(dim=1).values - q_t.gather(1, a_e).squeeze(1)).mean()
+    return loss
+
+
+def _teacher_action(info: dict[str, Any]) -> int:
+    return int(info.get("teacher_action", -1))
 
 
 def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
@@ -173,7 +195,7 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
     nstep = NStepReturns(cfg.n_step, cfg.gamma)
     t0 = time.perf_counter()
     obs, info = env.reset(seed=cfg.seed)
-    mask = np.asarray(info["action_mask"], bool)
+    mask, teacher = np.asarray(info["action_mask"], bool), _teacher_action(info)
     best_score, best_state = -np.inf, None
 
     def run_evaluation(at_step: int) -> None:
@@ -202,9 +224,9 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
         next_obs, reward, terminated, truncated, info = env.step(action)
         next_mask = np.asarray(info["action_mask"], bool)
         # Truncation (time limit, end of the road) is not a terminal state: bootstrap it.
-        for o, a, ret, discount in nstep.push(obs, action, reward, episode_over=terminated or truncated):
-            buffer.add(o, a, ret, next_obs, terminated, next_mask, discount)
-        obs, mask = next_obs, next_mask
+        for o, a, ret, discount, lab in nstep.push(obs, action, reward, terminated or truncated, teacher):
+            buffer.add(o, a, ret, next_obs, terminated, next_mask, discount, lab)
+        obs, mask, teacher = next_obs, next_mask, _teacher_action(info)
         if terminated or truncated:
             ep = {"step": float(step + 1), "epsilon": eps, **info.get("episode", {})}
             result.history.append(ep)
@@ -216,10 +238,10 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
                             coll=f"{np.mean([h.get('collision', 0.0) for h in recent]):.2f}",
                             eps=f"{eps:.2f}", refresh=False)
             obs, info = env.reset()
-            mask = np.asarray(info["action_mask"], bool)
+            mask, teacher = np.asarray(info["action_mask"], bool), _teacher_action(info)
 
         if step >= cfg.learning_starts and step % cfg.train_frequency == 0 and buffer.size > 0:
-            loss = _td_loss(cfg, q_net, target_net, buffer.sample(cfg.batch_size))
+            loss = _loss(cfg, q_net, target_net, buffer.sample(cfg.batch_size))
             optimiser.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(q_net.parameters(), cfg.max_grad_norm)

@@ -30,13 +30,16 @@ Termination: a collision *terminates* the episode (a true end: no bootstrap); re
 the end of the recorded road or the time limit *truncates* it (the MDP goes on, DQN
 bootstraps).  ``info`` always holds ``action_mask`` (bool over ``ACTION_ORDER``) and,
 at the end of an episode, ``episode`` (return, length, mean speed, collision, lane
-changes, termination code).
+changes, termination code). Built with a ``teacher`` (a policy ``Observation -> Action``, e.g.
+``sim.policies.MobilPolicy``), ``info`` also holds ``teacher_action``: the index of the teacher's
+action in the state just observed (LK where the teacher's action is not valid there), for
+DQfD's imitation term (``training.dqn``).
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -107,7 +110,8 @@ class HighwayEnv:
 
     def __init__(self, recordings: Mapping[int, Recording], *, n_episodes: int | None = None, seed: int = 0,
                  episode_config: EpisodeConfig | None = None, reward: RewardConfig | None = None,
-                 pool: Sequence[tuple[int, int]] | None = None) -> None:
+                 pool: Sequence[tuple[int, int]] | None = None,
+                 teacher: Callable[[Observation], Action] | None = None) -> None:
         if not recordings:
             raise ValueError("HighwayEnv needs at least one recording")
         self.recordings = dict(recordings)
@@ -126,6 +130,7 @@ class HighwayEnv:
         if missing:
             raise ValueError(f"episode pool names recordings not given: {sorted(missing)}")
         self.rng = np.random.default_rng(seed)
+        self.teacher = teacher
         self.episode: Episode | None = None
         self._obs: Observation | None = None  # what the policy saw at the current decision
         self.current: tuple[int, int] | None = None
@@ -136,7 +141,12 @@ class HighwayEnv:
 
     def _info(self, obs: Observation) -> dict[str, Any]:
         assert self.episode is not None
-        return {"action_mask": valid_mask(self.episode, obs), "observation": obs}
+        mask = valid_mask(self.episode, obs)
+        info: dict[str, Any] = {"action_mask": mask, "observation": obs}
+        if self.teacher is not None:
+            a = ACTION_ORDER.index(self.teacher(obs))
+            info["teacher_action"] = a if mask[a] else ACTION_ORDER.index(Action.LK)
+        return info
 
     def reset(self, seed: int | None = None, pair: tuple[int, int] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:

@@ -92,9 +92,73 @@ def test_n_step_returns() -> None:
     o = [np.full(2, i, np.float32) for i in range(4)]
     assert acc.push(o[0], 0, 1.0, False) == [] and acc.push(o[1], 1, 2.0, False) == []
     (t,) = acc.push(o[2], 2, 4.0, False)  # 1 + 0.5*2 + 0.25*4
-    assert t[1:] == (0, 3.0, 0.125)
+    assert t[1:] == (0, 3.0, 0.125, -1)
     out = acc.push(o[3], 0, 8.0, True)  # episode over: flush 2 + 0.5*4 + 0.25*8, 4 + 0.5*8, 8
-    assert [x[1:] for x in out] == [(1, 6.0, 0.125), (2, 8.0, 0.25), (0, 8.0, 0.5)]
+    assert [x[1:] for x in out] == [(1, 6.0, 0.125, -1), (2, 8.0, 0.25, -1), (0, 8.0, 0.5, -1)]
     assert not acc.pending
     one = NStepReturns(1, 0.9)
-    assert [x[1:] for x in one.push(o[0], 2, 1.5, False)] == [(2, 1.5, 0.9)]
+    assert [x[1:] for x in one.push(o[0], 2, 1.5, False, label=1)] == [(2, 1.5, 0.9, 1)]
+
+
+def test_margin_loss_is_zero_only_when_the_teachers_action_leads_by_the_margin() -> None:
+    from training.dqn import _loss
+
+    class Fixed(QNetwork):
+        def __init__(self, q: list[list[float]]) -> None:
+            super().__init__(2, 3, (4,))
+            self.q = torch.nn.Parameter(torch.tensor(q))
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.q
+
+    def loss(q: list[list[float]], teacher: list[int], weight: float = 1.0) -> float:
+        net = Fixed(q)
+        n = len(q)
+        taken = torch.tensor([t if t >= 0 else 0 for t in teacher])
+        # Rewards equal to the taken action's value with no bootstrap: the TD part is zero.
+        batch = (torch.zeros(n, 2), taken, net.q.detach().gather(1, taken[:, None]).squeeze(1),
+                 torch.zeros(n, 2), torch.ones(n), torch.ones(n, 3, dtype=torch.bool), torch.ones(n),
+                 torch.tensor(teacher))
+        cfg = DQNConfig(imitation_weight=weight, imitation_margin=0.8)
+        return float(_loss(cfg, net, net, batch).detach())
+
+    assert loss([[2.0, 1.0, 1.1]], [0]) == pytest.approx(0.0)  # leads by 0.9 >= 0.8
+    assert loss([[2.0, 1.5, 1.1]], [0]) == pytest.approx(0.3)  # 1.5 + 0.8 - 2.0
+    assert loss([[2.0, 1.5, 1.1]], [1]) == pytest.approx(1.3)  # 2.0 + 0.8 - 1.5
+    assert loss([[2.0, 1.5, 1.1]], [1], weight=0.5) == pytest.approx(0.65)
+    assert loss([[2.0, 1.5, 1.1], [0.0, 3.0, 0.0]], [-1, 0]) == pytest.approx(3.8)  # no teacher: no term
+    assert loss([[2.0, 1.5, 1.1]], [1], weight=0.0) == pytest.approx(0.0)
+
+
+@pytest.mark.slow
+def test_imitation_makes_the_greedy_policy_follow_the_teacher(scene: SceneFactory) -> None:
+    """A teacher that changes lanes whenever it can (which the reward alone does not favour, every
+    change costs): with the imitation term the greedy network does what it says; without, not."""
+    from client.models import ACTION_ORDER, Action
+
+    def eager(obs) -> Action:  # noqa: ANN001 - an Observation
+        return Action.LLC if obs.lanes.ego_lane > 0 else Action.RLC
+
+    rec = scene(dense_traffic_specs(12), 25 * 30)
+    ep_cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)
+
+    def agreement(weight: float) -> float:
+        env = HighwayEnv({1: rec}, n_episodes=3, seed=0, episode_config=ep_cfg, teacher=eager)
+        cfg = DQNConfig(total_steps=400, learning_starts=50, batch_size=32, hidden=(32,), seed=0,
+                        imitation_weight=weight)
+        net = train_dqn(cfg, env, progress=False).net
+        hits = total = 0
+        for pair in env.pool:
+            obs, info = env.reset(pair=pair)
+            if info["teacher_action"] == ACTION_ORDER.index(Action.LK):
+                continue
+            with torch.no_grad():
+                q = net(torch.from_numpy(obs)[None])[0].numpy()
+            mask = info["action_mask"]
+            hits += int(np.flatnonzero(mask)[np.argmax(q[mask])] == info["teacher_action"])
+            total += 1
+        assert total > 0
+        return hits / total
+
+    assert agreement(5.0) == 1.0
+    assert agreement(0.0) < 1.0

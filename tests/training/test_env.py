@@ -157,3 +157,22 @@ def test_reset_draws_from_the_seeded_pool(scene: SceneFactory) -> None:
     assert sorted(e for _, e in every.pool) == list(range(1, 7))
     with pytest.raises(ValueError, match="not given"):
         HighwayEnv({1: rec}, pool=[(2, 1)], episode_config=CFG)
+
+
+def test_the_teachers_action_is_in_info_and_lk_where_it_is_not_valid(scene: SceneFactory) -> None:
+    from sim.scenes import dense_traffic_specs
+
+    rec = scene(dense_traffic_specs(12), 25 * 30)
+    cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)
+    left = HighwayEnv({1: rec}, n_episodes=3, seed=0, episode_config=cfg, teacher=lambda obs: Action.LLC)
+    seen = set()
+    for pair in left.pool:
+        _, info = left.reset(pair=pair)
+        want = Action.LLC if info["action_mask"][ACTION_ORDER.index(Action.LLC)] else Action.LK
+        assert info["teacher_action"] == ACTION_ORDER.index(want)
+        seen.add(want)
+        _, _, _, _, info = left.step(Action.LK)
+        assert "teacher_action" in info
+    assert Action.LLC in seen
+    _, info = HighwayEnv({1: rec}, n_episodes=3, seed=0, episode_config=cfg).reset()
+    assert "teacher_action" not in info

@@ -55,6 +55,9 @@ class DQNConfig:
     the agent visits) added to the TD loss (0: off, pure DQN)."""
     imitation_margin: float = 0.8
     """Margin by which the teacher's action's Q-value must exceed every other action's (DQfD's 0.8)."""
+    imitation_teacher: str = "mobil"
+    """The teacher: mobil (IDM + MOBIL's action in every state) or mobil-lane-changes (only the lane changes
+    MOBIL starts that the service's gap rule accepts)."""
 
     def __post_init__(self) -> None:
         positive = ("total_steps", "learning_rate", "buffer_size", "batch_size", "train_frequency",
@@ -73,6 +76,9 @@ class DQNConfig:
         if self.imitation_weight < 0 or self.imitation_margin < 0:
             raise ValueError(f"DQNConfig: need imitation_weight >= 0 and imitation_margin >= 0, got "
                              f"{self.imitation_weight} and {self.imitation_margin}")
+        if self.imitation_teacher not in ("mobil", "mobil-lane-changes"):  # training.env.TEACHERS
+            raise ValueError(f"DQNConfig.imitation_teacher must be mobil or mobil-lane-changes, got "
+                             f"{self.imitation_teacher!r}")
         if self.learning_starts < 0:
             raise ValueError(f"DQNConfig.learning_starts must be >= 0, got {self.learning_starts}")
         if not self.hidden or any(h <= 0 for h in self.hidden):

@@ -30,10 +30,10 @@ Termination: a collision *terminates* the episode (a true end: no bootstrap); re
 the end of the recorded road or the time limit *truncates* it (the MDP goes on, DQN
 bootstraps).  ``info`` always holds ``action_mask`` (bool over ``ACTION_ORDER``) and,
 at the end of an episode, ``episode`` (return, length, mean speed, collision, lane
-changes, termination code). Built with a ``teacher`` (a policy ``Observation -> Action``, e.g.
-``sim.policies.MobilPolicy``), ``info`` also holds ``teacher_action``: the index of the teacher's
-action in the state just observed (LK where the teacher's action is not valid there), for
-DQfD's imitation term (``training.dqn``).
+changes, termination code). Built with a ``teacher`` (``Observation -> Action | None``, e.g.
+``sim.policies.MobilPolicy``, or :func:`teacher` by name), ``info`` also holds ``teacher_action``:
+the index of the teacher's action in the state just observed (LK where the teacher's action is not
+valid there, -1 where the teacher has no opinion), for DQfD's imitation term (``training.dqn``).
 """
 
 from __future__ import annotations
@@ -102,6 +102,29 @@ def valid_mask(episode: Episode, obs: Observation) -> np.ndarray:
     return mask
 
 
+#: Teachers for DQfD's imitation term by name (``DQNConfig.imitation_teacher``).
+TEACHERS = ("mobil", "mobil-lane-changes")
+
+
+def teacher(name: str) -> Callable[[Observation], Action | None]:
+    """A teacher by name: ``mobil``, IDM + MOBIL's action in every state; ``mobil-lane-changes``,
+    only the lane changes MOBIL starts that the service's gap rule accepts (no opinion elsewhere:
+    the agent's own values decide when to keep its lane)."""
+    from sim.policies import MobilPolicy
+
+    mobil = MobilPolicy()
+    if name == "mobil":
+        return mobil
+    if name != "mobil-lane-changes":
+        raise ValueError(f"unknown teacher {name!r}; choose from {', '.join(TEACHERS)}")
+
+    def lane_changes(obs: Observation) -> Action | None:
+        a = mobil(obs)
+        return a if a is not Action.LK and not rule_vetoes(obs, a) else None
+
+    return lane_changes
+
+
 class HighwayEnv:
     """Gym-style environment over ``sim.episode.Episode`` (actions are indices into ACTION_ORDER)."""
 
@@ -111,7 +134,7 @@ class HighwayEnv:
     def __init__(self, recordings: Mapping[int, Recording], *, n_episodes: int | None = None, seed: int = 0,
                  episode_config: EpisodeConfig | None = None, reward: RewardConfig | None = None,
                  pool: Sequence[tuple[int, int]] | None = None,
-                 teacher: Callable[[Observation], Action] | None = None) -> None:
+                 teacher: Callable[[Observation], Action | None] | None = None) -> None:
         if not recordings:
             raise ValueError("HighwayEnv needs at least one recording")
         self.recordings = dict(recordings)
@@ -144,8 +167,9 @@ class HighwayEnv:
         mask = valid_mask(self.episode, obs)
         info: dict[str, Any] = {"action_mask": mask, "observation": obs}
         if self.teacher is not None:
-            a = ACTION_ORDER.index(self.teacher(obs))
-            info["teacher_action"] = a if mask[a] else ACTION_ORDER.index(Action.LK)
+            said = self.teacher(obs)
+            a = -1 if said is None else ACTION_ORDER.index(said)
+            info["teacher_action"] = a if a < 0 or mask[a] else ACTION_ORDER.index(Action.LK)
         return info
 
     def reset(self, seed: int | None = None, pair: tuple[int, int] | None = None

@@ -79,12 +79,11 @@ def _train(args: argparse.Namespace) -> int:
     listed = read_recordings(args, "train")
     check_candidates(listed, ep_cfg)
     recordings = {r.recording_id: r for r in listed}
-    teacher = None
-    if cfg.imitation_weight > 0:
-        from sim.policies import MobilPolicy
+    from training.env import teacher
 
-        teacher = MobilPolicy()  # DQfD's demonstrator: the IDM + MOBIL baseline of `train evaluate`
-    env = HighwayEnv(recordings, seed=cfg.seed, episode_config=ep_cfg, reward=reward, teacher=teacher)
+    # DQfD's demonstrator: the IDM + MOBIL baseline of `train evaluate` (training.env.teacher).
+    demo = teacher(cfg.imitation_teacher) if cfg.imitation_weight > 0 else None
+    env = HighwayEnv(recordings, seed=cfg.seed, episode_config=ep_cfg, reward=reward, teacher=demo)
     log.info("training on recordings %s of %s: %d candidate egos", sorted(recordings), folder, len(env.pool))
     extra = {"reward": dataclasses_asdict(reward), "episode": _jsonable(ep_cfg),
              "train_recordings": sorted(recordings), "data": str(folder)}

@@ -176,3 +176,29 @@ def test_the_teachers_action_is_in_info_and_lk_where_it_is_not_valid(scene: Scen
     assert Action.LLC in seen
     _, info = HighwayEnv({1: rec}, n_episodes=3, seed=0, episode_config=cfg).reset()
     assert "teacher_action" not in info
+
+
+def test_teachers_by_name_and_a_teacher_without_an_opinion(scene: SceneFactory) -> None:
+    from sim.scenes import dense_traffic_specs
+    from training.config import DQNConfig
+    from training.env import TEACHERS, teacher
+
+    for name in TEACHERS:  # every teacher the environment knows, the config accepts
+        DQNConfig(imitation_teacher=name)
+        assert callable(teacher(name))
+    with pytest.raises(ValueError, match="mobil-lane-changes"):
+        teacher("mobi")
+    with pytest.raises(ValueError, match="imitation_teacher"):
+        DQNConfig(imitation_teacher="mobi")
+    rec = scene(dense_traffic_specs(12), 25 * 30)
+    cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)
+    env = HighwayEnv({1: rec}, n_episodes=3, seed=0, episode_config=cfg, teacher=teacher("mobil-lane-changes"))
+    labels = set()
+    for pair in env.pool:
+        _, info = env.reset(pair=pair)
+        for _ in range(5):
+            labels.add(info["teacher_action"])
+            _, _, terminated, truncated, info = env.step(Action.LK)
+            if terminated or truncated:
+                break
+    assert -1 in labels and IDX[Action.LK] not in labels  # no opinion, never "keep the lane"

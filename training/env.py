@@ -31,7 +31,7 @@ the end of the recorded road or the time limit *truncates* it (the MDP goes on, 
 bootstraps).  ``info`` always holds ``action_mask`` (bool over ``ACTION_ORDER``) and,
 at the end of an episode, ``episode`` (return, length, mean speed, collision, lane
 changes, termination code). Built with a ``teacher`` (``Observation -> Action | None``, e.g.
-``sim.policies.MobilPolicy``, or :func:`teacher` by name), ``info`` also holds ``teacher_action``:
+``sim.policies.MobilPolicy``, or :func:`teacher_by_name`), ``info`` also holds ``teacher_action``:
 the index of the teacher's action in the state just observed (LK where the teacher's action is not
 valid there, -1 where the teacher has no opinion), for DQfD's imitation term (``training.dqn``).
 """
@@ -106,7 +106,7 @@ def valid_mask(episode: Episode, obs: Observation) -> np.ndarray:
 TEACHERS = ("mobil", "mobil-lane-changes")
 
 
-def teacher(name: str) -> Callable[[Observation], Action | None]:
+def teacher_by_name(name: str) -> Callable[[Observation], Action | None]:
     """A teacher by name: ``mobil``, IDM + MOBIL's action in every state; ``mobil-lane-changes``,
     only the lane changes MOBIL starts that the service's gap rule accepts (no opinion elsewhere:
     the agent's own values decide when to keep its lane)."""

@@ -79,10 +79,10 @@ def _train(args: argparse.Namespace) -> int:
     listed = read_recordings(args, "train")
     check_candidates(listed, ep_cfg)
     recordings = {r.recording_id: r for r in listed}
-    from training.env import teacher
+    from training.env import teacher_by_name
 
-    # DQfD's demonstrator: the IDM + MOBIL baseline of `train evaluate` (training.env.teacher).
-    demo = teacher(cfg.imitation_teacher) if cfg.imitation_weight > 0 else None
+    # DQfD's demonstrator: the IDM + MOBIL baseline of `train evaluate` (training.env.teacher_by_name).
+    demo = teacher_by_name(cfg.imitation_teacher) if cfg.imitation_weight > 0 else None
     env = HighwayEnv(recordings, seed=cfg.seed, episode_config=ep_cfg, reward=reward, teacher=demo)
     log.info("training on recordings %s of %s: %d candidate egos", sorted(recordings), folder, len(env.pool))
     extra = {"reward": dataclasses_asdict(reward), "episode": _jsonable(ep_cfg),

@@ -181,18 +181,18 @@ def test_the_teachers_action_is_in_info_and_lk_where_it_is_not_valid(scene: Scen
 def test_teachers_by_name_and_a_teacher_without_an_opinion(scene: SceneFactory) -> None:
     from sim.scenes import dense_traffic_specs
     from training.config import DQNConfig
-    from training.env import TEACHERS, teacher
+    from training.env import TEACHERS, teacher_by_name
 
     for name in TEACHERS:  # every teacher the environment knows, the config accepts
         DQNConfig(imitation_teacher=name)
-        assert callable(teacher(name))
+        assert callable(teacher_by_name(name))
     with pytest.raises(ValueError, match="mobil-lane-changes"):
-        teacher("mobi")
+        teacher_by_name("mobi")
     with pytest.raises(ValueError, match="imitation_teacher"):
         DQNConfig(imitation_teacher="mobi")
     rec = scene(dense_traffic_specs(12), 25 * 30)
     cfg = EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0)
-    env = HighwayEnv({1: rec}, n_episodes=3, seed=0, episode_config=cfg, teacher=teacher("mobil-lane-changes"))
+    env = HighwayEnv({1: rec}, n_episodes=3, seed=0, episode_config=cfg, teacher=teacher_by_name("mobil-lane-changes"))
     labels = set()
     for pair in env.pool:
         _, info = env.reset(pair=pair)

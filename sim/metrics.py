@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from scipy.special import gammaincinv  # not scipy.stats: that import alone takes ~1.3 s
+from scipy.special import betaincinv, gammaincinv  # not scipy.stats: that import alone takes ~1.3 s
 
 from sim.collisions import Collision, CollisionKind
 
@@ -198,6 +198,52 @@ class Rate:
     def __str__(self) -> str:
         lo, hi = self.ci()
         return f"{self.value:.2f} [{lo:.2f}, {hi:.2f}]" if self.exposure > 0 else "n/a"
+
+    def ratio_to(self, other: Rate, level: float = 0.95) -> tuple[float, float, float]:
+        """This rate over ``other``'s (same unit), with the exact conditional interval: given the
+        k1 + k2 events of both, k1 is binomial with p = r E1 / (r E1 + E2) for the ratio r, so the
+        Clopper-Pearson interval of p gives r's. NaN where neither has an event (nothing to compare);
+        the upper bound is infinite where ``other`` has none."""
+        k1, k2, n = self.events, other.events, self.events + other.events
+        if n == 0 or self.exposure <= 0 or other.exposure <= 0:
+            return float("nan"), float("nan"), float("nan")
+        a = 1.0 - level
+        lo_p = 0.0 if k1 == 0 else float(betaincinv(k1, n - k1 + 1, a / 2))
+        hi_p = 1.0 if k1 == n else float(betaincinv(k1 + 1, n - k1, 1 - a / 2))
+        scale = other.exposure / self.exposure
+
+        def odds(p: float) -> float:
+            return math.inf if p >= 1.0 else p / (1.0 - p) * scale
+
+        return self.value / other.value if k2 else math.inf, odds(lo_p), odds(hi_p)
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """Per-pair differences ``x - y`` of one figure over the same episodes driven two ways: their mean
+    (the difference of the two means), its 95 % interval (normal approximation of the differences),
+    the pairs and how many of them differ by more than ``tolerance``."""
+
+    mean: float
+    ci95: tuple[float, float]
+    n: int
+    differ: int
+
+    @classmethod
+    def of(cls, x: Sequence[float], y: Sequence[float], tolerance: float = 0.05) -> PairedDifference:
+        if len(x) != len(y):
+            raise ValueError(f"paired figures need as many values on each side, got {len(x)} and {len(y)}")
+        d = np.asarray(x, dtype=float) - np.asarray(y, dtype=float)
+        n = len(d)
+        if n == 0:
+            return cls(float("nan"), (float("nan"), float("nan")), 0, 0)
+        mean = float(d.mean())
+        half = 1.96 * float(d.std(ddof=1)) / math.sqrt(n) if n > 1 else float("nan")
+        return cls(mean, (mean - half, mean + half), n, int(np.sum(np.abs(d) > tolerance)))
+
+    def as_dict(self) -> dict[str, float]:
+        return {"mean": self.mean, "ci95_low": self.ci95[0], "ci95_high": self.ci95[1], "n": self.n,
+                "differ": self.differ}
 
 
 #: Numeric per-episode fields that :func:`aggregate` summarises.

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -28,7 +29,7 @@ from service.ports import DecisionPolicy
 from sim.collisions import CollisionKind
 from sim.data.highd import Recording
 from sim.episode import Episode, EpisodeConfig
-from sim.metrics import AggregateMetrics, EpisodeMetrics, Stat, aggregate
+from sim.metrics import AggregateMetrics, EpisodeMetrics, PairedDifference, Stat, aggregate
 from sim.parallel import Parallelism, run_resumable
 from sim.sampling import sample_episodes
 
@@ -39,6 +40,10 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 ActionFn = Callable[[Observation], Action]
+
+#: The robustness target's reference policy (issue: at-fault collisions per 100 km at most its, at
+#: least its mean speed): every other policy is compared with it, episode by episode.
+REFERENCE = "IDM + MOBIL"
 
 
 @dataclass(frozen=True)
@@ -206,9 +211,24 @@ def greedy_evaluator(recordings: Mapping[int, Recording], n_episodes: int, seed:
     return run
 
 
+def versus(pr: PolicyReport, ref: PolicyReport) -> tuple[PairedDifference, tuple[float, float, float]]:
+    """``pr`` against ``ref`` on the same episodes: the paired difference of the per-episode mean
+    speeds [km/h] and the ratio of the at-fault rates per 100 km with its exact 95 % interval
+    (``sim.metrics.Rate.ratio_to``)."""
+    speed = PairedDifference.of([m.mean_speed_kmh for m in pr.episodes], [m.mean_speed_kmh for m in ref.episodes])
+    key = "at_fault_collisions"
+    return speed, pr.aggregate.per_100km[key].ratio_to(ref.aggregate.per_100km[key])
+
+
+def _finite_or_none(v: float) -> float | None:
+    return v if math.isfinite(v) else None  # JSON has no NaN nor Infinity
+
+
 def summary(report: EvaluationReport) -> dict[str, dict[str, object]]:
-    """Per policy: mean (and std) of the table's figures, JSON-friendly."""
+    """Per policy: mean (and std) of the table's figures, JSON-friendly; every policy but the
+    reference also ``vs_reference``: :func:`versus` ``REFERENCE`` when it was driven."""
     out: dict[str, dict[str, object]] = {}
+    ref = report.policies.get(REFERENCE)
     for name, pr in report.policies.items():
         a = pr.aggregate
         row: dict[str, object] = {
@@ -229,6 +249,12 @@ def summary(report: EvaluationReport) -> dict[str, dict[str, object]]:
             "terminations": dict(a.terminations),
             "wall_time_s": round(pr.wall_time_s, 1),
         }
+        if ref is not None and name != REFERENCE:
+            speed, (ratio, lo, hi) = versus(pr, ref)
+            row["vs_reference"] = {"policy": REFERENCE, "mean_speed_kmh": speed.as_dict(),
+                                   "at_fault_rate_ratio": {"ratio": _finite_or_none(ratio),
+                                                           "ci95_low": _finite_or_none(lo),
+                                                           "ci95_high": _finite_or_none(hi)}}
         out[name] = row
     return out
 
@@ -281,6 +307,15 @@ def print_table(report: EvaluationReport) -> None:
                   str(a.per_100km["near_misses"]))
     console = Console(width=250)  # the table must not wrap into unreadable cells
     console.print(t)
+    ref = report.policies.get(REFERENCE)
+    for name, pr in report.policies.items():
+        if ref is None or name == REFERENCE:
+            continue
+        speed, (ratio, lo, hi) = versus(pr, ref)
+        ratio_s = "no at-fault collision in either" if math.isnan(ratio) else f"{ratio:.2f} [{lo:.2f}, {hi:.2f}]"
+        console.print(f"{name} vs {REFERENCE}, the same episodes: mean speed {speed.mean:+.2f} km/h "
+                      f"[{speed.ci95[0]:+.2f}, {speed.ci95[1]:+.2f}] ({speed.differ} of {speed.n} episodes "
+                      f"differ); at-fault rate ratio {ratio_s}")
     console.print(f"DQN checkpoint: {report.model_version}; ego-at-fault = "
                   f"{', '.join(k.value for k in CollisionKind if k.at_fault)} (rear_ended, cut_in: a replayed car, "
                   "which cannot react, ran into the ego); near miss = TTC to the leader < 1.5 s (onsets)")

@@ -11,7 +11,6 @@ ran (and got away with, or not) or a *safe* one the layer should have let run.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from sim.experiment.modes import Mode
 from sim.experiment.runner import EpisodeResult
+from sim.metrics import PairedDifference
 
 #: What a paired difference is put down to: the label of the mode's first vetoed proposal in that
 #: episode, or ``no veto`` (it vetoed none: an abort, or a lane change the baseline did not propose).
@@ -56,14 +56,14 @@ def paired_speed(results: Sequence[EpisodeResult], mode: Mode, baseline: Mode) -
     pairs = [(r, base[k]) for r in results if r.mode is mode and (k := (r.recording_id, r.ego_id)) in base]
     if not pairs:
         return None
+    diff = PairedDifference.of([r.metrics.mean_speed_kmh for r, _ in pairs],
+                               [b.metrics.mean_speed_kmh for _, b in pairs])
     d = np.array([r.metrics.mean_speed_kmh - b.metrics.mean_speed_kmh for r, b in pairs])
-    n = len(d)
-    half = 1.96 * float(d.std(ddof=1)) / math.sqrt(n) if n > 1 else math.nan
+    n = diff.n
     by_kmh, by_n = dict.fromkeys(CAUSES, 0.0), dict.fromkeys(CAUSES, 0)
     for (r, _), dv in zip(pairs, d, strict=True):
         if abs(dv) > 0.05:
             cause = _cause(r)
             by_kmh[cause] += float(dv) / n
             by_n[cause] += 1
-    mean = float(d.mean())
-    return PairedSpeed(baseline, n, sum(by_n.values()), mean, (mean - half, mean + half), by_kmh, by_n)
+    return PairedSpeed(baseline, n, sum(by_n.values()), diff.mean, diff.ci95, by_kmh, by_n)

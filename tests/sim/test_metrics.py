@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 
 import pytest
 
@@ -80,3 +81,33 @@ def test_near_misses_and_hard_brakes_count_onsets_not_ticks() -> None:
     copy = acc.copy()
     copy.tick(20.0, -5.0, 0.0, 0.5, 2.0, None)
     assert (acc.near_misses, acc.hard_brakes, copy.near_misses, copy.hard_brakes) == (2, 2, 3, 3)
+
+
+@pytest.mark.parametrize("k1,e1,k2,e2", [(2, 1.0, 1, 1.0), (3, 0.5, 7, 0.8), (1, 0.4, 4, 0.4), (0, 0.5, 3, 0.6)])
+def test_rate_ratio_interval_is_the_exact_conditional_one(k1: int, e1: float, k2: int, e2: float) -> None:
+    """Given both counts, k1 is binomial: scipy's Clopper-Pearson interval of p, as odds times E2/E1."""
+    from scipy.stats import binomtest
+
+    ratio, lo, hi = Rate(k1, e1, "100 km").ratio_to(Rate(k2, e2, "100 km"))
+    ci = binomtest(k1, k1 + k2).proportion_ci(confidence_level=0.95, method="exact")
+    odds = [p / (1 - p) * e2 / e1 for p in (ci.low, ci.high)]
+    assert ratio == pytest.approx((k1 / e1) / (k2 / e2))
+    assert (lo, hi) == pytest.approx(odds, rel=1e-6, abs=1e-12)
+    assert lo <= ratio <= hi
+
+
+def test_rate_ratio_without_events() -> None:
+    assert all(math.isnan(v) for v in Rate(0, 1.0, "100 km").ratio_to(Rate(0, 2.0, "100 km")))
+    ratio, lo, hi = Rate(2, 1.0, "100 km").ratio_to(Rate(0, 1.0, "100 km"))
+    assert ratio == math.inf and hi == math.inf and 0 < lo < 1
+
+
+def test_paired_difference() -> None:
+    from sim.metrics import PairedDifference
+
+    d = PairedDifference.of([10.0, 12.0, 11.0, 9.0], [10.0, 11.0, 10.0, 10.0])
+    assert d.mean == pytest.approx(0.25) and d.n == 4 and d.differ == 3
+    half = 1.96 * statistics.stdev([0.0, 1.0, 1.0, -1.0]) / 2.0
+    assert d.ci95 == pytest.approx((0.25 - half, 0.25 + half))
+    with pytest.raises(ValueError, match="as many values"):
+        PairedDifference.of([1.0], [1.0, 2.0])

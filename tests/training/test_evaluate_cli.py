@@ -33,6 +33,12 @@ def test_evaluate_runs_all_policies_on_the_same_episodes(scene: SceneFactory, tm
     assert report.policies["IDM keep-lane"].aggregate.stats["lane_changes"].mean == 0.0
     s = summary(report)
     assert s["DQN"]["episodes"] == 3 and "ego_rear_end" in s["DQN"]["collisions_by_kind_per_episode"]
+    vs = s["DQN"]["vs_reference"]  # against IDM + MOBIL, episode by episode
+    dqn, mobil = (report.policies[n].aggregate.stats["mean_speed_kmh"].mean for n in ("DQN", "IDM + MOBIL"))
+    assert vs["policy"] == "IDM + MOBIL" and vs["mean_speed_kmh"]["n"] == 3
+    assert vs["mean_speed_kmh"]["mean"] == pytest.approx(dqn - mobil)
+    assert set(vs["at_fault_rate_ratio"]) == {"ratio", "ci95_low", "ci95_high"}
+    assert "vs_reference" not in s["IDM + MOBIL"]
 
 
 def test_the_gap_rule_keeps_the_lane_when_the_target_lane_is_taken() -> None:

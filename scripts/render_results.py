@@ -279,6 +279,63 @@ def dqn_previous() -> str:
     return "\n".join(lines)
 
 
+def _num(x: float | None) -> str:
+    """A rate ratio or its bound; None is infinite (the reference had no event)."""
+    return "inf" if x is None else f"{x:.2f}"
+
+
+def _verdict(low: float | None, high: float | None, bound: float, below: str, above: str) -> str:
+    """Where a 95 % interval lies against ``bound``: wholly ``below``, wholly ``above``, or neither
+    (``low`` None: no interval, nothing to compare; ``high`` None: unbounded above)."""
+    if low is None:
+        return "nothing to compare"
+    if high is not None and high < bound:
+        return below
+    if low is not None and low > bound:
+        return above
+    return "not resolved"
+
+
+def dqn_vs_mobil() -> str:
+    """The robustness target, row by row: the shipped DQN against IDM + MOBIL on the same episodes
+    (``vs_reference`` of docs/results/family_*.json and families_rear/, ``train evaluate``)."""
+    sys.path.insert(0, str(ROOT))
+    from sim.data.families import FAMILIES
+
+    lines = ["| family | traffic | at-fault events: DQN / MOBIL | rate ratio [95% CI] | | "
+             "mean speed, DQN - MOBIL [km/h] (paired, 95% CI) | episodes that differ | |",
+             "|---|---|---|---|---|---|---|---|"]
+    counts = {"met": 0, "rows": 0, "slower": 0, "more": 0}
+    modes = (("", RESULTS, "replayed"), ("_reactive", RESULTS, "reactive"),
+             ("", RESULTS / "families_rear", "replayed, rear in view"))
+    for name in FAMILIES:
+        for suffix, folder, traffic in modes:
+            pol = json.loads((folder / f"family_{name}{suffix}.json").read_text())["policies"]
+            vs = pol["DQN"]["vs_reference"]
+            ev = [pol[k]["per_100km"]["at_fault_collisions"]["events"] for k in ("DQN", "IDM + MOBIL")]
+            r, v = vs["at_fault_rate_ratio"], vs["mean_speed_kmh"]
+            ratio = "-" if r["ci95_low"] is None else (  # None: no event in either
+                f"{_num(r['ratio'])} [{_num(r['ci95_low'])}, {_num(r['ci95_high'])}]")
+            rate_ok = pol["DQN"]["per_100km"]["at_fault_collisions"]["rate"] <= \
+                pol["IDM + MOBIL"]["per_100km"]["at_fault_collisions"]["rate"]
+            speed_ok = v["mean"] >= 0.0
+            counts["rows"] += 1
+            counts["met"] += rate_ok and speed_ok
+            coll = _verdict(r["ci95_low"], r["ci95_high"], 1.0, "fewer", "more")
+            speed = _verdict(v["ci95_low"], v["ci95_high"], 0.0, "slower", "faster")
+            counts["slower"] += speed == "slower"
+            counts["more"] += coll == "more"
+            lines.append(f"| {name} | {traffic} | {ev[0]} / {ev[1]} | {ratio} | {coll} | {v['mean']:+.2f} "
+                         f"[{v['ci95_low']:+.2f}, {v['ci95_high']:+.2f}] | {v['differ']} of {v['n']} | {speed} |")
+    lines += ["", f"Both targets met (at-fault rate at most MOBIL's, mean speed at least MOBIL's) on {counts['met']} "
+                  f"of {counts['rows']} rows; resolved at 95 %: more at-fault collisions than MOBIL on "
+                  f"{counts['more']} rows, slower on {counts['slower']}. The rate ratio's interval is the exact "
+                  "conditional one (`sim.metrics.Rate.ratio_to`), the speed difference's the normal approximation "
+                  "of the 100 paired per-episode differences; the same episodes as the table above. Source: the "
+                  "`vs_reference` entries of `docs/results/family_*.json` and `docs/results/families_rear/`."]
+    return "\n".join(lines)
+
+
 def family_stats() -> str:
     """Each family's traffic statistics beside highD's (family_stats.json, ``python -m sim.data.sample``)."""
     sys.path.insert(0, str(ROOT))
@@ -379,7 +436,8 @@ TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i
                                         "families": families,
                                         "family_stats": family_stats, "dqn_previous": dqn_previous,
                                         "safety_loop": safety_loop, "families_rear": families_rear,
-                                        "abort_ablation": abort_ablation, "oracle_veto": oracle_veto}
+                                        "abort_ablation": abort_ablation, "oracle_veto": oracle_veto,
+                                        "dqn_vs_mobil": dqn_vs_mobil}
 
 
 def render(text: str) -> str:

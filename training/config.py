@@ -51,7 +51,7 @@ class DQNConfig:
     eval_episodes: int = 100
     """Episodes per evaluation during training (seeded, the same list every time)."""
     imitation_weight: float = 0.0
-    """Weight of DQfD's large-margin loss towards the teacher's action (IDM + MOBIL, computed on every state
+    """Weight of DQfD's large-margin loss towards the teacher's action (imitation_teacher, asked in every state
     the agent visits) added to the TD loss (0: off, pure DQN)."""
     imitation_margin: float = 0.8
     """Margin by which the teacher's action's Q-value must exceed every other action's (DQfD's 0.8)."""

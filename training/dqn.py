@@ -171,7 +171,8 @@ def _teacher_action(info: dict[str, Any]) -> int:
 def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
               extra_config: dict[str, Any] | None = None, progress: bool = True,
               on_episode: Callable[[dict[str, float]], None] | None = None,
-              evaluator: Callable[[QNetwork], dict[str, float]] | None = None) -> TrainResult:
+              evaluator: Callable[[QNetwork], dict[str, float]] | None = None,
+              init: QNetwork | None = None) -> TrainResult:
     """Train a Q-network on ``env``; with ``out_dir``, write ``dqn.pt`` and ``training_curve.png``.
 
     ``extra_config`` (e.g. the reward and episode settings) is stored in the checkpoint
@@ -180,12 +181,17 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
     ``score``: higher is better) and ``cfg.eval_interval`` > 0, the network is evaluated
     every ``eval_interval`` steps and at the end, and the best-scoring one is returned
     and saved (model selection on training recordings; DQN's greedy policy is noisy
-    from one target update to the next).
+    from one target update to the next).  With ``init`` (a network of ``cfg.hidden``'s widths)
+    training starts from its weights instead of random ones (a warm start: fine-tuning a
+    checkpoint), and the first evaluation is of ``init`` itself, so that a fine-tuning that only
+    makes it worse returns it unchanged.
     """
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     q_net = QNetwork(env.obs_dim, env.n_actions, cfg.hidden)
+    if init is not None:
+        q_net.load_state_dict(init.state_dict())  # a size mismatch raises, naming the layer
     target_net = QNetwork(env.obs_dim, env.n_actions, cfg.hidden)
     target_net.load_state_dict(q_net.state_dict())
     optimiser = torch.optim.Adam(q_net.parameters(), lr=cfg.learning_rate)
@@ -211,6 +217,8 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
             best_state = {k: v.detach().clone() for k, v in q_net.state_dict().items()}
 
     evaluating = evaluator is not None and cfg.eval_interval > 0
+    if evaluating and init is not None:
+        run_evaluation(0)
     bar = tqdm(range(cfg.total_steps), desc="dqn", unit="step", disable=not progress, mininterval=2.0)
     for step in bar:
         eps = linear_epsilon(cfg, step)

@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     dqn = tsub.add_parser("dqn", help="train the DQN on the training recordings")
     dqn.add_argument("--out", type=Path, default=Path("runs/dqn"),
                      help="folder for dqn.pt, training_curve.png and history.json (default: runs/dqn)")
+    dqn.add_argument("--init-checkpoint", type=Path, default=None,
+                     help="start from this checkpoint's weights (a warm start; its hidden widths must be --hidden's); "
+                          "its own figures are the first evaluation")
     add_recording_options(dqn, "train")
     add_episode_options(dqn, decision_period=False)
     add_dataclass_arguments(dqn.add_argument_group("DQN hyper-parameters"), DQNConfig)
@@ -75,6 +78,17 @@ def _train(args: argparse.Namespace) -> int:
         raise ValueError(f"--ids {sorted(set(ids or ()) & set(HELDOUT_IDS))} are held-out recordings of the "
                          "sample; held-out recordings are never trained on")
     ep_cfg = _episode_config(args)
+    init = None
+    if args.init_checkpoint is not None:
+        from service.policy.checkpoint import file_digest, load_checkpoint
+
+        if not args.init_checkpoint.is_file():
+            raise ValueError(f"--init-checkpoint: no file {args.init_checkpoint}")
+        init_cfg, init = load_checkpoint(args.init_checkpoint)
+        if tuple(init_cfg.hidden) != tuple(cfg.hidden):
+            widths = " ".join(map(str, init_cfg.hidden))
+            raise ValueError(f"--init-checkpoint {args.init_checkpoint} has hidden widths {tuple(init_cfg.hidden)}, "
+                             f"--hidden asks for {tuple(cfg.hidden)}: pass --hidden {widths}")
     t0 = time.perf_counter()
     listed = read_recordings(args, "train")
     check_candidates(listed, ep_cfg)
@@ -87,13 +101,15 @@ def _train(args: argparse.Namespace) -> int:
     log.info("training on recordings %s of %s: %d candidate egos", sorted(recordings), folder, len(env.pool))
     extra = {"reward": dataclasses_asdict(reward), "episode": _jsonable(ep_cfg),
              "train_recordings": sorted(recordings), "data": str(folder)}
+    if args.init_checkpoint is not None:
+        extra["init_checkpoint"] = {"path": str(args.init_checkpoint), "sha256_12": file_digest(args.init_checkpoint)}
     evaluator = None
     if cfg.eval_interval > 0:
         from training.evaluate import greedy_evaluator
 
         # Model selection on a fixed list of TRAINING episodes (held-out ones stay unseen).
         evaluator = greedy_evaluator(recordings, cfg.eval_episodes, cfg.seed + 1, ep_cfg)
-    result = train_dqn(cfg, env, args.out, extra_config=extra, evaluator=evaluator)
+    result = train_dqn(cfg, env, args.out, extra_config=extra, evaluator=evaluator, init=init)
     total_s = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "history.json").write_text(json.dumps(result.history, indent=0))

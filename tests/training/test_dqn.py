@@ -162,3 +162,26 @@ def test_imitation_makes_the_greedy_policy_follow_the_teacher(scene: SceneFactor
 
     assert agreement(5.0) == 1.0
     assert agreement(0.0) < 1.0
+
+
+@pytest.mark.slow
+def test_a_warm_start_begins_from_the_given_network_and_keeps_it_when_nothing_beats_it(scene: SceneFactory) -> None:
+    rec = scene(dense_traffic_specs(12), 25 * 30)
+    env = HighwayEnv({1: rec}, n_episodes=3, seed=0,
+                     episode_config=EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0))
+    cfg = DQNConfig(total_steps=100, learning_starts=20, batch_size=16, hidden=(16,), eval_interval=50, seed=0)
+    torch.manual_seed(7)
+    init = QNetwork(env.obs_dim, env.n_actions, (16,))
+    seen: list[dict[str, torch.Tensor]] = []
+    scores = iter([5.0, 1.0, 2.0])  # init's own evaluation (step 0) is the best
+
+    def evaluator(net: QNetwork) -> dict[str, float]:
+        seen.append({k: v.clone() for k, v in net.state_dict().items()})
+        return {"score": next(scores), "mean_speed_kmh": 100.0, "at_fault_per_episode": 0.0}
+
+    result = train_dqn(cfg, env, progress=False, evaluator=evaluator, init=init)
+    assert [e["step"] for e in result.evaluations] == [0, 50, 100] and result.best_step == 0
+    for k, v in init.state_dict().items():
+        torch.testing.assert_close(seen[0][k], v)  # the first evaluation is of init itself
+        torch.testing.assert_close(result.net.state_dict()[k], v)
+    assert not torch.equal(seen[2]["net.0.weight"], init.state_dict()["net.0.weight"])  # it did train

@@ -81,6 +81,20 @@ def test_train_then_evaluate_commands(tmp_path: Path, capsys: pytest.CaptureFixt
     assert list(json.loads((tmp_path / "dqn_only.json").read_text())["policies"]) == ["DQN"]
 
 
+def test_a_warm_start_with_other_widths_is_refused_naming_the_flag(tmp_path: Path) -> None:
+    from service.policy import DEFAULT_CHECKPOINT
+
+    data = write_scene(tmp_path / "data", dense_traffic_specs(12), 25 * 20)
+    args = _parser().parse_args(["train", "dqn", "--recordings", str(data), "--ids", "1", "--out", str(tmp_path / "r"),
+                                 "--init-checkpoint", str(DEFAULT_CHECKPOINT), "--hidden", "16"])
+    with pytest.raises(ValueError, match=r"--init-checkpoint .* --hidden 128 128"):
+        args.handler(args)
+    args = _parser().parse_args(["train", "dqn", "--recordings", str(data), "--out", str(tmp_path / "r"),
+                                 "--init-checkpoint", str(tmp_path / "none.pt")])
+    with pytest.raises(ValueError, match="--init-checkpoint: no file"):
+        args.handler(args)
+
+
 def test_bad_cli_values_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="gamma"):
         args = _parser().parse_args(["train", "dqn", "--gamma", "2", "--out", str(tmp_path)])

@@ -1,0 +1,101 @@
+"""When the shipped DQN changes lanes against IDM + MOBIL, episode by episode, on one family's
+evaluation recordings: each policy's per-episode mean speed, lane changes and the time of the first
+lane change it asked for, and how much of the DQN's speed difference comes from the episodes where
+MOBIL asked earlier.
+
+Same episodes as ``scripts/families.sh`` (100, seed 1234, 200 m of road ahead, going on after a
+collision, replayed traffic); ``--min-road-behind-m 200`` for the rear in view. Writes
+``docs/results/lane_change_timing_FAMILY[_rear].json``.
+
+    .venv/bin/python scripts/lane_change_timing.py --family short      # ~1 min
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from ablation_rows import family_names  # noqa: E402
+
+from client.models import Action, Observation  # noqa: E402
+from service.policy import load_policy  # noqa: E402
+from sim.data.highd import Recording, read_folder  # noqa: E402
+from sim.episode import Episode, EpisodeConfig  # noqa: E402
+from sim.policies import MobilPolicy  # noqa: E402
+from sim.sampling import sample_episodes  # noqa: E402
+
+
+def drive(rec: Recording, ego: int, act: Callable[[Observation], Action],
+          cfg: EpisodeConfig) -> dict[str, float | None]:
+    """One episode: mean speed [km/h], lane changes, the first lane change asked for [s] (None: none)."""
+    ep = Episode(rec, ego, cfg)
+    first = None
+    while not ep.done:
+        obs = ep.observe()
+        action = act(obs)
+        if first is None and action is not Action.LK and not ep.lane_change_in_progress:
+            first = obs.time_s
+        ep.apply(action)
+    m = ep.metrics()
+    return {"mean_speed_kmh": m.mean_speed_kmh, "lane_changes": m.lane_changes, "first_lane_change_s": first,
+            "duration_s": m.duration_s}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--family", default="short", help="folder under --data (default: short)")
+    ap.add_argument("--data", type=Path, default=ROOT / "out/families", help="folder of FAMILY/ recordings")
+    ap.add_argument("--min-road-behind-m", type=float, default=0.0, help="start this far into the section [m]")
+    args = ap.parse_args(argv)
+    (family,) = family_names(ap, args.family, args.data)
+    cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200,
+                        min_road_behind_m=args.min_road_behind_m)
+    recs = {r.recording_id: r for r in read_folder(args.data / family)}
+    pairs = [(int(r), int(e)) for r, e in sample_episodes(list(recs.values()), 100, 1234, cfg)]
+    policy, mobil = load_policy(), MobilPolicy()
+    episodes = []
+    for rid, ego in pairs:
+        dqn = drive(recs[rid], ego, lambda obs: policy.decide(obs).action, cfg)
+        ref = drive(recs[rid], ego, mobil, cfg)
+        episodes.append({"recording": rid, "ego": ego, "dqn": dqn, "mobil": ref})
+    n = len(episodes)
+
+    def diff(e: dict) -> float:
+        return e["dqn"]["mean_speed_kmh"] - e["mobil"]["mean_speed_kmh"]
+
+    def earlier(e: dict) -> bool:  # MOBIL asked for a lane change before the DQN did (or the DQN never)
+        m, d = e["mobil"]["first_lane_change_s"], e["dqn"]["first_lane_change_s"]
+        return m is not None and (d is None or m < d)
+
+    firsts = {k: [e[k]["first_lane_change_s"] for e in episodes if e[k]["first_lane_change_s"] is not None]
+              for k in ("dqn", "mobil")}
+    out = {"policy": policy.version, "family": family, "seed": 1234, "episodes": n,
+           "min_road_behind_m": args.min_road_behind_m,
+           "mean_speed_difference_kmh": sum(map(diff, episodes)) / n,
+           "of_it_where_mobil_asked_earlier_kmh": sum(diff(e) for e in episodes if earlier(e)) / n,
+           "episodes_where_mobil_asked_earlier": sum(map(earlier, episodes)),
+           "first_lane_change_s_median": {k: statistics.median(v) if v else None for k, v in firsts.items()},
+           "episodes_with_a_lane_change": {k: len(v) for k, v in firsts.items()},
+           "per_episode": episodes}
+    print(f"{family}: DQN - MOBIL {out['mean_speed_difference_kmh']:+.2f} km/h over {n} episodes, "
+          f"{out['of_it_where_mobil_asked_earlier_kmh']:+.2f} of it from the "
+          f"{out['episodes_where_mobil_asked_earlier']} where MOBIL asked for a lane change first; first lane "
+          f"change asked, median: DQN {out['first_lane_change_s_median']['dqn']} s "
+          f"({len(firsts['dqn'])} episodes), MOBIL {out['first_lane_change_s_median']['mobil']} s "
+          f"({len(firsts['mobil'])})")
+    suffix = "_rear" if args.min_road_behind_m > 0 else ""
+    path = ROOT / f"docs/results/lane_change_timing_{family}{suffix}.json"
+    path.write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {path.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,7 +1,8 @@
 """When the shipped DQN changes lanes against IDM + MOBIL, episode by episode, on one family's
 evaluation recordings: each policy's per-episode mean speed, lane changes and the time of the first
-lane change it asked for, and how much of the DQN's speed difference comes from the episodes where
-MOBIL asked earlier.
+lane change it asked for, how much of the DQN's speed difference comes from the episodes where
+MOBIL asked earlier, and how many of MOBIL's lane-change starts the service's gap rule (which the
+DQN's training charges: ``training.env.rule_vetoes``) would veto in the first 3 s and later.
 
 Same episodes as ``scripts/families.sh`` (100, seed 1234, 200 m of road ahead, going on after a
 collision, replayed traffic); ``--min-road-behind-m 200`` for the rear in view. Writes
@@ -30,22 +31,32 @@ from sim.data.highd import Recording, read_folder  # noqa: E402
 from sim.episode import Episode, EpisodeConfig  # noqa: E402
 from sim.policies import MobilPolicy  # noqa: E402
 from sim.sampling import sample_episodes  # noqa: E402
+from training.env import rule_vetoes  # noqa: E402
+
+#: "Early": a lane-change start before this time into the episode [s].
+EARLY_S = 3.0
 
 
 def drive(rec: Recording, ego: int, act: Callable[[Observation], Action],
           cfg: EpisodeConfig) -> dict[str, float | None]:
-    """One episode: mean speed [km/h], lane changes, the first lane change asked for [s] (None: none)."""
+    """One episode: mean speed [km/h], lane changes, the first lane change asked for [s] (None: none),
+    and the lane-change starts asked for before and after ``EARLY_S`` with how many of each the gap
+    rule vetoes."""
     ep = Episode(rec, ego, cfg)
     first = None
+    starts = {"early": 0, "early_rule_vetoes": 0, "later": 0, "later_rule_vetoes": 0}
     while not ep.done:
         obs = ep.observe()
         action = act(obs)
-        if first is None and action is not Action.LK and not ep.lane_change_in_progress:
-            first = obs.time_s
+        if action is not Action.LK and not ep.lane_change_in_progress:
+            first = obs.time_s if first is None else first
+            when = "early" if obs.time_s < EARLY_S else "later"
+            starts[when] += 1
+            starts[f"{when}_rule_vetoes"] += rule_vetoes(obs, action)
         ep.apply(action)
     m = ep.metrics()
     return {"mean_speed_kmh": m.mean_speed_kmh, "lane_changes": m.lane_changes, "first_lane_change_s": first,
-            "duration_s": m.duration_s}
+            "duration_s": m.duration_s, **starts}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
            "episodes_where_mobil_asked_earlier": sum(map(earlier, episodes)),
            "first_lane_change_s_median": {k: statistics.median(v) if v else None for k, v in firsts.items()},
            "episodes_with_a_lane_change": {k: len(v) for k, v in firsts.items()},
+           "lane_change_starts": {k: {f: sum(e[k][f] for e in episodes) for f in
+                                      ("early", "early_rule_vetoes", "later", "later_rule_vetoes")}
+                                  for k in ("dqn", "mobil")},
            "per_episode": episodes}
     print(f"{family}: DQN - MOBIL {out['mean_speed_difference_kmh']:+.2f} km/h over {n} episodes, "
           f"{out['of_it_where_mobil_asked_earlier_kmh']:+.2f} of it from the "
@@ -90,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
           f"change asked, median: DQN {out['first_lane_change_s_median']['dqn']} s "
           f"({len(firsts['dqn'])} episodes), MOBIL {out['first_lane_change_s_median']['mobil']} s "
           f"({len(firsts['mobil'])})")
+    for k, c in out["lane_change_starts"].items():
+        print(f"  {k}: lane-change starts before {EARLY_S:g} s {c['early']} (the gap rule vetoes "
+              f"{c['early_rule_vetoes']}), later {c['later']} (vetoes {c['later_rule_vetoes']})")
     suffix = "_rear" if args.min_road_behind_m > 0 else ""
     path = ROOT / f"docs/results/lane_change_timing_{family}{suffix}.json"
     path.write_text(json.dumps(out, indent=1) + "\n")

@@ -2,7 +2,9 @@
 evaluation recordings: each policy's per-episode mean speed, lane changes and the time of the first
 lane change it asked for, how much of the DQN's speed difference comes from the episodes where
 MOBIL asked earlier, and how many of MOBIL's lane-change starts the service's gap rule (which the
-DQN's training charges: ``training.env.rule_vetoes``) would veto in the first 3 s and later.
+DQN's training charges: ``training.env.rule_vetoes``) would veto in the first 3 s and later; and
+MOBIL behind that rule (``training.evaluate.with_gap_rule``; its "asked" are the lane changes the
+rule let start), to tell what the rule's caution costs from what the DQN waits beyond it.
 
 Same episodes as ``scripts/families.sh`` (100, seed 1234, 200 m of road ahead, going on after a
 collision, replayed traffic); ``--min-road-behind-m 200`` for the rear in view. Writes
@@ -32,6 +34,7 @@ from sim.episode import Episode, EpisodeConfig  # noqa: E402
 from sim.policies import MobilPolicy  # noqa: E402
 from sim.sampling import sample_episodes  # noqa: E402
 from training.env import rule_vetoes  # noqa: E402
+from training.evaluate import with_gap_rule  # noqa: E402
 
 #: "Early": a lane-change start before this time into the episode [s].
 EARLY_S = 3.0
@@ -71,11 +74,13 @@ def main(argv: list[str] | None = None) -> int:
     recs = {r.recording_id: r for r in read_folder(args.data / family)}
     pairs = [(int(r), int(e)) for r, e in sample_episodes(list(recs.values()), 100, 1234, cfg)]
     policy, mobil = load_policy(), MobilPolicy()
+    mobil_rule = with_gap_rule(mobil)
     episodes = []
     for rid, ego in pairs:
         dqn = drive(recs[rid], ego, lambda obs: policy.decide(obs).action, cfg)
         ref = drive(recs[rid], ego, mobil, cfg)
-        episodes.append({"recording": rid, "ego": ego, "dqn": dqn, "mobil": ref})
+        ruled = drive(recs[rid], ego, mobil_rule, cfg)
+        episodes.append({"recording": rid, "ego": ego, "dqn": dqn, "mobil": ref, "mobil_gap_rule": ruled})
     n = len(episodes)
 
     def diff(e: dict) -> float:
@@ -85,10 +90,12 @@ def main(argv: list[str] | None = None) -> int:
         m, d = e["mobil"]["first_lane_change_s"], e["dqn"]["first_lane_change_s"]
         return m is not None and (d is None or m < d)
 
+    arms = ("dqn", "mobil", "mobil_gap_rule")
     firsts = {k: [e[k]["first_lane_change_s"] for e in episodes if e[k]["first_lane_change_s"] is not None]
-              for k in ("dqn", "mobil")}
+              for k in arms}
     out = {"policy": policy.version, "family": family, "seed": 1234, "episodes": n,
            "min_road_behind_m": args.min_road_behind_m,
+           "mean_speed_kmh": {k: sum(e[k]["mean_speed_kmh"] for e in episodes) / n for k in arms},
            "mean_speed_difference_kmh": sum(map(diff, episodes)) / n,
            "of_it_where_mobil_asked_earlier_kmh": sum(diff(e) for e in episodes if earlier(e)) / n,
            "episodes_where_mobil_asked_earlier": sum(map(earlier, episodes)),
@@ -96,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
            "episodes_with_a_lane_change": {k: len(v) for k, v in firsts.items()},
            "lane_change_starts": {k: {f: sum(e[k][f] for e in episodes) for f in
                                       ("early", "early_rule_vetoes", "later", "later_rule_vetoes")}
-                                  for k in ("dqn", "mobil")},
+                                  for k in arms},
            "per_episode": episodes}
     print(f"{family}: DQN - MOBIL {out['mean_speed_difference_kmh']:+.2f} km/h over {n} episodes, "
           f"{out['of_it_where_mobil_asked_earlier_kmh']:+.2f} of it from the "
@@ -105,7 +112,9 @@ def main(argv: list[str] | None = None) -> int:
           f"({len(firsts['dqn'])} episodes), MOBIL {out['first_lane_change_s_median']['mobil']} s "
           f"({len(firsts['mobil'])})")
     for k, c in out["lane_change_starts"].items():
-        print(f"  {k}: lane-change starts before {EARLY_S:g} s {c['early']} (the gap rule vetoes "
+        print(f"  {k}: {out['mean_speed_kmh'][k]:.2f} km/h, first lane change asked after a median "
+              f"{out['first_lane_change_s_median'][k]} s; lane-change starts before {EARLY_S:g} s "
+              f"{c['early']} (the gap rule vetoes "
               f"{c['early_rule_vetoes']}), later {c['later']} (vetoes {c['later_rule_vetoes']})")
     suffix = "_rear" if args.min_road_behind_m > 0 else ""
     path = ROOT / f"docs/results/lane_change_timing_{family}{suffix}.json"

@@ -64,20 +64,30 @@ def test_training_is_seeded(scene: SceneFactory) -> None:
         torch.testing.assert_close(v, nets[1].state_dict()[k])
 
 
-@pytest.mark.slow
-def test_the_best_evaluated_network_is_kept(scene: SceneFactory) -> None:
+def _tiny_env(scene: SceneFactory) -> HighwayEnv:
     rec = scene(dense_traffic_specs(12), 25 * 30)
-    env = HighwayEnv({1: rec}, n_episodes=3, seed=0,
-                     episode_config=EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0))
-    cfg = DQNConfig(total_steps=200, learning_starts=20, batch_size=16, hidden=(16,), eval_interval=50, seed=0)
-    seen: list[dict[str, torch.Tensor]] = []
-    scores = iter([1.0, 5.0, 2.0, 0.0])  # the second evaluation (step 100) is the best
+    return HighwayEnv({1: rec}, n_episodes=3, seed=0,
+                      episode_config=EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0))
+
+
+def _scripted_evaluator(scores: list[float], seen: list[dict[str, torch.Tensor]]):  # noqa: ANN202
+    """An evaluator that answers ``scores`` in turn and keeps a copy of every network it saw."""
+    answers = iter(scores)
 
     def evaluator(net: QNetwork) -> dict[str, float]:
         seen.append({k: v.clone() for k, v in net.state_dict().items()})
-        return {"score": next(scores), "mean_speed_kmh": 100.0, "at_fault_per_episode": 0.0}
+        return {"score": next(answers), "mean_speed_kmh": 100.0, "at_fault_per_episode": 0.0}
 
-    result = train_dqn(cfg, env, progress=False, evaluator=evaluator)
+    return evaluator
+
+
+@pytest.mark.slow
+def test_the_best_evaluated_network_is_kept(scene: SceneFactory) -> None:
+    env = _tiny_env(scene)
+    cfg = DQNConfig(total_steps=200, learning_starts=20, batch_size=16, hidden=(16,), eval_interval=50, seed=0)
+    seen: list[dict[str, torch.Tensor]] = []
+    # The second evaluation (step 100) is the best.
+    result = train_dqn(cfg, env, progress=False, evaluator=_scripted_evaluator([1.0, 5.0, 2.0, 0.0], seen))
     assert [e["step"] for e in result.evaluations] == [50, 100, 150, 200]
     assert result.best_step == 100
     for k, v in result.net.state_dict().items():
@@ -166,20 +176,13 @@ def test_imitation_makes_the_greedy_policy_follow_the_teacher(scene: SceneFactor
 
 @pytest.mark.slow
 def test_a_warm_start_begins_from_the_given_network_and_keeps_it_when_nothing_beats_it(scene: SceneFactory) -> None:
-    rec = scene(dense_traffic_specs(12), 25 * 30)
-    env = HighwayEnv({1: rec}, n_episodes=3, seed=0,
-                     episode_config=EpisodeConfig(record_trace=False, max_time_s=10.0, min_road_ahead_m=100.0))
+    env = _tiny_env(scene)
     cfg = DQNConfig(total_steps=100, learning_starts=20, batch_size=16, hidden=(16,), eval_interval=50, seed=0)
     torch.manual_seed(7)
     init = QNetwork(env.obs_dim, env.n_actions, (16,))
     seen: list[dict[str, torch.Tensor]] = []
-    scores = iter([5.0, 1.0, 2.0])  # init's own evaluation (step 0) is the best
-
-    def evaluator(net: QNetwork) -> dict[str, float]:
-        seen.append({k: v.clone() for k, v in net.state_dict().items()})
-        return {"score": next(scores), "mean_speed_kmh": 100.0, "at_fault_per_episode": 0.0}
-
-    result = train_dqn(cfg, env, progress=False, evaluator=evaluator, init=init)
+    # init's own evaluation (step 0) is the best.
+    result = train_dqn(cfg, env, progress=False, evaluator=_scripted_evaluator([5.0, 1.0, 2.0], seen), init=init)
     assert [e["step"] for e in result.evaluations] == [0, 50, 100] and result.best_step == 0
     for k, v in init.state_dict().items():
         torch.testing.assert_close(seen[0][k], v)  # the first evaluation is of init itself

@@ -68,7 +68,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, default=ROOT / "out/families", help="folder of FAMILY/ recordings")
     ap.add_argument("--min-road-behind-m", type=float, default=0.0, help="start this far into the section [m]")
     args = ap.parse_args(argv)
-    (family,) = family_names(ap, args.family, args.data)
+    families = family_names(ap, args.family, args.data)
+    if len(families) != 1:
+        ap.error(f"--family: one family, got {args.family!r}")
+    family = families[0]
+    if args.min_road_behind_m < 0:
+        ap.error("--min-road-behind-m must be >= 0")
     cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200,
                         min_road_behind_m=args.min_road_behind_m)
     recs = {r.recording_id: r for r in read_folder(args.data / family)}

@@ -33,14 +33,16 @@ from client.models import Action, Observation  # noqa: E402
 from service.planner.config import PlannerConfig  # noqa: E402
 from service.policy import load_policy  # noqa: E402
 from service.safety import safety_check  # noqa: E402
+from sim.cli_args import positive_int  # noqa: E402
 from sim.data.highd import Recording, read_folder  # noqa: E402
 from sim.episode import Episode, EpisodeConfig  # noqa: E402
 from sim.labels import LabelRule, label_lane_change  # noqa: E402
 from sim.metrics import EpisodeMetrics, aggregate  # noqa: E402
 from sim.sampling import sample_episodes  # noqa: E402
 
-#: An arm: (episode, the DQN's action now) -> the action that runs, counting what it vetoed.
-Arm = Callable[[Episode, Observation, Action], Action]
+#: An arm: (observation, the DQN's action now, whether the rollout labels that lane-change start
+#: unsafe: None when it starts none) -> the action that runs.
+Arm = Callable[[Observation, Action, "bool | None"], Action]
 
 
 def _starts(ep: Episode, action: Action) -> bool:
@@ -48,17 +50,16 @@ def _starts(ep: Episode, action: Action) -> bool:
     return action is not Action.LK and not ep.lane_change_in_progress and action in ep.valid_actions()
 
 
-def oracle_action(ep: Episode, proposed: Action) -> Action:
+def oracle_action(obs: Observation, proposed: Action, unsafe: bool | None) -> Action:
     """The perfect judge: LK instead of a lane change start that the rollout labels unsafe."""
-    if _starts(ep, proposed) and label_lane_change(ep, proposed, LabelRule()).unsafe:
-        return Action.LK
-    return proposed
+    return Action.LK if unsafe else proposed
 
 
 def run_arm(arm: Arm, recordings: dict[int, Recording], pairs: list[tuple[int, int]], cfg: EpisodeConfig,
             dqn: Callable[[Observation], Action]) -> tuple[list[EpisodeMetrics], dict[str, int]]:
     """Every episode driven by the DQN through ``arm``; with the counts of proposals, unsafe ones
-    (by rollout label) and vetoes among the lane changes the DQN asked to start."""
+    (by rollout label, rolled out once per proposal) and vetoes among the lane changes the DQN asked
+    to start."""
     counts = {"proposed": 0, "unsafe": 0, "vetoed": 0, "unsafe_ran": 0, "safe_vetoed": 0}
     out = []
     for rid, ego in pairs:
@@ -66,9 +67,9 @@ def run_arm(arm: Arm, recordings: dict[int, Recording], pairs: list[tuple[int, i
         while not ep.done:
             obs = ep.observe()
             proposed = dqn(obs)
-            action = arm(ep, obs, proposed)
-            if _starts(ep, proposed):
-                unsafe = label_lane_change(ep, proposed, LabelRule()).unsafe
+            unsafe = label_lane_change(ep, proposed, LabelRule()).unsafe if _starts(ep, proposed) else None
+            action = arm(obs, proposed, unsafe)
+            if unsafe is not None:
                 ran = action is proposed
                 counts["proposed"] += 1
                 counts["unsafe"] += unsafe
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recordings", type=Path, default=ROOT / "out/families/congested",
                     help="folder of highD-format recordings (default: the congested family's evaluation ones)")
     ap.add_argument("--ids", default="", help="comma-separated recording ids (default: every one in the folder)")
-    ap.add_argument("--episodes", type=int, default=100, help="episodes per arm (default: 100)")
+    ap.add_argument("--episodes", type=positive_int, default=100, help="episodes per arm (default: 100)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the episode draw (default: 0, the safety loops')")
     ap.add_argument("--min-road-ahead-m", type=float, default=200.0, help="road ahead at the start [m] (default: 200)")
     ap.add_argument("--min-road-behind-m", type=float, default=0.0,
@@ -100,12 +101,22 @@ def main(argv: list[str] | None = None) -> int:
         ids = {int(v) for v in args.ids.split(",") if v}
     except ValueError:
         ap.error(f"--ids: {args.ids!r} is not a comma-separated list of integers")
-    recs = {r.recording_id: r for r in read_folder(args.recordings) if not ids or r.recording_id in ids}
+    if min(args.min_road_ahead_m, args.min_road_behind_m) < 0:
+        ap.error("--min-road-ahead-m and --min-road-behind-m must be >= 0")
+    try:
+        listed = read_folder(args.recordings)
+    except FileNotFoundError as e:
+        ap.error(f"--recordings: {e}")
+    recs = {r.recording_id: r for r in listed if not ids or r.recording_id in ids}
     if not recs or (ids and set(ids) - set(recs)):
         ap.error(f"--ids: {sorted(set(ids) - set(recs)) or sorted(ids)} not in {args.recordings}")
     cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=args.min_road_ahead_m,
                         min_road_behind_m=args.min_road_behind_m, reactive=args.reactive)
-    pairs = [(int(r), int(e)) for r, e in sample_episodes(list(recs.values()), args.episodes, args.seed, cfg)]
+    try:
+        pairs = [(int(r), int(e)) for r, e in sample_episodes(list(recs.values()), args.episodes, args.seed, cfg)]
+    except ValueError:  # no candidate ego
+        ap.error(f"no ego vehicle of {args.recordings} has {args.min_road_ahead_m:g} m of road ahead and "
+                 f"{args.min_road_behind_m:g} m behind: lower --min-road-ahead-m or --min-road-behind-m")
     policy = load_policy()
 
     def dqn(obs: Observation) -> Action:
@@ -113,12 +124,12 @@ def main(argv: list[str] | None = None) -> int:
 
     rule = PlannerConfig()
 
-    def gap_rule(ep: Episode, obs: Observation, proposed: Action) -> Action:
+    def gap_rule(obs: Observation, proposed: Action, unsafe: bool | None) -> Action:
         # What /safety-check does without an LLM (training.evaluate.with_gap_rule): starts and aborts.
         return safety_check(obs, proposed, None, rule).executed_action
 
-    arms: dict[str, Arm] = {"RL+IDM (the DQN alone)": lambda ep, obs, a: a,
-                            "oracle: vetoes exactly the unsafe-labelled": lambda ep, obs, a: oracle_action(ep, a),
+    arms: dict[str, Arm] = {"RL+IDM (the DQN alone)": lambda obs, a, unsafe: a,
+                            "oracle: vetoes exactly the unsafe-labelled": oracle_action,
                             "gap rule (the default safety layer's rows)": gap_rule}
     rows = {}
     for name, arm in arms.items():

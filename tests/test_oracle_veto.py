@@ -27,11 +27,11 @@ def test_the_oracle_vetoes_a_lane_change_into_a_car_alongside_and_the_dqn_alone_
     def left(obs: Observation) -> Action:  # a policy that always wants the left lane
         return Action.LLC
 
-    alone, counts_alone = oracle_veto.run_arm(lambda ep, obs, a: a, {1: rec}, [(1, 1)], cfg, left)
+    alone, counts_alone = oracle_veto.run_arm(lambda obs, a, unsafe: a, {1: rec}, [(1, 1)], cfg, left)
     assert counts_alone["unsafe"] >= 1 and counts_alone["unsafe_ran"] == counts_alone["unsafe"]
     assert counts_alone["vetoed"] == 0 and alone[0].n_collisions >= 1  # it side-swipes the car alongside
 
-    judged = oracle_veto.run_arm(lambda ep, obs, a: oracle_veto.oracle_action(ep, a), {1: rec}, [(1, 1)], cfg, left)
+    judged = oracle_veto.run_arm(oracle_veto.oracle_action, {1: rec}, [(1, 1)], cfg, left)
     vetoed, counts = judged
     assert counts["unsafe"] >= 1 and counts["vetoed"] == counts["unsafe"] and counts["unsafe_ran"] == 0
     assert counts["safe_vetoed"] == 0 and vetoed[0].n_collisions == 0

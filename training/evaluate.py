@@ -93,7 +93,7 @@ def baselines() -> dict[str, ActionFn]:
     """The in-process rule-based baselines of ``sim.policies``."""
     from sim.policies import IDMKeepLane, MobilPolicy
 
-    return {"IDM keep-lane": IDMKeepLane(), "IDM + MOBIL": MobilPolicy()}
+    return {"IDM keep-lane": IDMKeepLane(), REFERENCE: MobilPolicy()}
 
 
 def with_gap_rule(act: ActionFn, cfg: PlannerConfig | None = None) -> ActionFn:

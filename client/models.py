@@ -313,7 +313,8 @@ class DecideResponse(_Strict):
     action: Action = Field(description="The greedy meta-action.")
     q_values: dict[Action, Finite] = Field(description="Q-value of every action.")
     masked: list[Action] = Field(default_factory=list,
-                                 description="Actions ruled out because the target lane does not exist.")
+                                 description="Actions ruled out: the target lane does not exist, or (a checkpoint "
+                                             "trained with a shield) the gap rule rejects the lane change.")
     model_version: str = Field(description="Identifier of the policy checkpoint.")
     timing: Timing
 

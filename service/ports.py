@@ -22,7 +22,7 @@ class PolicyDecision:
 
     action: Action
     q_values: dict[Action, float]
-    masked: tuple[Action, ...] = ()  # actions ruled out (target lane does not exist)
+    masked: tuple[Action, ...] = ()  # actions ruled out (target lane does not exist, or the policy's shield)
 
 
 @runtime_checkable

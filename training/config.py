@@ -58,6 +58,10 @@ class DQNConfig:
     imitation_teacher: str = "mobil"
     """The teacher: mobil (IDM + MOBIL's action in every state) or mobil-lane-changes (only the lane changes
     MOBIL starts that the service's gap rule accepts)."""
+    shield: str = "none"
+    """none, or gap-rule: the lane changes the service's gap rule rejects are not the agent's to choose (masked in
+    exploration, the greedy choice and the bootstrap target; service.policy.shield), and the checkpoint keeps them
+    masked when it serves."""
 
     def __post_init__(self) -> None:
         positive = ("total_steps", "learning_rate", "buffer_size", "batch_size", "train_frequency",
@@ -79,6 +83,8 @@ class DQNConfig:
         if self.imitation_teacher not in ("mobil", "mobil-lane-changes"):  # training.env.TEACHERS
             raise ValueError(f"DQNConfig.imitation_teacher must be mobil or mobil-lane-changes, got "
                              f"{self.imitation_teacher!r}")
+        if self.shield not in ("none", "gap-rule"):  # service.policy.shield.SHIELDS
+            raise ValueError(f"DQNConfig.shield must be none or gap-rule, got {self.shield!r}")
         if self.learning_starts < 0:
             raise ValueError(f"DQNConfig.learning_starts must be >= 0, got {self.learning_starts}")
         if not self.hidden or any(h <= 0 for h in self.hidden):

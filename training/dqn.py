@@ -186,6 +186,9 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
     checkpoint), and the first evaluation is of ``init`` itself, so that a fine-tuning that only
     makes it worse returns it unchanged.
     """
+    if getattr(env, "shield", "none") != cfg.shield:  # the checkpoint records the shield it trained behind
+        raise ValueError(f"DQNConfig.shield is {cfg.shield!r} but the environment masks with "
+                         f"{getattr(env, 'shield', 'none')!r}")
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -272,7 +275,7 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
         out_dir = Path(out_dir)
         hp = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()}
         ckpt_cfg = CheckpointConfig(
-            hidden=cfg.hidden, seed=cfg.seed, hyperparameters={"dqn": hp, **(extra_config or {})},
+            hidden=cfg.hidden, seed=cfg.seed, shield=cfg.shield, hyperparameters={"dqn": hp, **(extra_config or {})},
             training={"steps": cfg.total_steps, "episodes": len(result.history),
                       "wall_time_s": round(result.wall_time_s, 1), "torch": str(torch.__version__),
                       "selected_step": result.best_step, "evaluations": result.evaluations})

@@ -26,6 +26,10 @@ Reward per decision (all weights in :class:`RewardConfig`):
   The DQN never picks one (invalid actions are masked at decision time, in exploration
   and in the bootstrap target), so this only matters to other callers.
 
+Built with ``shield="gap-rule"`` (``service.policy.shield``), the lane changes the gap rule rejects
+are not valid actions either: the mask leaves them out of exploration, the greedy choice and the
+bootstrap target, so ``rule_veto_penalty`` never applies (no vetoed change starts).
+
 Termination: a collision *terminates* the episode (a true end: no bootstrap); reaching
 the end of the recorded road or the time limit *truncates* it (the MDP goes on, DQN
 bootstraps).  ``info`` always holds ``action_mask`` (bool over ``ACTION_ORDER``) and,
@@ -45,9 +49,8 @@ from typing import Any
 import numpy as np
 
 from client.models import ACTION_ORDER, Action, Observation
-from service.planner.config import PlannerConfig
 from service.policy.encoding import OBS_DIM, action_mask, encode
-from service.safety import gap_acceptance, lane_change_under_way
+from service.policy.shield import check_shield, rule_vetoes, shield_mask
 from sim.collisions import CollisionKind
 from sim.data.highd import Recording
 from sim.episode import DecisionOutcome, Episode, EpisodeConfig
@@ -81,23 +84,12 @@ def reward_terms(outcome: DecisionOutcome, cfg: RewardConfig, rule_vetoed: bool 
     }
 
 
-_RULE = PlannerConfig()  # the rule /safety-check applies with the service's defaults
-
-
-def rule_vetoes(obs: Observation, action: Action) -> bool:
-    """Whether the service's gap rule rejects starting ``action`` from ``obs`` (False for LK and
-    for a change already under way, which the rule checks as an abort, not a start)."""
-    if action is Action.LK or lane_change_under_way(obs) is not None:
-        return False
-    return not gap_acceptance(obs, action, _RULE).ok
-
-
-def valid_mask(episode: Episode, obs: Observation) -> np.ndarray:
-    """Valid actions over ``ACTION_ORDER``: the target lane exists (the serving mask) and the
-    simulator accepts the action now."""
+def valid_mask(episode: Episode, obs: Observation, shield: str = "none") -> np.ndarray:
+    """Valid actions over ``ACTION_ORDER``: the target lane exists (the serving mask), the
+    simulator accepts the action now and ``shield`` allows it (``service.policy.shield``)."""
     allowed = set(episode.valid_actions())
     sim_mask = np.array([a in allowed for a in ACTION_ORDER], bool)
-    mask = action_mask(obs) & sim_mask
+    mask = action_mask(obs) & sim_mask & shield_mask(obs, shield)
     mask[ACTION_ORDER.index(Action.LK)] = True
     return mask
 
@@ -134,7 +126,7 @@ class HighwayEnv:
     def __init__(self, recordings: Mapping[int, Recording], *, n_episodes: int | None = None, seed: int = 0,
                  episode_config: EpisodeConfig | None = None, reward: RewardConfig | None = None,
                  pool: Sequence[tuple[int, int]] | None = None,
-                 teacher: Callable[[Observation], Action | None] | None = None) -> None:
+                 teacher: Callable[[Observation], Action | None] | None = None, shield: str = "none") -> None:
         if not recordings:
             raise ValueError("HighwayEnv needs at least one recording")
         self.recordings = dict(recordings)
@@ -154,6 +146,7 @@ class HighwayEnv:
             raise ValueError(f"episode pool names recordings not given: {sorted(missing)}")
         self.rng = np.random.default_rng(seed)
         self.teacher = teacher
+        self.shield = check_shield(shield)
         self.episode: Episode | None = None
         self._obs: Observation | None = None  # what the policy saw at the current decision
         self.current: tuple[int, int] | None = None
@@ -164,7 +157,7 @@ class HighwayEnv:
 
     def _info(self, obs: Observation) -> dict[str, Any]:
         assert self.episode is not None
-        mask = valid_mask(self.episode, obs)
+        mask = valid_mask(self.episode, obs, self.shield)
         info: dict[str, Any] = {"action_mask": mask, "observation": obs}
         if self.teacher is not None:
             said = self.teacher(obs)

@@ -188,16 +188,18 @@ class SelectionScore:
 
 
 def greedy_evaluator(recordings: Mapping[int, Recording], n_episodes: int, seed: int, config: EpisodeConfig,
-                     score: SelectionScore = SelectionScore()) -> Callable[[QNetwork], dict[str, float]]:
-    """``evaluator(q_net)`` for ``train_dqn``: the greedy policy of a torch Q-network on a fixed,
-    seeded list of episodes of ``recordings`` (give it TRAINING recordings only)."""
+                     score: SelectionScore = SelectionScore(), shield: str = "none"
+                     ) -> Callable[[QNetwork], dict[str, float]]:
+    """``evaluator(q_net)`` for ``train_dqn``: the greedy policy of a torch Q-network (behind ``shield``,
+    ``service.policy.shield``) on a fixed, seeded list of episodes of ``recordings`` (give it TRAINING
+    recordings only)."""
     from service.policy.network import NumpyQNetwork
     from service.policy.policy import DQNPolicy
 
     pairs = [(int(r), int(e)) for r, e in sample_episodes(list(recordings.values()), n_episodes, seed, config)]
 
     def run(q_net: QNetwork) -> dict[str, float]:
-        policy = DQNPolicy(NumpyQNetwork(q_net.state_dict()), version="training")
+        policy = DQNPolicy(NumpyQNetwork(q_net.state_dict()), version="training", shield=shield)
         pr = run_policy("eval", lambda obs: policy.decide(obs).action, recordings, pairs, config, progress=False)
         a = pr.aggregate
         v = a.stats["mean_speed_kmh"].mean

@@ -97,7 +97,8 @@ def _train(args: argparse.Namespace) -> int:
 
     # DQfD's demonstrator: the IDM + MOBIL baseline of `train evaluate` (training.env.teacher_by_name).
     demo = teacher_by_name(cfg.imitation_teacher) if cfg.imitation_weight > 0 else None
-    env = HighwayEnv(recordings, seed=cfg.seed, episode_config=ep_cfg, reward=reward, teacher=demo)
+    env = HighwayEnv(recordings, seed=cfg.seed, episode_config=ep_cfg, reward=reward, teacher=demo,
+                     shield=cfg.shield)
     log.info("training on recordings %s of %s: %d candidate egos", sorted(recordings), folder, len(env.pool))
     extra = {"reward": dataclasses_asdict(reward), "episode": _jsonable(ep_cfg),
              "train_recordings": sorted(recordings), "data": str(folder)}
@@ -108,7 +109,7 @@ def _train(args: argparse.Namespace) -> int:
         from training.evaluate import greedy_evaluator
 
         # Model selection on a fixed list of TRAINING episodes (held-out ones stay unseen).
-        evaluator = greedy_evaluator(recordings, cfg.eval_episodes, cfg.seed + 1, ep_cfg)
+        evaluator = greedy_evaluator(recordings, cfg.eval_episodes, cfg.seed + 1, ep_cfg, shield=cfg.shield)
     result = train_dqn(cfg, env, args.out, extra_config=extra, evaluator=evaluator, init=init)
     total_s = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)

@@ -21,6 +21,7 @@ import torch
 from client.models import ACTION_ORDER
 from service.policy.encoding import OBS_DIM, OBS_VERSION, normalisation_config
 from service.policy.network import QNetwork
+from service.policy.shield import SHIELDS
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,7 @@ class CheckpointConfig:
     seed: int | None = None  # training seed
     hyperparameters: dict[str, Any] = field(default_factory=dict)  # the DQNConfig used
     training: dict[str, Any] = field(default_factory=dict)  # steps, wall time, recordings...
+    shield: str = "none"  # service.policy.shield: the actions the network chooses among, trained and served
     format: str = CHECKPOINT_FORMAT
 
     def to_dict(self) -> dict[str, Any]:
@@ -77,6 +79,8 @@ def _check_compatible(cfg: CheckpointConfig, path: Path) -> None:
         if got != want:
             raise ValueError(f"checkpoint {path}: {name} mismatch: checkpoint has {got!r}, "
                              f"this code expects {want!r}; retrain with `highwayllm train dqn`")
+    if cfg.shield not in SHIELDS:
+        raise ValueError(f"checkpoint {path}: unknown shield {cfg.shield!r}; this code knows {', '.join(SHIELDS)}")
 
 
 def save_checkpoint(path: Path | str, net: QNetwork, config: CheckpointConfig) -> Path:

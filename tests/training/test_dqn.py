@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from client.models import ACTION_ORDER
 from service.policy import load_policy
 from service.policy.network import QNetwork
 from sim.episode import EpisodeConfig
@@ -188,3 +189,28 @@ def test_a_warm_start_begins_from_the_given_network_and_keeps_it_when_nothing_be
         torch.testing.assert_close(seen[0][k], v)  # the first evaluation is of init itself
         torch.testing.assert_close(result.net.state_dict()[k], v)
     assert not torch.equal(seen[2]["net.0.weight"], init.state_dict()["net.0.weight"])  # it did train
+
+
+@pytest.mark.slow
+def test_behind_the_shield_training_never_starts_a_lane_change_the_gap_rule_rejects(
+        scene: SceneFactory, tmp_path: Path) -> None:
+    from service.policy.shield import rule_vetoes
+
+    rec = scene(dense_traffic_specs(24), 25 * 40)
+    env = HighwayEnv({1: rec}, n_episodes=5, seed=0, shield="gap-rule",
+                     episode_config=EpisodeConfig(record_trace=False, max_time_s=15.0, min_road_ahead_m=100.0))
+    chosen: list[bool] = []  # per step: did the agent start a lane change the rule rejects?
+    step = env.step
+
+    def watched(action):  # noqa: ANN001, ANN202 - HighwayEnv.step's own signature
+        assert env._obs is not None
+        chosen.append(rule_vetoes(env._obs, ACTION_ORDER[int(action)]))
+        return step(action)
+
+    env.step = watched  # type: ignore[method-assign]
+    cfg = DQNConfig(total_steps=300, learning_starts=100, batch_size=32, hidden=(16,), seed=1, shield="gap-rule")
+    result = train_dqn(cfg, env, tmp_path / "run", progress=False)  # exploration picks at random for 100+ steps
+    assert len(chosen) == 300 and not any(chosen)
+    assert load_policy(result.checkpoint).shield == "gap-rule"
+    with pytest.raises(ValueError, match="shield is 'none' but the environment masks with 'gap-rule'"):
+        train_dqn(DQNConfig(total_steps=10, hidden=(16,)), env, progress=False)

@@ -202,3 +202,16 @@ def test_teachers_by_name_and_a_teacher_without_an_opinion(scene: SceneFactory) 
             if terminated or truncated:
                 break
     assert -1 in labels and IDX[Action.LK] not in labels  # no opinion, never "keep the lane"
+
+
+def test_behind_the_gap_rule_shield_a_rejected_lane_change_is_not_a_valid_action(scene: SceneFactory) -> None:
+    # The scene above: a car alongside on the right, the left lane empty.
+    rec = scene([TrackSpec(1, 150.0, LANE_Y[1], 30.0), TrackSpec(2, 151.0, LANE_Y[2], 30.0)], 25 * 30)
+    plain = HighwayEnv({1: rec}, pool=[(1, 1)], episode_config=CFG)
+    shielded = HighwayEnv({1: rec}, pool=[(1, 1)], episode_config=CFG, shield="gap-rule")
+    _, info = plain.reset()
+    assert info["action_mask"].all()
+    _, info = shielded.reset()
+    assert info["action_mask"].tolist() == [a is not Action.RLC for a in ACTION_ORDER]
+    with pytest.raises(ValueError, match="unknown shield 'rules'; choose from none, gap-rule"):
+        HighwayEnv({1: rec}, pool=[(1, 1)], episode_config=CFG, shield="rules")

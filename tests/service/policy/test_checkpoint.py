@@ -99,6 +99,25 @@ def test_policy_masks_missing_lanes(tmp_path: Path, net: QNetwork) -> None:
     assert policy.version.startswith("dqn-obs-v1-")
 
 
+def test_a_shielded_checkpoint_masks_the_lane_changes_the_gap_rule_rejects(tmp_path: Path, net: QNetwork) -> None:
+    with torch.no_grad():  # LLC by far the best, then RLC (ACTION_ORDER)
+        net.net[-1].bias.copy_(torch.tensor([100.0, 50.0, 0.0]))  # LLC, RLC, LK
+    d = _obs().model_dump()
+    alongside = {"slot": "left_alongside", "x_m": 121.0, "y_m": 21.2, "vx_mps": 30.0}
+    crowded = Observation.model_validate({**d, "surrounding": [*d["surrounding"], alongside]})
+    plain = load_policy(save_checkpoint(tmp_path / "plain.pt", net, CheckpointConfig()))
+    shielded = load_policy(save_checkpoint(tmp_path / "shielded.pt", net, CheckpointConfig(shield="gap-rule")))
+    assert plain.shield == "none" and shielded.shield == "gap-rule"
+    assert plain.decide(crowded).action is Action.LLC and plain.decide(crowded).masked == ()
+    decision = shielded.decide(crowded)  # a car alongside on the left: the rule rejects LLC
+    assert decision.action is Action.RLC and decision.masked == (Action.LLC,)
+    free = Observation.model_validate({**d, "surrounding": [v for v in d["surrounding"] if v["slot"] == "preceding"]})
+    assert shielded.decide(free).action is Action.LLC  # nobody in the left lane: the rule lets it run
+    bad = CheckpointConfig().to_dict() | {"shield": "rules"}
+    with pytest.raises(ValueError, match="unknown shield 'rules'; this code knows none, gap-rule"):
+        load_checkpoint(_save_raw(tmp_path / "bad.pt", bad, net.state_dict()))
+
+
 def test_shipped_checkpoint_loads() -> None:
     policy = load_policy(DEFAULT_CHECKPOINT)
     assert policy.decide(_obs()).action in ACTION_ORDER

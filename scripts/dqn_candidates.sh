@@ -3,13 +3,18 @@
 # (seeds 200+) nor the README's robustness tables (seed 100) use: two recordings of 120 s of every
 # traffic family with seed 300 (out/families-val/NAME), 100 episodes per family, replayed traffic,
 # starting at the section's entry and 200 m into it, the DQN alone (`train evaluate --no-baselines`).
-# Writes out/dqn-candidates/NAME/family_FAMILY[_rear].json and the table $TABLE (docs/results/dqn_candidates.md).
+# Writes out/dqn-candidates/NAME/family_FAMILY[_rear].json and the table $TABLE (docs/results/dqn_candidates.md);
+# REACTIVE=1: in reactive traffic instead (`--reactive`), into out/dqn-candidates-reactive/NAME.
 #
 #   bash scripts/dqn_candidates.sh shipped=service/policy/checkpoints/dqn.pt p50=runs/mix/dqn.pt
+#   REACTIVE=1 TABLE=out/candidates_reactive.md bash scripts/dqn_candidates.sh shipped=service/policy/checkpoints/dqn.pt
 set -euo pipefail
 cd "$(dirname "$0")/.."
 HL=.venv/bin/highwayllm
 export TABLE=${TABLE:-docs/results/dqn_candidates.md}
+TRAFFIC_FLAGS=() CAND_DIR=out/dqn-candidates
+[ -n "${REACTIVE:-}" ] && { TRAFFIC_FLAGS=(--reactive); CAND_DIR=out/dqn-candidates-reactive; }
+export CAND_DIR TRAFFIC=${REACTIVE:+reactive}
 [ $# -gt 0 ] || { echo "usage: $0 NAME=CHECKPOINT [NAME=CHECKPOINT ...]" >&2; exit 2; }
 FAMILIES=$(.venv/bin/python -c "from sim.data.families import FAMILIES; print(' '.join(FAMILIES))")
 for f in $FAMILIES; do
@@ -20,15 +25,15 @@ done
 for spec in "$@"; do
   name=${spec%%=*} ckpt=${spec#*=}
   [ -f "$ckpt" ] || { echo "no checkpoint $ckpt (for $name)" >&2; exit 2; }
-  mkdir -p "out/dqn-candidates/$name"
+  mkdir -p "$CAND_DIR/$name"
   for f in $FAMILIES; do
     for behind in 0 200; do
       suffix=""; [ $behind = 200 ] && suffix=_rear
-      json=out/dqn-candidates/$name/family_$f$suffix.json
+      json=$CAND_DIR/$name/family_$f$suffix.json
       [ -f "$json" ] && continue  # resumable: delete the folder to measure again
       echo "[candidates] $name, $f, $behind m behind"
       OMP_NUM_THREADS=1 $HL train evaluate --recordings "out/families-val/$f" --episodes 100 --continue-after-collision \
-        --min-road-ahead-m 200 --min-road-behind-m $behind --no-baselines --checkpoint "$ckpt" --json "$json" >/dev/null
+        --min-road-ahead-m 200 --min-road-behind-m $behind --no-baselines --checkpoint "$ckpt" "${TRAFFIC_FLAGS[@]}" --json "$json" >/dev/null
     done
   done
 done
@@ -41,13 +46,14 @@ from training.evaluate import SelectionScore
 names = [s.split("=", 1)[0] for s in sys.argv[1:]]
 SUFFIXES = ("", "_rear")
 # runs[name][(family, suffix)]: the DQN's aggregate of one evaluation, read once.
-runs = {n: {(f, s): json.loads(Path(f"out/dqn-candidates/{n}/family_{f}{s}.json").read_text())["policies"]["DQN"]
+runs = {n: {(f, s): json.loads(Path(os.environ["CAND_DIR"], n, f"family_{f}{s}.json").read_text())["policies"]["DQN"]
             for f in FAMILIES for s in SUFFIXES} for n in names}
 lines = ["# DQN candidates on the model-choice recordings (seed 300)", "",
          "At-fault collisions (events) and mean speed [km/h] of the DQN alone, 100 episodes per family, "
-         "replayed traffic, episodes of at most 60 s that go on after a collision, 200 m of road ahead; "
+         f"{os.environ['TRAFFIC'] or 'replayed'} traffic, episodes of at most 60 s that go on after a collision, 200 m of road ahead; "
          "'entry': episodes start where the ego enters the section, 'rear in view': 200 m into it. "
-         "Command: `bash scripts/dqn_candidates.sh " + " ".join(sys.argv[1:]) + "`.", ""]
+         "Command: `" + ("REACTIVE=1 " if os.environ["TRAFFIC"] else "") + "bash scripts/dqn_candidates.sh "
+         + " ".join(sys.argv[1:]) + "`.", ""]
 for suffix, title in zip(SUFFIXES, ("entry", "rear in view")):
     lines += [f"## {title}", "", "| family | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     total = {n: [0, 0.0] for n in names}

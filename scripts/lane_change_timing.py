@@ -2,15 +2,16 @@
 evaluation recordings: each policy's per-episode mean speed, lane changes and the time of the first
 lane change it asked for, how much of the DQN's speed difference comes from the episodes where
 MOBIL asked earlier, and how many of MOBIL's lane-change starts the service's gap rule (which the
-DQN's training charges: ``training.env.rule_vetoes``) would veto in the first 3 s and later; and
+DQN's training charges: ``service.policy.shield.rule_vetoes``) would veto in the first 3 s and later; and
 MOBIL behind that rule (``training.evaluate.with_gap_rule``; its "asked" are the lane changes the
 rule let start), to tell what the rule's caution costs from what the DQN waits beyond it.
 
 Same episodes as ``scripts/families.sh`` (100, seed 1234, 200 m of road ahead, going on after a
 collision, replayed traffic); ``--min-road-behind-m 200`` for the rear in view. Writes
-``docs/results/lane_change_timing_FAMILY[_rear].json``.
+``docs/results/lane_change_timing_FAMILY[_rear].json`` (``--out``: elsewhere).
 
     .venv/bin/python scripts/lane_change_timing.py --family short      # ~1 min
+    .venv/bin/python scripts/lane_change_timing.py --checkpoint runs/mix/dqn.pt --out out/timing.json
 """
 
 from __future__ import annotations
@@ -29,11 +30,11 @@ from ablation_rows import family_names  # noqa: E402
 
 from client.models import Action, Observation  # noqa: E402
 from service.policy import load_policy  # noqa: E402
+from service.policy.shield import rule_vetoes  # noqa: E402
 from sim.data.highd import Recording, read_folder  # noqa: E402
 from sim.episode import Episode, EpisodeConfig  # noqa: E402
 from sim.policies import MobilPolicy  # noqa: E402
 from sim.sampling import sample_episodes  # noqa: E402
-from training.env import rule_vetoes  # noqa: E402
 from training.evaluate import with_gap_rule  # noqa: E402
 
 #: "Early": a lane-change start before this time into the episode [s].
@@ -67,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--family", default="short", help="folder under --data (default: short)")
     ap.add_argument("--data", type=Path, default=ROOT / "out/families", help="folder of FAMILY/ recordings")
     ap.add_argument("--min-road-behind-m", type=float, default=0.0, help="start this far into the section [m]")
+    ap.add_argument("--checkpoint", type=Path, default=None, help="the DQN (default: the shipped checkpoint)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="the JSON to write (default: docs/results/lane_change_timing_FAMILY[_rear].json)")
     args = ap.parse_args(argv)
     families = family_names(ap, args.family, args.data)
     if len(families) != 1:
@@ -74,11 +78,14 @@ def main(argv: list[str] | None = None) -> int:
     family = families[0]
     if args.min_road_behind_m < 0:
         ap.error("--min-road-behind-m must be >= 0")
+    if args.checkpoint is not None and not args.checkpoint.is_file():
+        ap.error(f"--checkpoint: no file {args.checkpoint}")
     cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200,
                         min_road_behind_m=args.min_road_behind_m)
     recs = {r.recording_id: r for r in read_folder(args.data / family)}
     pairs = [(int(r), int(e)) for r, e in sample_episodes(list(recs.values()), 100, 1234, cfg)]
-    policy, mobil = load_policy(), MobilPolicy()
+    policy = load_policy() if args.checkpoint is None else load_policy(args.checkpoint)
+    mobil = MobilPolicy()
     mobil_rule = with_gap_rule(mobil)
     episodes = []
     for rid, ego in pairs:
@@ -122,9 +129,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{c['early']} (the gap rule vetoes "
               f"{c['early_rule_vetoes']}), later {c['later']} (vetoes {c['later_rule_vetoes']})")
     suffix = "_rear" if args.min_road_behind_m > 0 else ""
-    path = ROOT / f"docs/results/lane_change_timing_{family}{suffix}.json"
+    path = args.out or ROOT / f"docs/results/lane_change_timing_{family}{suffix}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {path.relative_to(ROOT)}")
+    print(f"wrote {path}")
     return 0
 
 

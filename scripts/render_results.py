@@ -296,9 +296,10 @@ def _verdict(low: float | None, high: float | None, bound: float, below: str, ab
     return "not resolved"
 
 
-def dqn_vs_mobil() -> str:
-    """The robustness target, row by row: the shipped DQN against IDM + MOBIL on the same episodes
-    (``vs_reference`` of docs/results/family_*.json and families_rear/, ``train evaluate``)."""
+def dqn_vs_mobil(folder: Path = RESULTS) -> str:
+    """The robustness target, row by row: the DQN of ``folder`` (by default the shipped one's, docs/results)
+    against IDM + MOBIL on the same episodes (``vs_reference`` of ``folder``/family_*.json and
+    families_rear/, ``train evaluate``)."""
     sys.path.insert(0, str(ROOT))
     from sim.data.families import FAMILIES
 
@@ -306,8 +307,9 @@ def dqn_vs_mobil() -> str:
              "mean speed, DQN - MOBIL [km/h] (paired, 95% CI) | episodes that differ | |",
              "|---|---|---|---|---|---|---|---|"]
     counts = {"met": 0, "rows": 0, "slower": 0, "more": 0}
-    modes = (("", RESULTS, "replayed"), ("_reactive", RESULTS, "reactive"),
-             ("", RESULTS / "families_rear", "replayed, rear in view"))
+    src = folder.relative_to(ROOT).as_posix()
+    modes = (("", folder, "replayed"), ("_reactive", folder, "reactive"),
+             ("", folder / "families_rear", "replayed, rear in view"))
     for name in FAMILIES:
         for suffix, folder, traffic in modes:
             pol = json.loads((folder / f"family_{name}{suffix}.json").read_text())["policies"]
@@ -331,9 +333,14 @@ def dqn_vs_mobil() -> str:
                   f"of {counts['rows']} rows; resolved at 95 %: more at-fault collisions than MOBIL on "
                   f"{counts['more']} rows, slower on {counts['slower']}. The rate ratio's interval is the exact "
                   "conditional one (`sim.metrics.Rate.ratio_to`), the speed difference's the normal approximation "
-                  "of the 100 paired per-episode differences; the same episodes as the table above. Source: the "
-                  "`vs_reference` entries of `docs/results/family_*.json` and `docs/results/families_rear/`."]
+                  "of the 100 paired per-episode differences; the same episodes as the README's robustness tables. "
+                  f"Source: the `vs_reference` entries of `{src}/family_*.json` and `{src}/families_rear/`."]
     return "\n".join(lines)
+
+
+def dqn_vs_mobil_shield_reactive() -> str:
+    """The same table for the shielded DQN trained in reactive traffic (``dqn_shield_reactive.pt``)."""
+    return dqn_vs_mobil(RESULTS / "dqn_shield_reactive")
 
 
 def family_stats() -> str:
@@ -437,7 +444,8 @@ TABLES: dict[str, Callable[[], str]] = {"traffic_modes": traffic_modes, "table_i
                                         "family_stats": family_stats, "dqn_previous": dqn_previous,
                                         "safety_loop": safety_loop, "families_rear": families_rear,
                                         "abort_ablation": abort_ablation, "oracle_veto": oracle_veto,
-                                        "dqn_vs_mobil": dqn_vs_mobil}
+                                        "dqn_vs_mobil": dqn_vs_mobil,
+                                        "dqn_vs_mobil_shield_reactive": dqn_vs_mobil_shield_reactive}
 
 
 def render(text: str) -> str:

@@ -62,6 +62,16 @@ def test_decide_masks_lanes_that_do_not_exist(client: TestClient, example_body: 
     assert "RLC" in right["masked"] and right["action"] != "RLC"
 
 
+def test_decide_with_the_shielded_checkpoint_lists_the_lane_change_the_gap_rule_rejects(
+        make_settings: MakeSettings, example_body: Body) -> None:
+    # The example's left follower closes in 50 m behind: the gap rule rejects LLC (the right lane is empty).
+    path = DEFAULT_CHECKPOINT.parent / "dqn_shield_reactive.pt"
+    with TestClient(create_app(make_settings(policy_checkpoint=path))) as c:
+        body = c.post("/decide", json=example_body).json()
+    assert body["masked"] == ["LLC"] and body["action"] != "LLC"
+    assert body["model_version"] == load_policy(path).version
+
+
 @pytest.mark.parametrize("action", [Action.LLC, Action.RLC, Action.LK])
 def test_plan_returns_three_timed_waypoints_from_neighbours_of_that_maneuver(client: TestClient,
                                                                              example_body: Body, kb_dir: Path,

@@ -124,6 +124,18 @@ def test_shipped_checkpoint_loads() -> None:
     assert DEFAULT_CHECKPOINT.stat().st_size < 1_000_000
 
 
+def test_the_shielded_checkpoint_ships_with_its_shield_and_the_version_its_card_names() -> None:
+    from service.policy.checkpoint import file_digest
+
+    path = DEFAULT_CHECKPOINT.parent / "dqn_shield_reactive.pt"
+    policy = load_policy(path)
+    assert policy.shield == "gap-rule" and policy.config is not None and policy.config.shield == "gap-rule"
+    assert policy.config.hyperparameters["episode"]["reactive"] is True  # trained in reactive traffic
+    card = (DEFAULT_CHECKPOINT.parent / "README.md").read_text()
+    assert f"`dqn-obs-v1-{file_digest(path)}`" in card
+    assert load_policy().shield == "none"  # the default checkpoint: the network alone
+
+
 def test_serving_path_does_not_import_the_simulator() -> None:
     import subprocess
     import sys

@@ -1,7 +1,9 @@
 """In-process decision latency of the DQN policy: encode + forward (+ mask), one thread.
 
 Compares, in the same run, the serving path (``DQNPolicy.decide``: numpy forward) with
-the same decision done with a torch forward, and times the parts separately.  Target
+the same decision done with a torch forward, and times the parts separately; and the same network
+behind the gap-rule shield (``service.policy.shield``: the rule's 5 s prediction for both lane
+changes at every decision), what a checkpoint trained with ``--shield gap-rule`` costs.  Target
 (issue 4): p50 <= 0.2 ms for a decision (the paper reports 2 ms).
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/policy.py [--checkpoint PATH] [--n 20000]
@@ -34,7 +36,7 @@ from client.models import ACTION_ORDER, DecideRequest, Observation
 from service.policy import DEFAULT_CHECKPOINT, load_policy
 from service.policy.checkpoint import load_checkpoint
 from service.policy.encoding import action_mask, encode
-from service.policy.policy import greedy_index
+from service.policy.policy import DQNPolicy, greedy_index
 
 
 def _time(fn: Callable[[], object], n: int, warmup: int = 500) -> list[float]:
@@ -65,6 +67,7 @@ def main() -> int:
     _, tnet = load_checkpoint(args.checkpoint)
     x = encode(obs)
     xt = torch.from_numpy(x)[None]
+    shielded = DQNPolicy(policy.net, policy.version, policy.config, shield="gap-rule")
 
     def torch_decide() -> object:
         with torch.inference_mode():
@@ -81,6 +84,7 @@ def main() -> int:
         "torch forward only": torch_forward,
         "decide, torch forward (baseline)": torch_decide,
         "decide, numpy forward (serving)": lambda: policy.decide(obs),
+        "decide behind the gap-rule shield": lambda: shielded.decide(obs),
     }
     res = {name: _time(fn, args.n) for name, fn in variants.items()}
 
@@ -96,7 +100,8 @@ def main() -> int:
     base = _pct(res["decide, torch forward (baseline)"], 50)
     serve = _pct(res["decide, numpy forward (serving)"], 50)
     print(f"serving decide p50 {serve:.4f} ms (target <= 0.2 ms: {'met' if serve <= 0.2 else 'NOT met'}); "
-          f"torch-forward decide / numpy-forward decide p50 ratio = {base / serve:.2f}x")
+          f"torch-forward decide / numpy-forward decide p50 ratio = {base / serve:.2f}x; behind the shield / "
+          f"serving decide p50 ratio = {_pct(res['decide behind the gap-rule shield'], 50) / serve:.2f}x")
     return 0
 
 

@@ -8,6 +8,8 @@
 #
 #   bash scripts/safety_loops.sh                 # every run
 #   RUNS="heldout congested" bash scripts/safety_loops.sh
+#   HIGHWAYLLM_POLICY_CHECKPOINT=service/policy/checkpoints/dqn_shield_reactive.pt RESULTS=out/loops-shield \
+#       LOOPS=out/loops-shield/runs RUNS="heldout congested" bash scripts/safety_loops.sh   # another DQN, elsewhere
 #
 # The congested recordings come from scripts/families.sh, or:
 #   .venv/bin/highwayllm data generate --out out/families/congested --family congested --recordings 2 \
@@ -16,6 +18,8 @@ set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 cd "$ROOT"
 CONGESTED=${CONGESTED:-out/families/congested}
+RESULTS=${RESULTS:-docs/results}  # where the reports and summaries go (the README's table reads docs/results)
+LOOPS=${LOOPS:-out/loops}         # each run's own output folder
 ALL="heldout heldout_no_phantom heldout_no_gap_rule heldout_no_llm heldout_rear heldout_rear_no_gap_rule heldout_rear_no_llm
 congested congested_no_phantom congested_no_abort congested_no_gap_rule congested_no_llm congested_rear
 congested_rear_no_gap_rule congested_rear_no_llm congested_reactive congested_rear_reactive"
@@ -53,8 +57,9 @@ for run in $RUNS; do
     exit 2
   fi
   echo "== $run"
-  env ${env[@]+"${env[@]}"} HIGHWAYLLM_OUT="out/loops/$run" bash scripts/main-job.sh "${M[@]}" ${args[@]+"${args[@]}"}
-  cp "out/loops/$run/report.md" "docs/results/safety_loop_$run.md"
-  cp "out/loops/$run/summary.json" "docs/results/safety_loop_${run}_summary.json"
+  env ${env[@]+"${env[@]}"} HIGHWAYLLM_OUT="$LOOPS/$run" bash scripts/main-job.sh "${M[@]}" ${args[@]+"${args[@]}"}
+  mkdir -p "$RESULTS"
+  cp "$LOOPS/$run/report.md" "$RESULTS/safety_loop_$run.md"
+  cp "$LOOPS/$run/summary.json" "$RESULTS/safety_loop_${run}_summary.json"
 done
-.venv/bin/python scripts/render_results.py
+[ "$RESULTS" != docs/results ] || .venv/bin/python scripts/render_results.py

@@ -14,7 +14,8 @@ training.gym_env`` plain ``gym.make("HighwayLLM/Replay-v0")`` works too).
 * **Reward, termination**: ``training.env`` (the DQN's own: speed, collisions, headway,
   TTC, lane-change cost; a collision terminates, the end of the road or the time limit
   truncates);
-* **info**: ``action_mask`` (bool over ``ACTION_ORDER``), ``collisions`` (the kinds of
+* **info**: ``action_mask`` (bool over ``ACTION_ORDER``; with ``shield="gap-rule"`` it also leaves out
+  the lane changes the service's gap rule rejects, ``service.policy.shield``), ``collisions`` (the kinds of
   this step's collisions, ``sim.collisions.CollisionKind`` values), ``at_fault``,
   ``reward_terms``, ``observation`` (the ``Observation``, e.g. to ask the service), and at
   the end ``episode`` (return, length, mean speed, lane changes) and ``termination``;
@@ -62,14 +63,14 @@ class ReplayHighwayEnv(gym.Env[np.ndarray, np.int64]):
 
     def __init__(self, recordings: Mapping[int, Recording] | None = None, *, split: Split = "train",
                  episode_config: EpisodeConfig | None = None, reward: RewardConfig | None = None,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, shield: str = "none") -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
                              f"got {render_mode!r}")
         self.render_mode = render_mode
         cfg = episode_config or EpisodeConfig(record_trace=False)
         self._env = HighwayEnv(recordings if recordings is not None else _sample(split),
-                               episode_config=cfg, reward=reward)
+                               episode_config=cfg, reward=reward, shield=shield)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / cfg.decision_period_s)}
         self.observation_space = spaces.Box(-1.0, 1.0, (OBS_DIM,), np.float32)
         self.action_space = spaces.Discrete(len(ACTION_ORDER))

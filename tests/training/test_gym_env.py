@@ -64,6 +64,21 @@ def test_steps_report_collision_kinds_masks_and_the_episode(env: ReplayHighwayEn
         env.step(7)
 
 
+def test_the_shield_option_masks_what_the_gap_rule_rejects() -> None:
+    from service.policy.shield import rule_vetoes
+
+    shielded = ReplayHighwayEnv(shield="gap-rule")
+    masked = 0
+    for seed in range(5):  # a few episodes' first decisions: the phantom follower makes the rule veto some
+        _, info = shielded.reset(seed=seed)
+        vetoed = [rule_vetoes(info["observation"], a) for a in ACTION_ORDER]
+        assert not any(m and v for m, v in zip(info["action_mask"], vetoed))
+        masked += sum(vetoed)
+    assert masked > 0
+    with pytest.raises(ValueError, match="unknown shield"):
+        ReplayHighwayEnv(shield="rules")
+
+
 def test_render_is_an_rgb_frame(env: ReplayHighwayEnv) -> None:
     env.reset(seed=1)
     frame = env.render()

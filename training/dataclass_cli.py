@@ -19,6 +19,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import re
 import textwrap
 import typing
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -77,9 +78,15 @@ def add_dataclass_arguments(parser: argparse._ActionsContainer, cls: type[Datacl
 
 
 def dataclass_from_args(cls: type[T], args: argparse.Namespace) -> T:
-    """Build ``cls`` from the parsed options that ``add_dataclass_arguments`` added."""
+    """Build ``cls`` from the parsed options that ``add_dataclass_arguments`` added; a value the
+    dataclass refuses raises ``ValueError`` naming the option (``--shield``), not the field."""
     kw: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         v = getattr(args, f.name)
         kw[f.name] = tuple(v) if isinstance(v, list) else v
-    return cls(**kw)
+    try:
+        return cls(**kw)
+    except ValueError as exc:  # the dataclass names its fields (``DQNConfig.shield``): the user typed options
+        names = {f.name for f in dataclasses.fields(cls)}
+        raise ValueError(re.sub(rf"\b{cls.__name__}\.(\w+)",
+                                lambda m: _option(m[1]) if m[1] in names else m[0], str(exc))) from exc

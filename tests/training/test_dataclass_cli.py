@@ -32,3 +32,12 @@ def test_bad_values_are_refused() -> None:
         DQNConfig(gamma=1.5)
     with pytest.raises(ValueError, match="total_steps"):
         DQNConfig(total_steps=0)
+
+
+def test_a_refused_option_is_named_as_the_user_typed_it() -> None:
+    p = argparse.ArgumentParser()
+    add_dataclass_arguments(p, DQNConfig)
+    with pytest.raises(ValueError, match=r"^--shield must be none or gap-rule, got 'rules'$"):
+        dataclass_from_args(DQNConfig, p.parse_args(["--shield", "rules"]))
+    with pytest.raises(ValueError, match=r"^--gamma must be in \[0, 1\], got 1.5$"):
+        dataclass_from_args(DQNConfig, p.parse_args(["--gamma", "1.5"]))

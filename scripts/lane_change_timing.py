@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from ablation_rows import family_names  # noqa: E402
 
 from client.models import Action, Observation  # noqa: E402
-from service.policy import load_policy  # noqa: E402
+from service.policy import DEFAULT_CHECKPOINT, load_policy  # noqa: E402
 from service.policy.shield import rule_vetoes  # noqa: E402
 from sim.data.highd import Recording, read_folder  # noqa: E402
 from sim.episode import Episode, EpisodeConfig  # noqa: E402
@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--family", default="short", help="folder under --data (default: short)")
     ap.add_argument("--data", type=Path, default=ROOT / "out/families", help="folder of FAMILY/ recordings")
     ap.add_argument("--min-road-behind-m", type=float, default=0.0, help="start this far into the section [m]")
-    ap.add_argument("--checkpoint", type=Path, default=None, help="the DQN (default: the shipped checkpoint)")
+    ap.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT,
+                    help="the DQN (default: the shipped checkpoint)")
     ap.add_argument("--out", type=Path, default=None,
                     help="the JSON to write (default: docs/results/lane_change_timing_FAMILY[_rear].json)")
     args = ap.parse_args(argv)
@@ -78,13 +79,13 @@ def main(argv: list[str] | None = None) -> int:
     family = families[0]
     if args.min_road_behind_m < 0:
         ap.error("--min-road-behind-m must be >= 0")
-    if args.checkpoint is not None and not args.checkpoint.is_file():
+    if not args.checkpoint.is_file():
         ap.error(f"--checkpoint: no file {args.checkpoint}")
     cfg = EpisodeConfig(record_trace=False, stop_on_collision=False, min_road_ahead_m=200,
                         min_road_behind_m=args.min_road_behind_m)
     recs = {r.recording_id: r for r in read_folder(args.data / family)}
     pairs = [(int(r), int(e)) for r, e in sample_episodes(list(recs.values()), 100, 1234, cfg)]
-    policy = load_policy() if args.checkpoint is None else load_policy(args.checkpoint)
+    policy = load_policy(args.checkpoint)
     mobil = MobilPolicy()
     mobil_rule = with_gap_rule(mobil)
     episodes = []

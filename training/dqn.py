@@ -186,9 +186,9 @@ def train_dqn(cfg: DQNConfig, env: TrainEnv, out_dir: Path | None = None, *,
     checkpoint), and the first evaluation is of ``init`` itself, so that a fine-tuning that only
     makes it worse returns it unchanged.
     """
-    if getattr(env, "shield", "none") != cfg.shield:  # the checkpoint records the shield it trained behind
-        raise ValueError(f"DQNConfig.shield is {cfg.shield!r} but the environment masks with "
-                         f"{getattr(env, 'shield', 'none')!r}")
+    env_shield = getattr(env, "shield", "none")  # an environment without one masks nothing extra
+    if env_shield != cfg.shield:  # the checkpoint records the shield it trained behind
+        raise ValueError(f"DQNConfig.shield is {cfg.shield!r} but the environment masks with {env_shield!r}")
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
